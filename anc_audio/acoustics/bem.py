@@ -1,0 +1,199 @@
+"""Scattering by any rigid body: bempp-cl, Burton-Miller formulation.
+
+The total surface pressure u of a sound-hard body solves (bempp-cl's signs,
+exp(-i w t) convention, exterior normal)
+
+    (1/2 I - K + eta W) u = u_inc + eta du_inc/dn,   eta = i / k,
+
+the Burton-Miller combination of the direct boundary integral equation and its
+normal derivative, which has a unique solution at every frequency: no
+spurious peaks at the interior resonances of the body (for the paper's box the
+first is near 404 Hz). The scattered pressure outside is the double-layer
+potential of u. Incident fields come from :mod:`.sources` in the DSP
+convention; they are conjugated on the way in, and the result on the way out.
+
+bempp-cl is imported when a solver is built, so that everything else works
+without it.
+"""
+
+import contextlib
+import io
+
+import numpy as np
+from scipy.linalg import lu_factor, lu_solve
+
+from ..errors import SceneError
+from .sources import incident, incident_gradient
+
+# Symmetric 6-point Gauss rule on the reference triangle (degree 4), weights summing to 1.
+_A, _B = 0.445948490915965, 0.091576213509771
+_WA, _WB = 0.223381589678011, 0.109951743655322
+_QUAD_XI = np.array([[_A, _A], [1 - 2 * _A, _A], [_A, 1 - 2 * _A], [_B, _B], [1 - 2 * _B, _B], [_B, 1 - 2 * _B]])
+_QUAD_W = np.array([_WA, _WA, _WA, _WB, _WB, _WB])
+
+
+def _bempp():
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # it prints a note when gmsh is absent
+            import bempp_cl.api as bempp
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise SceneError(f"the BEM needs bempp-cl: pip install bempp-cl ({exc})") from None
+    return bempp
+
+
+def box_mesh(size, h, center=(0.0, 0.0, 0.0), rotation=None):
+    """Structured triangle mesh of a box surface, outward oriented.
+
+    Parameters
+    ----------
+    size : sequence of 3 float
+        Edge lengths in metres.
+    h : float
+        Largest element edge (along the box edges) in metres; each edge gets
+        at least two divisions.
+    center : sequence of 3 float
+    rotation : ndarray (3, 3), optional
+        Body-to-scene rotation.
+
+    Returns
+    -------
+    vertices : ndarray (V, 3)
+    elements : ndarray (E, 3) of int
+    """
+    size = np.asarray(size, float)
+    n = np.maximum(2, np.ceil(size / h - 1e-9).astype(int))
+    ticks = [np.linspace(-s / 2, s / 2, m + 1) for s, m in zip(size, n)]
+    verts, tris = [], []
+    for axis in range(3):
+        a, b = [i for i in range(3) if i != axis]
+        for side in (-1.0, 1.0):
+            ua, ub = np.meshgrid(ticks[a], ticks[b], indexing="ij")
+            p = np.zeros(ua.shape + (3,))
+            p[..., a], p[..., b], p[..., axis] = ua, ub, side * size[axis] / 2
+            base = sum(len(v) for v in verts)
+            idx = base + np.arange(ua.size).reshape(ua.shape)
+            v00, v10, v01, v11 = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+            t = np.concatenate([np.stack([v00, v10, v11], -1).reshape(-1, 3),
+                                np.stack([v00, v11, v01], -1).reshape(-1, 3)])
+            # e_a x e_b is +e_axis when (a, b, axis) is cyclic; outward is side * e_axis
+            outward_sign = (1.0 if (a, b, axis) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0) * side
+            if outward_sign < 0:
+                t = t[:, ::-1]
+            verts.append(p.reshape(-1, 3))
+            tris.append(t)
+    vertices = np.concatenate(verts)
+    elements = np.concatenate(tris)
+    # merge the vertices shared by neighbouring faces
+    key = np.round(vertices / (1e-6 * size.max()))
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    vertices, elements = vertices[first], inverse.ravel()[elements]
+    if rotation is not None:
+        vertices = vertices @ np.asarray(rotation).T
+    return vertices + np.asarray(center, float), elements
+
+
+def sphere_mesh(radius, h, center=(0.0, 0.0, 0.0)):
+    """Triangle mesh of a sphere: a refined octahedron projected on the sphere, outward oriented."""
+    v = [np.array(p, float) for p in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))]
+    tris = [(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5)]
+    verts = np.array(v)
+    elements = np.array(tris)
+    while radius * np.pi / 2 / 2 ** _level(elements) > h:
+        verts, elements = _refine(verts, elements)
+    return radius * verts + np.asarray(center, float), elements
+
+
+def _level(elements):
+    return int(round(np.log(len(elements) / 8) / np.log(4)))
+
+
+def _refine(verts, elements):
+    edges = {}
+    new = list(verts)
+
+    def mid(i, j):
+        key = (min(i, j), max(i, j))
+        if key not in edges:
+            m = verts[i] + verts[j]
+            new.append(m / np.linalg.norm(m))
+            edges[key] = len(new) - 1
+        return edges[key]
+
+    out = []
+    for a, b, c in elements:
+        ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+        out += [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
+    return np.array(new), np.array(out)
+
+
+class BemSolver:
+    """Burton-Miller solver for one rigid body at one frequency.
+
+    Parameters
+    ----------
+    vertices, elements : ndarray
+        Outward-oriented triangle mesh of the body surface.
+    k : float
+        Wavenumber in rad/m.
+    potential_order : int
+        Gauss order of the quadrature that evaluates the field at receivers;
+        raise it for receivers closer to the surface than an element size.
+    """
+
+    def __init__(self, vertices, elements, k, potential_order=4):
+        bempp = _bempp()
+        from bempp_cl.api.operators.boundary import helmholtz, sparse
+
+        self.k = float(k)
+        self.grid = bempp.Grid(np.asarray(vertices, float).T, np.asarray(elements, np.uint32).T)
+        self.space = bempp.function_space(self.grid, "P", 1)
+        self.eta = 1j / self.k
+        ident = sparse.identity(self.space, self.space, self.space)
+        dlp = helmholtz.double_layer(self.space, self.space, self.space, self.k)
+        hyp = helmholtz.hypersingular(self.space, self.space, self.space, self.k)
+        matrix = bempp.as_matrix((0.5 * ident - dlp + self.eta * hyp).weak_form())
+        self._lu = lu_factor(matrix, check_finite=True)
+        params = bempp.DefaultParameters()
+        params.quadrature.regular = int(potential_order)
+        self._params = params
+
+    @property
+    def elements(self):
+        """Number of surface elements."""
+        return self.grid.number_of_elements
+
+    def surface_pressure(self, sources):
+        """Total pressure on the surface (P1 coefficients, dofs x S) for each source, exp(-i w t) convention."""
+        g = self.grid
+        verts = g.vertices.T
+        elems = g.elements.T
+        l2g = np.asarray(self.space.local2global)
+        normals = g.normals
+        area = g.volumes
+        xi = _QUAD_XI
+        basis = np.stack([1 - xi[:, 0] - xi[:, 1], xi[:, 0], xi[:, 1]], axis=1)  # Q x 3
+        v0, v1, v2 = verts[elems[:, 0]], verts[elems[:, 1]], verts[elems[:, 2]]
+        qp = (v0[:, None, :] + xi[None, :, 0, None] * (v1 - v0)[:, None, :]
+              + xi[None, :, 1, None] * (v2 - v0)[:, None, :]).reshape(-1, 3)
+        nq = len(xi)
+        p = np.conj(incident(qp, sources, self.k)).reshape(len(elems), nq, -1)
+        dp = np.conj(incident_gradient(qp, sources, self.k)).reshape(len(elems), nq, -1, 3)
+        dpn = np.einsum("eqsd,ed->eqs", dp, normals)
+        f = p + self.eta * dpn  # E x Q x S
+        local = np.einsum("q,qa,eqs->eas", _QUAD_W, basis, f) * area[:, None, None]
+        rhs = np.zeros((self.space.global_dof_count, len(sources)), complex)
+        np.add.at(rhs, l2g.ravel(), local.reshape(-1, len(sources)))
+        return lu_solve(self._lu, rhs)
+
+    def scattered(self, points, sources):
+        """Scattered pressure at `points` (P x 3) for each source: complex P x S, DSP convention."""
+        bempp = _bempp()
+        from bempp_cl.api.operators.potential import helmholtz as potential
+
+        coeffs = self.surface_pressure(sources)
+        op = potential.double_layer(self.space, np.asarray(points, float).T, self.k, parameters=self._params)
+        out = np.empty((len(points), len(sources)), complex)
+        for s in range(len(sources)):
+            u = bempp.GridFunction(self.space, coefficients=coeffs[:, s])
+            out[:, s] = np.conj(op.evaluate(u).ravel())
+        return out

@@ -1,0 +1,118 @@
+"""From frequency responses on a grid to causal FIR filters at a sample rate.
+
+Each path keeps its bulk delay as a whole number of samples (so that long
+propagation delays cost no taps); the rest of its response, which starts a few
+samples before the direct sound, becomes the taps. Above the band the
+response is tapered to zero with a raised cosine, so that the FIR is band
+limited; the DC value, which no solver gives, is extrapolated from the two
+lowest frequencies of the delay-compensated response.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SceneError
+
+
+@dataclass
+class Fir:
+    """A matrix of FIR filters with integer bulk delays.
+
+    Attributes
+    ----------
+    rate_hz : float
+    delay : ndarray (R, S) of int
+        Samples of pure delay before the first tap.
+    taps : ndarray (R, S, L) of float
+    """
+
+    rate_hz: float
+    delay: np.ndarray
+    taps: np.ndarray
+
+    def response(self, frequencies):
+        """Complex response at `frequencies` (Hz): (F, R, S)."""
+        f = np.asarray(frequencies, float)
+        n = np.arange(self.taps.shape[-1])
+        z = np.exp(-2j * np.pi * f[:, None] * n[None, :] / self.rate_hz)  # F x L
+        h = np.einsum("rsl,fl->frs", self.taps, z)
+        return h * np.exp(-2j * np.pi * f[:, None, None] * self.delay[None] / self.rate_hz)
+
+    def impulse(self, r, s):
+        """Full impulse response of path (r, s), bulk delay included."""
+        return np.concatenate([np.zeros(self.delay[r, s]), self.taps[r, s]])
+
+
+def taper(frequencies, band_hi, top):
+    """1 up to `band_hi`, a raised cosine down to 0 at `top` (Hz), 0 beyond."""
+    f = np.asarray(frequencies, float)
+    x = np.clip((f - band_hi) / (top - band_hi), 0.0, 1.0)
+    return 0.5 * (1 + np.cos(np.pi * x))
+
+
+def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pre_s=None, tail_db=-70.0):
+    """Causal FIRs from frequency responses on a uniform grid.
+
+    Parameters
+    ----------
+    frequencies : ndarray (F,)
+        df, 2 df, ..., F df in Hz; the response is tapered from `band_hi` to
+        the last frequency.
+    response : ndarray (F, R, S) complex
+        DSP convention: H(f) = sum_n h[n] exp(-j 2 pi f n / fs).
+    rate_hz : float
+        Sample rate of the FIRs; ``rate_hz / df`` must be a whole number.
+    arrival_s : ndarray (R, S)
+        Time of the direct sound on each path, in seconds (>= 0).
+    band_hi : float
+        Top of the band kept flat, Hz.
+    taps : int, optional
+        Taps after the bulk delay; by default the shortest length whose tail
+        holds less than `tail_db` of every path's energy.
+    pre_s : float, optional
+        Taps kept before the direct sound; default two periods of `band_hi`.
+
+    Returns
+    -------
+    Fir
+    """
+    f = np.asarray(frequencies, float)
+    df = f[0]
+    if not np.allclose(f, df * np.arange(1, len(f) + 1), rtol=0, atol=1e-9 * df):
+        raise SceneError("FIR design needs the frequencies df, 2 df, 3 df, ...")
+    n_fft = rate_hz / df
+    if abs(n_fft - round(n_fft)) > 1e-6 or round(n_fft) < 2 * len(f):
+        raise SceneError(f"rate {rate_hz:g} Hz is not a multiple of the frequency step {df:g} Hz above 2 f_max")
+    n_fft = int(round(n_fft))
+    arrival = np.asarray(arrival_s, float)
+    if np.any(arrival < 0):
+        raise SceneError("a path arrives before t = 0: delay its source first")
+    pre = int(np.ceil((2.0 / band_hi if pre_s is None else pre_s) * rate_hz))
+    delay = np.maximum(np.floor(arrival * rate_hz).astype(int) - pre, 0)
+    shifted = response * np.exp(2j * np.pi * f[:, None, None] * delay[None] / rate_hz)
+    spectrum = np.zeros((n_fft // 2 + 1,) + response.shape[1:], complex)
+    spectrum[1:len(f) + 1] = shifted * taper(f, band_hi, f[-1])[:, None, None]
+    spectrum[0] = (2 * shifted[0] - shifted[1]).real if len(f) > 1 else shifted[0].real
+    h = np.fft.irfft(spectrum, n_fft, axis=0)  # N x R x S
+    if taps is None:  # the second half holds what wrapped round from before the first tap
+        half = h[: n_fft // 2]
+        energy = np.cumsum((half**2)[::-1], axis=0)[::-1] / np.maximum(np.sum(half**2, axis=0), 1e-300)
+        above = np.any(energy > 10 ** (tail_db / 10), axis=(1, 2))
+        taps = int(np.max(np.flatnonzero(above))) + 1 if above.any() else 1
+        taps = min(n_fft, taps)
+    h = h[:taps]
+    fade = max(taps // 20, 1)
+    h[taps - fade:] *= 0.5 * (1 + np.cos(np.pi * (np.arange(fade) + 1) / (fade + 1)))[:, None, None]
+    return Fir(rate_hz=float(rate_hz), delay=delay, taps=np.ascontiguousarray(np.moveaxis(h, 0, -1)))
+
+
+def pre_arrival_energy_db(fir, arrival_s, guard_s):
+    """Largest energy, over all paths, that arrives before ``arrival - guard``, in dB re the path's energy."""
+    worst = -np.inf
+    for r, s in np.ndindex(fir.delay.shape):
+        h = fir.impulse(r, s)
+        cut = int(np.floor((arrival_s[r, s] - guard_s) * fir.rate_hz))
+        e_pre = np.sum(h[:max(cut, 0)] ** 2)
+        worst = max(worst, 10 * np.log10(max(e_pre, 1e-300) / np.sum(h**2)))
+    return worst

@@ -1,0 +1,251 @@
+"""A scene's transfer matrices T(f): receivers x sources, body present and removed.
+
+Receivers are the inner mics then the outer mics; sources are the actuators
+(monopoles driven by their volume acceleration, so each column is in Pa per
+m^3/s^2) then the primary (normalised so that a unit drive gives the rig's
+``level_pa`` at the body centre with the body removed).
+
+Frequencies are computed independently through a
+:class:`concurrent.futures.Executor` (a process pool by default; a
+dask.distributed client's ``get_executor()`` works unchanged) and cached on
+disk under a hash of everything they depend on.
+"""
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SceneError
+from ..geometry import Body
+from . import sphere
+from .sources import Source, incident
+
+# Bump when the physics or the numerics change: every cached scene becomes stale.
+SCENE_VERSION = 1
+# Top of the computed band relative to the rig's band: room for the FIR taper.
+TAPER_RATIO = 1.25
+# Largest refinement of a BEM mesh, beyond elements per wavelength, for transducers near the surface.
+NEAR_REFINEMENT = 3.0
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """Everything the transfer matrices depend on; picklable, so it travels to workers."""
+
+    body: Body
+    solver: str  # 'free', 'series' or 'bem'
+    sources: tuple  # of Source
+    receivers: tuple  # of (x, y, z), metres
+    speed_of_sound: float
+    elements_per_wavelength: float = 7.0
+
+    def key(self, frequencies):
+        """Hex digest identifying these matrices at `frequencies`."""
+        d = dataclasses.asdict(self)
+        d["receivers"] = np.round(np.asarray(self.receivers), 9).tolist()
+        d["frequencies"] = np.round(np.asarray(frequencies, float), 9).tolist()
+        d["version"] = SCENE_VERSION
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=float).encode()).hexdigest()
+
+
+@dataclass
+class Transfer:
+    """Transfer matrices of a scene on a frequency grid.
+
+    Attributes
+    ----------
+    frequencies : ndarray (F,)
+        Hz.
+    present, removed : ndarray (F, R, S) complex
+        Pressure at each receiver per unit drive of each source, with the body
+        present and removed.
+    elements : ndarray (F,) of int
+        BEM elements used at each frequency (0 without BEM).
+    seconds : float
+        Wall time of the computation (0 when read from the cache).
+    cache_path : str
+    """
+
+    frequencies: np.ndarray
+    present: np.ndarray
+    removed: np.ndarray
+    elements: np.ndarray
+    seconds: float = 0.0
+    cache_path: str = ""
+    from_cache: bool = False
+
+    @property
+    def scattered(self):
+        """Scattered pressure, present minus removed: (F, R, S)."""
+        return self.present - self.removed
+
+
+def spec_from_rig(rig):
+    """The :class:`SceneSpec` of a simulated rig."""
+    sc = rig.scene
+    if sc is None:
+        raise SceneError(f"{rig.path}: scene: the rig has no scene to compute")
+    c = sc.speed_of_sound
+    sources = [Source("point", tuple(map(float, p)), sc.density) for p in sc.actuators]
+    pr = sc.primary
+    if pr.kind == "point":
+        dist = np.linalg.norm(np.asarray(pr.position) - np.asarray(sc.body.center))
+        sources.append(Source("point", pr.position, pr.level_pa * 4 * np.pi * dist))
+    else:
+        sources.append(Source("plane_wave", pr.direction, pr.level_pa))
+    receivers = tuple(tuple(map(float, p)) for p in np.concatenate([sc.inner, sc.outer]))
+    return SceneSpec(body=sc.body, solver=_solver(sc.body, sc.solver), sources=tuple(sources),
+                     receivers=receivers, speed_of_sound=c, elements_per_wavelength=sc.elements_per_wavelength)
+
+
+def _solver(body, choice):
+    if body.shape == "none":
+        return "free"
+    if choice == "series" and body.shape != "sphere":
+        raise SceneError("the series solver is for a sphere only; use bem for a box")
+    if choice == "auto":
+        return "series" if body.shape == "sphere" else "bem"
+    return choice
+
+
+def frequency_grid(band_hz, step_hz):
+    """Frequencies step, 2 step, ... up to TAPER_RATIO times the top of the band (Hz)."""
+    top = TAPER_RATIO * band_hz[1]
+    return step_hz * np.arange(1, int(np.ceil(top / step_hz - 1e-9)) + 1)
+
+
+def mesh_size(spec, frequency_hz, points):
+    """Element edge in metres at a frequency.
+
+    `elements_per_wavelength` per wavelength, and no larger than the distance
+    of the nearest source or receiver from the surface (a coarse surface
+    solution is wrong near the body, whatever the wavelength), down to
+    NEAR_REFINEMENT times finer than the wavelength alone asks.
+    """
+    h = spec.speed_of_sound / frequency_hz / spec.elements_per_wavelength
+    positions = [s.position for s in spec.sources if s.kind == "point"]
+    near = float(np.min(spec.body.distance(np.concatenate([np.atleast_2d(points), np.reshape(positions, (-1, 3))]))))
+    return min(h, max(near, h / NEAR_REFINEMENT))
+
+
+def transfer_at(spec, frequency_hz, points=None):
+    """Transfer matrices at one frequency.
+
+    Parameters
+    ----------
+    spec : SceneSpec
+    frequency_hz : float
+    points : array_like (P, 3), optional
+        Receivers to use instead of the spec's.
+
+    Returns
+    -------
+    present, removed : ndarray (R, S) complex
+    elements : int
+    """
+    k = 2 * np.pi * frequency_hz / spec.speed_of_sound
+    pts = np.asarray(spec.receivers if points is None else points, float)
+    removed = incident(pts, spec.sources, k)
+    if spec.solver == "free":
+        return removed, removed.copy(), 0
+    body = spec.body
+    if spec.solver == "series":
+        return removed + sphere.scattered(pts, spec.sources, k, body.radius, body.center), removed, 0
+    from . import bem
+
+    h = mesh_size(spec, frequency_hz, pts)
+    if body.shape == "box":
+        verts, elems = bem.box_mesh(body.size, h, body.center, body.rotation())
+    else:
+        verts, elems = bem.sphere_mesh(body.radius, h, body.center)
+    near = float(np.min(body.distance(pts)))
+    order = int(np.clip(np.ceil(4 * h / near), 4, 20))
+    solver = bem.BemSolver(verts, elems, k, potential_order=order)
+    return removed + solver.scattered(pts, spec.sources), removed, solver.elements
+
+
+def _single_thread_worker():
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except Exception:  # pragma: no cover - numba missing or already configured
+        pass
+
+
+def _transfer_job(args):
+    spec, f = args
+    return transfer_at(spec, f)
+
+
+def compute(spec, frequencies, executor=None, progress=None):
+    """Transfer matrices over a frequency grid, each frequency a job of `executor`.
+
+    Parameters
+    ----------
+    spec : SceneSpec
+    frequencies : array_like (F,)
+    executor : concurrent.futures.Executor, optional
+        Default: a process pool with one single-threaded worker per core.
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each frequency.
+    """
+    freqs = np.asarray(frequencies, float)
+    t0 = time.perf_counter()
+    # the costliest (highest) frequencies first, so that the pool stays busy to the end
+    order = np.argsort(-freqs)
+    own = executor is None and spec.solver == "bem" and len(freqs) > 1
+    if own:
+        executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1, initializer=_single_thread_worker)
+    try:
+        jobs = [(spec, float(freqs[i])) for i in order]
+        results = executor.map(_transfer_job, jobs) if executor is not None else map(_transfer_job, jobs)
+        out = [None] * len(freqs)
+        for n, (i, res) in enumerate(zip(order, results)):
+            out[i] = res
+            if progress:
+                progress(n + 1, len(freqs))
+    finally:
+        if own:
+            executor.shutdown()
+    present = np.stack([o[0] for o in out])
+    removed = np.stack([o[1] for o in out])
+    elements = np.array([o[2] for o in out])
+    return Transfer(freqs, present, removed, elements, seconds=time.perf_counter() - t0)
+
+
+def load_or_compute(spec, frequencies, cache_dir, name="scene", executor=None, progress=None):
+    """Transfer matrices from the cache when they are there, else computed and cached (atomically)."""
+    key = spec.key(frequencies)
+    path = Path(cache_dir) / f"{name}-{key[:16]}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                if str(z["key"]) == key:
+                    return Transfer(z["frequencies"], z["present"], z["removed"], z["elements"],
+                                    cache_path=str(path), from_cache=True)
+        except (OSError, KeyError, ValueError):
+            pass  # unreadable or foreign: recompute and overwrite
+    tr = compute(spec, frequencies, executor, progress)
+    tr.cache_path = str(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+        np.savez_compressed(tmp, key=key, frequencies=tr.frequencies, present=tr.present, removed=tr.removed,
+                            elements=tr.elements)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise SceneError(f"{path}: cannot write the scene cache: {exc.strerror}") from None
+    return tr
+
+
+def default_cache_dir(rig):
+    """``cache/`` beside the rig file."""
+    return Path(rig.path).resolve().parent / "cache" if rig.path else Path.cwd() / "cache"

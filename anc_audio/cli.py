@@ -1,0 +1,130 @@
+"""The ``anc-audio`` command: one small function per subcommand.
+
+Every :class:`~anc_audio.errors.AncError` becomes ``anc-audio: error: ...`` on
+one line and exit status 1; ``--debug`` shows the traceback instead.
+"""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import AncError, RigError
+
+BUNDLED_RIGS = Path(__file__).resolve().parent.parent / "rigs"
+
+
+def resolve_rig(name):
+    """Path of a rig given as a file or as the name of a rig in ``rigs/``."""
+    p = Path(name)
+    if p.is_file():
+        return p
+    for folder in (Path.cwd() / "rigs", BUNDLED_RIGS):
+        cand = folder / f"{name}.yaml"
+        if cand.is_file():
+            return cand
+    known = sorted(x.stem for x in BUNDLED_RIGS.glob("*.yaml"))
+    raise RigError(f"{name}: no such rig file, and no bundled rig of that name (bundled: {', '.join(known)})")
+
+
+def load_rig(name):
+    from . import rig
+
+    return rig.load(resolve_rig(name))
+
+
+def write_json(path, data):
+    """Write a JSON summary atomically."""
+    if not path:
+        return
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2, default=_plain) + "\n")
+    os.replace(tmp, path)
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")
+
+
+def cmd_check(args):
+    from .report import check_summary, print_check
+
+    r = load_rig(args.rig)
+    summary = check_summary(r)
+    print_check(r, summary)
+    write_json(args.json, summary)
+    return 0
+
+
+def cmd_scene(args):
+    from .acoustics import scene
+    from .report import progress_bar
+
+    r = load_rig(args.rig)
+    spec = scene.spec_from_rig(r)
+    freqs = scene.frequency_grid(r.scene.band_hz, r.scene.frequency_step_hz)
+    cache_dir = Path(args.cache) if args.cache else scene.default_cache_dir(r)
+    with progress_bar(f"scene {r.name}", len(freqs)) as advance:
+        tr = scene.load_or_compute(spec, freqs, cache_dir, r.name, progress=advance)
+    summary = {
+        "name": r.name,
+        "solver": spec.solver,
+        "frequencies": len(freqs),
+        "frequency_hz": [float(freqs[0]), float(freqs[-1])],
+        "elements": [int(tr.elements.min()), int(tr.elements.max())],
+        "receivers": len(spec.receivers),
+        "sources": len(spec.sources),
+        "seconds": round(tr.seconds, 3),
+        "from_cache": tr.from_cache,
+        "cache_path": tr.cache_path,
+    }
+    print(f"{r.name}: {summary['frequencies']} frequencies {freqs[0]:g}-{freqs[-1]:g} Hz, solver {spec.solver}, "
+          f"elements {summary['elements'][0]}-{summary['elements'][1]}, "
+          f"{'read from cache' if tr.from_cache else f'computed in {tr.seconds:.1f} s'}: {tr.cache_path}")
+    write_json(args.json, summary)
+    return 0
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="anc-audio", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("check", help="validate a rig file and print a summary")
+    p.add_argument("rig", help="rig file, or the name of a bundled rig")
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("scene", help="compute (or reuse) a simulated rig's transfer matrices")
+    p.add_argument("rig", help="rig file, or the name of a bundled rig")
+    p.add_argument("--cache", metavar="DIR", help="cache folder (default: cache/ beside the rig file)")
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_scene)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except AncError as exc:
+        if args.debug:
+            raise
+        parser.exit(1, f"anc-audio: error: {exc}\n")
+    except KeyboardInterrupt:
+        parser.exit(130, "Interrupted by user\n")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

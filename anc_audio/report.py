@@ -1,0 +1,92 @@
+"""What the commands print: summaries, tables and progress bars (rich)."""
+
+import contextlib
+
+import numpy as np
+
+from .acoustics.scene import spec_from_rig
+
+
+def check_summary(rig):
+    """The JSON summary of ``anc-audio check``: see README.md for its keys."""
+    out = {
+        "name": rig.name,
+        "backend": rig.backend,
+        "frequency_hz": rig.control.frequency_hz,
+        "control_rate_hz": rig.control.rate_hz,
+        "samplerate_hz": rig.device.samplerate_hz,
+        "channels": {"inner": list(rig.channels.inner), "outer": list(rig.channels.outer),
+                     "actuators": list(rig.channels.actuators), "primary": rig.channels.primary,
+                     "reference": rig.channels.reference},
+        "hash": rig.hash(),
+    }
+    sc = rig.scene
+    if sc is None:
+        out.update(speed_of_sound=None, body=None, positions=None)
+        return out
+    b = sc.body
+    pr = sc.primary
+    out["speed_of_sound"] = sc.speed_of_sound
+    out["body"] = {"shape": b.shape, "size": list(b.size), "center": list(b.center),
+                   "rotation_deg": list(b.rotation_deg)}
+    out["positions"] = {
+        "inner": sc.inner.tolist(), "outer": sc.outer.tolist(), "actuators": sc.actuators.tolist(),
+        "primary": {"point": list(pr.position)} if pr.kind == "point" else {"plane_wave_from": list(pr.direction)},
+    }
+    out["solver"] = spec_from_rig(rig).solver
+    out["min_distance_to_body_m"] = {g: float(np.min(b.distance(getattr(sc, g)))) if b.shape != "none" else None
+                                     for g in ("inner", "outer", "actuators")}
+    return out
+
+
+def print_check(rig, summary):
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(f"[bold]{rig.name}[/bold] ({rig.backend}): {rig.description.strip()}")
+    t = Table(show_header=True, header_style="bold")
+    for col in ("group", "channels", "count", "nearest to body (m)"):
+        t.add_column(col)
+    near = summary.get("min_distance_to_body_m") or {}
+    for g in ("inner", "outer", "actuators"):
+        ch = getattr(rig.channels, g)
+        d = near.get(g)
+        t.add_row(g, _ranges(ch), str(len(ch)), "-" if d is None else f"{d:.3f}")
+    console.print(t)
+    c = rig.control
+    console.print(f"device {rig.device.samplerate_hz} Hz, block {rig.device.blocksize}; control {c.frequency_hz:g} Hz "
+                  f"at {c.rate_hz:g} Hz, {c.taps} taps, step {c.step}")
+    if rig.scene is not None:
+        sc = rig.scene
+        console.print(f"body {sc.body.shape} {tuple(sc.body.size)} m, c = {sc.speed_of_sound:.1f} m/s, "
+                      f"primary {sc.primary.kind}, solver {summary['solver']}")
+    console.print("[green]rig OK[/green]")
+
+
+def _ranges(numbers):
+    out, start, prev = [], None, None
+    for n in list(numbers) + [None]:
+        if start is None:
+            start = prev = n
+        elif n is not None and n == prev + 1:
+            prev = n
+        else:
+            out.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = n
+    return ", ".join(out)
+
+
+@contextlib.contextmanager
+def progress_bar(label, total):
+    """A rich progress bar; yields ``advance(done, total)``."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  transient=False) as prog:
+        task = prog.add_task(label, total=total)
+
+        def advance(done, _total):
+            prog.update(task, completed=done)
+
+        yield advance

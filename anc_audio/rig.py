@@ -1,0 +1,365 @@
+"""Rig files: one YAML file describes a set-up, real interface or simulated.
+
+:func:`load` reads ``rigs/NAME.yaml`` into frozen dataclasses and validates
+everything before any device or solver is touched. Every problem raises a
+:class:`~anc_audio.errors.RigError` whose one-line message names the file and
+the key path, e.g. ``rigs/x.yaml: scene.outer[3]: position (0.1, 0, 0) m lies
+inside the body``. Every key, its unit and its default are documented in
+README.md.
+"""
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import geometry
+from ._schema import Reader
+from .errors import RigError
+from .geometry import Body
+
+BACKENDS = ("sim", "soundcard")
+
+
+@dataclass(frozen=True)
+class Device:
+    """Audio device settings, as python-sounddevice takes them."""
+
+    name: object = None  # substring of the device name, an index, or None for the default
+    samplerate_hz: int = 48000
+    blocksize: int = 256
+    latency: object = "low"  # 'low', 'high' or seconds
+    inputs: int = 0  # input channels of the device
+    outputs: int = 0  # output channels of the device
+
+
+@dataclass(frozen=True)
+class Channels:
+    """1-based device channel numbers, as printed on an interface."""
+
+    inner: tuple
+    outer: tuple
+    actuators: tuple
+    primary: object = None  # output channel driving the primary source
+    reference: object = None  # input channel carrying the primary's electric drive
+
+
+@dataclass(frozen=True)
+class Control:
+    """Settings of the adaptive controller."""
+
+    frequency_hz: float = 280.0
+    rate_hz: float = 1200.0
+    taps: int = 6
+    step: object = "auto"  # 'auto' or a positive number
+    leakage: float = 0.0
+
+
+@dataclass(frozen=True)
+class Safety:
+    """Loudspeaker protection, always on."""
+
+    output_limit: float = 0.5  # peak, full scale = 1
+    ramp_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Primary:
+    """The primary (noise) source of a simulated rig."""
+
+    kind: str  # 'point' or 'plane_wave'
+    position: tuple = None  # point source, metres
+    direction: tuple = None  # plane wave: unit vector towards where the wave comes from
+    level_pa: float = 1.0  # peak pressure at the body centre, body removed
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Noise levels of a simulated rig."""
+
+    background_db_spl: float = 30.0
+    mic_self_db_spl: float = 25.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Physics of a simulated rig: the body, where every transducer is, the medium."""
+
+    body: Body
+    inner: np.ndarray  # N_i x 3, metres
+    outer: np.ndarray  # M_o x 3
+    actuators: np.ndarray  # A x 3
+    primary: Primary
+    temperature_c: float = 20.0
+    density: float = 1.204
+    noise: Noise = Noise()
+    latency_s: float = 0.003
+    band_hz: tuple = (40.0, 600.0)
+    frequency_step_hz: float = 10.0
+    elements_per_wavelength: float = 7.0
+    solver: str = "auto"
+
+    @property
+    def speed_of_sound(self):
+        """Speed of sound in m/s at the scene's temperature."""
+        return speed_of_sound(self.temperature_c)
+
+
+@dataclass(frozen=True)
+class Rig:
+    """A complete rig, as loaded from its YAML file."""
+
+    name: str
+    description: str
+    backend: str
+    device: Device
+    channels: Channels
+    control: Control
+    safety: Safety
+    scene: object  # Scene, or None for a sound-card rig without a model
+    path: str = ""
+
+    def hash(self):
+        """SHA-256 of everything in the rig that a calibration depends on."""
+        return hashlib.sha256(json.dumps(to_dict(self, path=False), sort_keys=True).encode()).hexdigest()
+
+
+def speed_of_sound(temperature_c):
+    """Speed of sound in air in m/s, c = 331.3 + 0.606 T."""
+    return 331.3 + 0.606 * temperature_c
+
+
+def to_dict(rig, path=True):
+    """Plain-data (JSON-ready) view of a rig."""
+
+    def plain(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        if isinstance(v, tuple):
+            return [plain(x) for x in v]
+        return v
+
+    d = plain(rig)
+    if not path:
+        d.pop("path")
+    return d
+
+
+def load(path):
+    """Load and validate a rig file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The YAML file.
+
+    Returns
+    -------
+    Rig
+
+    Raises
+    ------
+    RigError
+        With a one-line message naming the file and the key path.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise RigError(f"{path}: cannot read rig file: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise RigError(f"{path}: not valid YAML{where}: {getattr(exc, 'problem', exc)}") from None
+    return from_dict(data, str(path))
+
+
+def from_dict(data, source="<rig>"):
+    """Validate plain data (as parsed from YAML) into a :class:`Rig`."""
+    r = Reader(source)
+    top = r.mapping(data, "", required=("name", "backend", "channels"),
+                    optional=("description", "device", "control", "safety", "scene"))
+    backend = r.choice(top["backend"], "backend", BACKENDS)
+    channels_map = r.mapping(top["channels"], "channels", required=("inner", "outer", "actuators"),
+                             optional=("primary", "reference"))
+    channels = Channels(
+        inner=r.channel_list(channels_map["inner"], "channels.inner"),
+        outer=r.channel_list(channels_map["outer"], "channels.outer"),
+        actuators=r.channel_list(channels_map["actuators"], "channels.actuators"),
+        primary=r.channel(channels_map.get("primary"), "channels.primary", optional=True),
+        reference=r.channel(channels_map.get("reference"), "channels.reference", optional=True),
+    )
+    device = _device(r, top.get("device"), channels, backend)
+    _check_channels(r, channels, device)
+    control = _control(r, top.get("control"), device)
+    safety = _safety(r, top.get("safety"))
+    scene = None
+    if backend == "sim" or top.get("scene") is not None:
+        if top.get("scene") is None:
+            r.fail("scene", "a simulated rig needs a scene")
+        scene = _scene(r, top["scene"], channels)
+    return Rig(name=r.string(top["name"], "name"), description=r.string(top.get("description", ""), "description"),
+               backend=backend, device=device, channels=channels, control=control, safety=safety,
+               scene=scene, path=source)
+
+
+def _device(r, data, channels, backend):
+    d = r.mapping(data or {}, "device", optional=("name", "samplerate_hz", "blocksize", "latency", "inputs",
+                                                  "outputs"))
+    name = d.get("name")
+    if name is not None and not isinstance(name, (str, int)) or isinstance(name, bool):
+        r.fail("device.name", f"{name!r} must be a name substring or a device index")
+    inputs_used = channels.inner + channels.outer + ((channels.reference,) if channels.reference else ())
+    outputs_used = channels.actuators + ((channels.primary,) if channels.primary else ())
+    latency = d.get("latency", "low")
+    if isinstance(latency, str):
+        r.choice(latency, "device.latency", ("low", "high"))
+    else:
+        latency = r.number(latency, "device.latency", "s", low=0.0)
+    default_in = max(inputs_used) if backend == "sim" else None
+    default_out = max(outputs_used) if backend == "sim" else None
+    if backend == "soundcard":
+        for key in ("inputs", "outputs"):
+            if key not in d:
+                r.fail(f"device.{key}", "missing: a sound-card rig states its device's channel count")
+    return Device(
+        name=name,
+        samplerate_hz=r.integer(d.get("samplerate_hz", 48000), "device.samplerate_hz", "Hz", low=8000, high=384000),
+        blocksize=r.integer(d.get("blocksize", 256), "device.blocksize", "frames", low=16, high=16384),
+        latency=latency,
+        inputs=r.integer(d.get("inputs", default_in), "device.inputs", "channels", low=1),
+        outputs=r.integer(d.get("outputs", default_out), "device.outputs", "channels", low=1),
+    )
+
+
+def _check_channels(r, ch, device):
+    for kind, groups, count in (
+        ("input", (("inner", ch.inner), ("outer", ch.outer), ("reference", (ch.reference,))), device.inputs),
+        ("output", (("actuators", ch.actuators), ("primary", (ch.primary,))), device.outputs),
+    ):
+        seen = {}
+        for group, numbers in groups:
+            for i, c in enumerate(numbers):
+                if c is None:
+                    continue
+                key = f"channels.{group}" + (f"[{i}]" if group not in ("reference", "primary") else "")
+                if c in seen:
+                    r.fail(key, f"{kind} channel {c} is already used by channels.{seen[c]}")
+                if c > count:
+                    r.fail(key, f"{kind} channel {c} is beyond the device's {count} {kind} channels")
+                seen[c] = key[len("channels."):]
+
+
+def _control(r, data, device):
+    d = r.mapping(data or {}, "control", optional=("frequency_hz", "rate_hz", "taps", "step", "leakage"))
+    rate = r.number(d.get("rate_hz", 1200.0), "control.rate_hz", "Hz", low=100.0)
+    ratio = device.samplerate_hz / rate
+    if abs(ratio - round(ratio)) > 1e-9:
+        r.fail("control.rate_hz", f"{rate:g} Hz does not divide the device rate {device.samplerate_hz} Hz")
+    freq = r.number(d.get("frequency_hz", 280.0), "control.frequency_hz", "Hz", low=1.0)
+    if freq >= rate / 2:
+        r.fail("control.frequency_hz", f"{freq:g} Hz is not below half the control rate ({rate / 2:g} Hz)")
+    step = d.get("step", "auto")
+    if isinstance(step, str):
+        r.choice(step, "control.step", ("auto",))
+    else:
+        step = r.number(step, "control.step", "", low=0.0, open_low=True)
+    return Control(frequency_hz=freq, rate_hz=rate,
+                   taps=r.integer(d.get("taps", 6), "control.taps", "taps", low=1, high=4096),
+                   step=step, leakage=r.number(d.get("leakage", 0.0), "control.leakage", "", low=0.0, high=1.0))
+
+
+def _safety(r, data):
+    d = r.mapping(data or {}, "safety", optional=("output_limit", "ramp_s"))
+    return Safety(output_limit=r.number(d.get("output_limit", 0.5), "safety.output_limit", "full scale",
+                                        low=0.0, high=1.0, open_low=True),
+                  ramp_s=r.number(d.get("ramp_s", 1.0), "safety.ramp_s", "s", low=0.0, high=60.0))
+
+
+def _scene(r, data, channels):
+    d = r.mapping(data, "scene", required=("inner", "outer", "actuators", "primary"),
+                  optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
+                            "frequency_step_hz", "elements_per_wavelength", "solver"))
+    body = _body(r, d.get("body"))
+    positions = {}
+    for group in ("inner", "outer", "actuators"):
+        pts = r.positions(d[group], f"scene.{group}", body)
+        expected = len(getattr(channels, group))
+        if len(pts) != expected:
+            r.fail(f"scene.{group}", f"{len(pts)} positions for {expected} channels in channels.{group}")
+        _check_outside(r, pts, f"scene.{group}", body)
+        positions[group] = pts
+    primary = _primary(r, d["primary"], body)
+    band = r.vector(d.get("band_hz", [40.0, 600.0]), "scene.band_hz", "Hz", length=2)
+    if not 0 < band[0] < band[1]:
+        r.fail("scene.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing and positive")
+    step = r.number(d.get("frequency_step_hz", 10.0), "scene.frequency_step_hz", "Hz", low=0.1, high=band[0])
+    n = r.mapping(d.get("noise") or {}, "scene.noise", optional=("background_db_spl", "mic_self_db_spl"))
+    noise = Noise(*(r.number(n.get(k, v), f"scene.noise.{k}", "dB SPL", low=-200.0, high=140.0)
+                    for k, v in (("background_db_spl", 30.0), ("mic_self_db_spl", 25.0))))
+    return Scene(
+        body=body, primary=primary, noise=noise, band_hz=tuple(band), frequency_step_hz=step,
+        temperature_c=r.number(d.get("temperature_c", 20.0), "scene.temperature_c", "degC", low=-50.0, high=60.0),
+        density=r.number(d.get("density", 1.204), "scene.density", "kg/m^3", low=0.01, high=2000.0),
+        latency_s=r.number(d.get("latency_s", 0.003), "scene.latency_s", "s", low=0.0, high=1.0),
+        elements_per_wavelength=r.number(d.get("elements_per_wavelength", 7.0), "scene.elements_per_wavelength",
+                                         "elements", low=3.0, high=50.0),
+        solver=r.choice(d.get("solver", "auto"), "scene.solver", ("auto", "series", "bem")),
+        **positions)
+
+
+def _body(r, data):
+    d = r.mapping(data or {"shape": "none"}, "scene.body", required=("shape",),
+                  optional=("size", "radius", "center", "rotation_deg"))
+    shape = r.choice(d["shape"], "scene.body.shape", geometry.BODY_SHAPES)
+    center = tuple(r.vector(d.get("center", [0, 0, 0]), "scene.body.center", "m", length=3))
+    rot = d.get("rotation_deg", 0.0)
+    rot = (r.number(rot, "scene.body.rotation_deg", "deg"), 0.0, 0.0) if not isinstance(rot, list) else \
+        tuple(r.vector(rot, "scene.body.rotation_deg", "deg", length=3))
+    if shape == "none":
+        return Body("none", (0.0, 0.0, 0.0), center, rot)
+    if shape == "sphere":
+        if "size" in d:
+            r.fail("scene.body.size", "a sphere takes radius, not size")
+        radius = r.number(d.get("radius"), "scene.body.radius", "m", low=0.0, open_low=True)
+        return Body("sphere", (2 * radius,) * 3, center, rot)
+    if "radius" in d:
+        r.fail("scene.body.radius", "a box takes size, not radius")
+    size = r.vector(d.get("size"), "scene.body.size", "m", length=3)
+    if min(size) <= 0:
+        r.fail("scene.body.size", f"{_fmt(size)} m: every edge must be positive")
+    return Body("box", tuple(size), center, rot)
+
+
+def _primary(r, data, body):
+    d = r.mapping(data, "scene.primary", optional=("point", "plane_wave", "level_pa"))
+    level = r.number(d.get("level_pa", 1.0), "scene.primary.level_pa", "Pa", low=0.0, open_low=True)
+    if ("point" in d) == ("plane_wave" in d):
+        r.fail("scene.primary", "give exactly one of point or plane_wave")
+    if "point" in d:
+        pos = np.asarray(r.vector(d["point"], "scene.primary.point", "m", length=3))
+        _check_outside(r, pos[None], "scene.primary.point", body, index=False)
+        return Primary("point", position=tuple(pos), level_pa=level)
+    pw = r.mapping(d["plane_wave"], "scene.primary.plane_wave", optional=("from_azimuth_deg", "from_elevation_deg"))
+    az = r.number(pw.get("from_azimuth_deg", 0.0), "scene.primary.plane_wave.from_azimuth_deg", "deg")
+    el = r.number(pw.get("from_elevation_deg", 0.0), "scene.primary.plane_wave.from_elevation_deg", "deg",
+                  low=-90.0, high=90.0)
+    return Primary("plane_wave", direction=tuple(geometry.direction(az, el)), level_pa=level)
+
+
+def _check_outside(r, pts, key, body, index=True):
+    dist = body.distance(pts)
+    for i in np.flatnonzero(dist <= 0):
+        r.fail(f"{key}[{i}]" if index else key, f"position {_fmt(pts[i])} m lies inside the body")
+
+
+def _fmt(v):
+    return "(" + ", ".join(f"{x:g}" for x in v) + ")"
