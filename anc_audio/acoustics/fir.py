@@ -5,7 +5,7 @@ propagation delays cost no taps); the rest of its response, which starts a few
 samples before the direct sound, becomes the taps. Above the band the
 response is tapered to zero with a raised cosine, so that the FIR is band
 limited; the DC value, which no solver gives, is extrapolated from the two
-lowest frequencies of the delay-compensated response.
+lowest frequencies with the direct-sound delay taken out.
 """
 
 from dataclasses import dataclass
@@ -25,11 +25,17 @@ class Fir:
     delay : ndarray (R, S) of int
         Samples of pure delay before the first tap.
     taps : ndarray (R, S, L) of float
+    pre_arrival_db : ndarray (R, S)
+        Energy that the design found earlier than the first tap (more than
+        the taper's ringing time before the direct sound), in dB re the
+        path's energy: it is lost, and a large value means a wrong delay, a
+        wrong sign convention or a response longer than 1 / df.
     """
 
     rate_hz: float
     delay: np.ndarray
     taps: np.ndarray
+    pre_arrival_db: np.ndarray = None
 
     def response(self, frequencies):
         """Complex response at `frequencies` (Hz): (F, R, S)."""
@@ -51,7 +57,7 @@ def taper(frequencies, band_hi, top):
     return 0.5 * (1 + np.cos(np.pi * x))
 
 
-def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pre_s=None, tail_db=-70.0):
+def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pre_s=None, tail_db=-60.0):
     """Causal FIRs from frequency responses on a uniform grid.
 
     Parameters
@@ -71,7 +77,8 @@ def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pr
         Taps after the bulk delay; by default the shortest length whose tail
         holds less than `tail_db` of every path's energy.
     pre_s : float, optional
-        Taps kept before the direct sound; default two periods of `band_hi`.
+        Taps kept before the direct sound for the ringing of the taper;
+        default 1.5 over the taper's width.
 
     Returns
     -------
@@ -88,15 +95,21 @@ def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pr
     arrival = np.asarray(arrival_s, float)
     if np.any(arrival < 0):
         raise SceneError("a path arrives before t = 0: delay its source first")
-    pre = int(np.ceil((2.0 / band_hi if pre_s is None else pre_s) * rate_hz))
+    pre = int(np.ceil((1.5 / (f[-1] - band_hi) if pre_s is None else pre_s) * rate_hz))
     delay = np.maximum(np.floor(arrival * rate_hz).astype(int) - pre, 0)
     shifted = response * np.exp(2j * np.pi * f[:, None, None] * delay[None] / rate_hz)
     spectrum = np.zeros((n_fft // 2 + 1,) + response.shape[1:], complex)
     spectrum[1:len(f) + 1] = shifted * taper(f, band_hi, f[-1])[:, None, None]
-    spectrum[0] = (2 * shifted[0] - shifted[1]).real if len(f) > 1 else shifted[0].real
-    h = np.fft.irfft(spectrum, n_fft, axis=0)  # N x R x S
-    if taps is None:  # the second half holds what wrapped round from before the first tap
-        half = h[: n_fft // 2]
+    # DC, which no delay changes: extrapolated where the response is smoothest, with the exact
+    # direct-sound delay taken out (a free-field path is then flat)
+    aligned = response[:2] * np.exp(2j * np.pi * f[:2, None, None] * arrival[None])
+    spectrum[0] = (2 * aligned[0] - aligned[1]).real if len(f) > 1 else aligned[0].real
+    h = np.fft.irfft(spectrum, n_fft, axis=0)  # N x R x S, circular
+    # the second half holds what wrapped round from before the first tap
+    half = h[: n_fft // 2]
+    total = np.maximum(np.sum(h**2, axis=0), 1e-300)
+    pre_db = 10 * np.log10(np.maximum(np.sum(h[n_fft // 2:] ** 2, axis=0), 1e-300) / total)
+    if taps is None:
         energy = np.cumsum((half**2)[::-1], axis=0)[::-1] / np.maximum(np.sum(half**2, axis=0), 1e-300)
         above = np.any(energy > 10 ** (tail_db / 10), axis=(1, 2))
         taps = int(np.max(np.flatnonzero(above))) + 1 if above.any() else 1
@@ -104,15 +117,5 @@ def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pr
     h = h[:taps]
     fade = max(taps // 20, 1)
     h[taps - fade:] *= 0.5 * (1 + np.cos(np.pi * (np.arange(fade) + 1) / (fade + 1)))[:, None, None]
-    return Fir(rate_hz=float(rate_hz), delay=delay, taps=np.ascontiguousarray(np.moveaxis(h, 0, -1)))
-
-
-def pre_arrival_energy_db(fir, arrival_s, guard_s):
-    """Largest energy, over all paths, that arrives before ``arrival - guard``, in dB re the path's energy."""
-    worst = -np.inf
-    for r, s in np.ndindex(fir.delay.shape):
-        h = fir.impulse(r, s)
-        cut = int(np.floor((arrival_s[r, s] - guard_s) * fir.rate_hz))
-        e_pre = np.sum(h[:max(cut, 0)] ** 2)
-        worst = max(worst, 10 * np.log10(max(e_pre, 1e-300) / np.sum(h**2)))
-    return worst
+    return Fir(rate_hz=float(rate_hz), delay=delay, taps=np.ascontiguousarray(np.moveaxis(h, 0, -1)),
+               pre_arrival_db=pre_db)

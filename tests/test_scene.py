@@ -1,0 +1,113 @@
+"""Scene transfer matrices: executors, the disk cache, and what a rig puts in them."""
+
+import dataclasses
+import pickle
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
+
+import numpy as np
+import pytest
+import yaml
+
+from anc_audio import rig
+from anc_audio.acoustics import scene
+from anc_audio.acoustics.sources import incident
+from anc_audio.geometry import Body
+
+F = np.array([50.0, 100.0, 150.0])
+
+
+class PicklingExecutor(Executor):
+    """Runs each job on a pickled copy of its call, as a remote (dask) worker would."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def submit(self, fn, *args, **kwargs):
+        fn, args, kwargs = pickle.loads(pickle.dumps((fn, args, kwargs)))
+        self.calls += 1
+        fut = Future()
+        fut.set_result(fn(*args, **kwargs))
+        return fut
+
+
+def test_any_executor_gives_the_serial_result(sphere_spec):
+    serial = scene.compute(sphere_spec, F)
+    with ThreadPoolExecutor(2) as pool:
+        threaded = scene.compute(sphere_spec, F, executor=pool)
+    remote = PicklingExecutor()
+    pickled = scene.compute(sphere_spec, F, executor=remote)
+    assert remote.calls == len(F)
+    for tr in (threaded, pickled):
+        assert np.array_equal(tr.present, serial.present) and np.array_equal(tr.removed, serial.removed)
+    assert np.array_equal(serial.frequencies, F)
+
+
+def test_removed_is_the_free_field_and_present_adds_the_scattering(sphere_spec):
+    tr = scene.compute(sphere_spec, F)
+    k = 2 * np.pi * F[1] / sphere_spec.speed_of_sound
+    assert np.allclose(tr.removed[1], incident(sphere_spec.receivers, sphere_spec.sources, k))
+    assert np.all(np.abs(tr.scattered) > 0)
+
+
+def test_cache_is_reused_and_invalidated_by_any_change(sphere_spec, tmp_path, monkeypatch):
+    first = scene.load_or_compute(sphere_spec, F, tmp_path, "s")
+    assert not first.from_cache
+    calls = []
+    real = scene.compute
+    monkeypatch.setattr(scene, "compute", lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = scene.load_or_compute(sphere_spec, F, tmp_path, "s")
+    assert again.from_cache and not calls and np.array_equal(again.present, first.present)
+    changes = [
+        dataclasses.replace(sphere_spec, body=Body("sphere", (1.02, 1.02, 1.02))),
+        dataclasses.replace(sphere_spec, body=Body("sphere", (1.0, 1.0, 1.0), center=(0.0, 0.0, 0.01))),
+        dataclasses.replace(sphere_spec, speed_of_sound=344.0),
+        dataclasses.replace(sphere_spec, receivers=((0.0, 0.0, 1.5),) + sphere_spec.receivers[1:]),
+        dataclasses.replace(sphere_spec, sources=sphere_spec.sources[:2]),
+        dataclasses.replace(sphere_spec, elements_per_wavelength=9.0),
+    ]
+    for spec in changes:
+        assert not scene.load_or_compute(spec, F, tmp_path, "s").from_cache
+    assert not scene.load_or_compute(sphere_spec, F[:2], tmp_path, "s").from_cache
+    assert len(calls) == len(changes) + 1
+    assert len(list(tmp_path.glob("*.npz"))) == len(changes) + 2
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_a_corrupt_cache_file_is_recomputed(sphere_spec, tmp_path):
+    tr = scene.load_or_compute(sphere_spec, F, tmp_path, "s")
+    with open(tr.cache_path, "wb") as fh:
+        fh.write(b"not a cache")
+    again = scene.load_or_compute(sphere_spec, F, tmp_path, "s")
+    assert not again.from_cache and np.array_equal(again.present, tr.present)
+
+
+@pytest.fixture
+def sphere_rig(tmp_path):
+    data = yaml.safe_load(open(rig.Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml"))
+    data["scene"]["body"] = {"shape": "sphere", "radius": 0.4}
+    path = tmp_path / "sphere.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return rig.load(path)
+
+
+def test_a_rig_primary_gives_its_level_at_the_body_centre(sphere_rig):
+    spec = scene.spec_from_rig(sphere_rig)
+    assert spec.solver == "series"
+    assert len(spec.sources) == 15 and len(spec.receivers) == 34
+    k = 2 * np.pi * 280.0 / spec.speed_of_sound
+    free = incident([sphere_rig.scene.body.center], spec.sources, k)[0]
+    assert abs(free[-1]) == pytest.approx(1.0)  # level_pa
+    assert np.allclose(np.abs(free[:-1]) * 4 * np.pi * np.linalg.norm(sphere_rig.scene.actuators, axis=1), 1.204)
+
+
+def test_frequency_grid_reaches_past_the_band_for_the_taper():
+    f = scene.frequency_grid((40.0, 600.0), 10.0)
+    assert f[0] == 10.0 and f[-1] == 750.0 and np.allclose(np.diff(f), 10.0)
+
+
+def test_mesh_is_finer_near_transducers_close_to_the_body():
+    spec = scene.SceneSpec(Body("box", (1.56, 0.94, 0.5)), "bem", (), ((2.0, 0.0, 0.0),), 343.2, 7.0)
+    h_far = scene.mesh_size(spec, 250.0, [[2.0, 0.0, 0.0]])
+    assert h_far == pytest.approx(343.2 / 250.0 / 7.0)
+    assert scene.mesh_size(spec, 250.0, [[0.88, 0.0, 0.0]]) == pytest.approx(0.1)
+    assert scene.mesh_size(spec, 250.0, [[0.781, 0.0, 0.0]]) == pytest.approx(h_far / scene.NEAR_REFINEMENT)
