@@ -100,7 +100,7 @@ class Scene:
     latency_s: float = 0.003
     band_hz: tuple = (40.0, 600.0)
     frequency_step_hz: float = 10.0
-    elements_per_wavelength: float = 7.0
+    elements_per_wavelength: float = 10.0
     solver: str = "auto"
 
     @property
@@ -310,7 +310,7 @@ def _scene(r, data, channels):
         temperature_c=r.number(d.get("temperature_c", 20.0), "scene.temperature_c", "degC", low=-50.0, high=60.0),
         density=r.number(d.get("density", 1.204), "scene.density", "kg/m^3", low=0.01, high=2000.0),
         latency_s=r.number(d.get("latency_s", 0.003), "scene.latency_s", "s", low=0.0, high=1.0),
-        elements_per_wavelength=r.number(d.get("elements_per_wavelength", 7.0), "scene.elements_per_wavelength",
+        elements_per_wavelength=r.number(d.get("elements_per_wavelength", 10.0), "scene.elements_per_wavelength",
                                          "elements", low=3.0, high=50.0),
         solver=r.choice(d.get("solver", "auto"), "scene.solver", ("auto", "series", "bem")),
         **positions)

@@ -63,4 +63,4 @@ scene:
   latency_s: 0.003
   band_hz: [40, 600]
   frequency_step_hz: 10
-  elements_per_wavelength: 7
+  elements_per_wavelength: 10

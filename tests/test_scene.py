@@ -109,5 +109,10 @@ def test_mesh_is_finer_near_transducers_close_to_the_body():
     spec = scene.SceneSpec(Body("box", (1.56, 0.94, 0.5)), "bem", (), ((2.0, 0.0, 0.0),), 343.2, 7.0)
     h_far = scene.mesh_size(spec, 250.0, [[2.0, 0.0, 0.0]])
     assert h_far == pytest.approx(343.2 / 250.0 / 7.0)
-    assert scene.mesh_size(spec, 250.0, [[0.88, 0.0, 0.0]]) == pytest.approx(0.1)
-    assert scene.mesh_size(spec, 250.0, [[0.781, 0.0, 0.0]]) == pytest.approx(h_far / scene.NEAR_REFINEMENT)
+    assert scene.mesh_size(spec, 50.0, [[0.88, 0.0, 0.0]]) == pytest.approx(0.1)
+    # never more elements than the bound, however close a transducer
+    h = scene.mesh_size(spec, 250.0, [[0.781, 0.0, 0.0]])
+    from anc_audio.acoustics import bem
+
+    assert len(bem.box_mesh(spec.body.size, h)[1]) <= 1.2 * scene.MAX_ELEMENTS
+    assert len(bem.box_mesh(spec.body.size, h * 0.8)[1]) > scene.MAX_ELEMENTS

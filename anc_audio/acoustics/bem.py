@@ -138,16 +138,19 @@ class BemSolver:
     potential_order : int
         Gauss order of the quadrature that evaluates the field at receivers;
         raise it for receivers closer to the surface than an element size.
+    coupling : float
+        Burton-Miller coupling eta = coupling * i / k; 0 gives the plain
+        direct formulation, which fails at the interior resonances (tests).
     """
 
-    def __init__(self, vertices, elements, k, potential_order=4):
+    def __init__(self, vertices, elements, k, potential_order=4, coupling=1.0):
         bempp = _bempp()
         from bempp_cl.api.operators.boundary import helmholtz, sparse
 
         self.k = float(k)
         self.grid = bempp.Grid(np.asarray(vertices, float).T, np.asarray(elements, np.uint32).T)
         self.space = bempp.function_space(self.grid, "P", 1)
-        self.eta = 1j / self.k
+        self.eta = coupling * 1j / self.k
         ident = sparse.identity(self.space, self.space, self.space)
         dlp = helmholtz.double_layer(self.space, self.space, self.space, self.k)
         hyp = helmholtz.hypersingular(self.space, self.space, self.space, self.k)

@@ -28,11 +28,11 @@ from . import sphere
 from .sources import Source, incident
 
 # Bump when the physics or the numerics change: every cached scene becomes stale.
-SCENE_VERSION = 1
+SCENE_VERSION = 3
 # Top of the computed band relative to the rig's band: room for the FIR taper.
 TAPER_RATIO = 1.25
-# Largest refinement of a BEM mesh, beyond elements per wavelength, for transducers near the surface.
-NEAR_REFINEMENT = 3.0
+# Most BEM elements that refining for transducers near the surface may ask for (dense matrices).
+MAX_ELEMENTS = 4000
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,8 @@ class SceneSpec:
     sources: tuple  # of Source
     receivers: tuple  # of (x, y, z), metres
     speed_of_sound: float
-    elements_per_wavelength: float = 7.0
+    elements_per_wavelength: float = 10.0
+    mesh_cap_hz: float = np.inf  # above it, the mesh stays that of this frequency (the FIR taper region)
 
     def key(self, frequencies):
         """Hex digest identifying these matrices at `frequencies`."""
@@ -102,7 +103,8 @@ def spec_from_rig(rig):
         sources.append(Source("plane_wave", pr.direction, pr.level_pa))
     receivers = tuple(tuple(map(float, p)) for p in np.concatenate([sc.inner, sc.outer]))
     return SceneSpec(body=sc.body, solver=_solver(sc.body, sc.solver), sources=tuple(sources),
-                     receivers=receivers, speed_of_sound=c, elements_per_wavelength=sc.elements_per_wavelength)
+                     receivers=receivers, speed_of_sound=c, elements_per_wavelength=sc.elements_per_wavelength,
+                     mesh_cap_hz=float(sc.band_hz[1]))
 
 
 def _solver(body, choice):
@@ -124,15 +126,20 @@ def frequency_grid(band_hz, step_hz):
 def mesh_size(spec, frequency_hz, points):
     """Element edge in metres at a frequency.
 
-    `elements_per_wavelength` per wavelength, and no larger than the distance
+    `elements_per_wavelength` per wavelength (at `mesh_cap_hz` above it: the
+    taper region of a scene needs no accuracy), and no larger than the distance
     of the nearest source or receiver from the surface (a coarse surface
-    solution is wrong near the body, whatever the wavelength), down to
-    NEAR_REFINEMENT times finer than the wavelength alone asks.
+    solution is wrong near the body, whatever the wavelength), unless that
+    would take more than MAX_ELEMENTS elements.
     """
-    h = spec.speed_of_sound / frequency_hz / spec.elements_per_wavelength
+    h = spec.speed_of_sound / min(frequency_hz, spec.mesh_cap_hz) / spec.elements_per_wavelength
     positions = [s.position for s in spec.sources if s.kind == "point"]
     near = float(np.min(spec.body.distance(np.concatenate([np.atleast_2d(points), np.reshape(positions, (-1, 3))]))))
-    return min(h, max(near, h / NEAR_REFINEMENT))
+    size = np.asarray(spec.body.size)
+    area = np.pi * size[0] ** 2 if spec.body.shape == "sphere" else 2 * (size[0] * size[1] + size[1] * size[2]
+                                                                          + size[0] * size[2])
+    h_bound = np.sqrt(2 * area / MAX_ELEMENTS)  # two triangles per h x h square
+    return max(min(h, near), min(h, h_bound))
 
 
 def transfer_at(spec, frequency_hz, points=None):
