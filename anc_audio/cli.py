@@ -94,6 +94,50 @@ def cmd_scene(args):
     return 0
 
 
+def _lambda_arg(text):
+    if text in ("none", "gcv"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not none, gcv or a number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value:g} must not be negative")
+    return value
+
+
+def cmd_study(args):
+    from concurrent.futures import ProcessPoolExecutor
+
+    from . import study
+    from .figures import study_figure
+    from .report import print_study, study_json
+
+    rigs = [load_rig(name) for name in args.rig]
+    for r in rigs:
+        if r.scene is None:
+            raise RigError(f"{r.path}: scene: the study needs a scene (body, positions, primary)")
+        if args.inner_subset and not 0 < args.inner_subset < len(r.scene.inner):
+            raise RigError(f"{r.path}: --inner-subset {args.inner_subset} must be between 1 and "
+                           f"{len(r.scene.inner) - 1} (the rig has {len(r.scene.inner)} inner mics)")
+    cases = [study.Case(r, f, lam=args.lam, effort=args.effort, inner_subset=args.inner_subset)
+             for r in rigs for f in (args.frequency or [r.control.frequency_hz])]
+    workers = min(len(cases), args.workers or os.cpu_count() or 1)
+    if workers > 1:
+        from .acoustics.scene import _single_thread_worker
+
+        with ProcessPoolExecutor(workers, initializer=_single_thread_worker) as pool:
+            results = study.run(cases, pool)
+    else:
+        results = study.run(cases)
+    out = Path(args.out)
+    for res in results:
+        res["figure"] = str(study_figure(res, out / f"study-{res['name']}-{res['frequency_hz']:g}Hz.png"))
+    print_study(results)
+    write_json(args.json, study_json(results))
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="anc-audio", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
@@ -110,6 +154,21 @@ def build_parser():
     p.add_argument("--cache", metavar="DIR", help="cache folder (default: cache/ beside the rig file)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_scene)
+
+    p = sub.add_parser("study", help="the paper's numerical study: estimation, optimal control, far field")
+    p.add_argument("rig", nargs="+", help="rig files or names of bundled rigs (each needs a scene)")
+    p.add_argument("--frequency", type=float, nargs="+", metavar="HZ", help="default: each rig's control frequency")
+    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="gcv",
+                   help="Tikhonov lambda for G: none, gcv (default) or a number relative to the largest "
+                        "singular value")
+    p.add_argument("--effort", type=float, default=0.0,
+                   help="effort weighting of the optimal control, relative to s_max(H)^2 (default 0)")
+    p.add_argument("--inner-subset", type=int, default=0, metavar="N",
+                   help="also estimate from N inner mics spread over the set (the sensors-per-wavelength rule)")
+    p.add_argument("--workers", type=int, default=0, help="parallel jobs (default: one per core)")
+    p.add_argument("--out", default="runs", metavar="DIR", help="folder for the figures (default: runs)")
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_study)
     return parser
 
 

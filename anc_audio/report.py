@@ -90,3 +90,36 @@ def progress_bar(label, total):
             prog.update(task, completed=done)
 
         yield advance
+
+
+STUDY_KEYS = ("name", "frequency_hz", "counts", "elements", "lambda", "lambda_relative", "condition_T_in",
+              "estimation_error", "estimation_error_unregularized", "control_error", "reduction_db", "per_mic",
+              "subset", "figure")
+
+
+def study_json(results):
+    """JSON summary of a study: the case itself for one case, else ``{"cases": [...]}``."""
+    cases = [{k: r[k] for k in STUDY_KEYS if k in r} for r in results]
+    return cases[0] if len(cases) == 1 else {"cases": cases}
+
+
+def print_study(results):
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="study: scattered noise, optimal control of the estimate (reductions in dB)")
+    for col in ("rig", "f Hz", "inner/outer/act", "est. error", "control error", "error mics mean/min",
+                "far field mean/min", "z=0 mean/min", "y=0 mean/min", "R=3 m z=0 mean"):
+        t.add_column(col, justify="right")
+    for r in results:
+        d, c = r["reduction_db"], r["counts"]
+        est = f"{100 * r['estimation_error']:.1f}%"
+        if "subset" in r:
+            est += f" ({r['subset']['inner']} inner: {100 * r['subset']['estimation_error']:.1f}%)"
+        t.add_row(r["name"], f"{r['frequency_hz']:g}", f"{c['inner']}/{c['outer']}/{c['actuators']}", est,
+                  f"{100 * r['control_error']:.2g}%", f"{d['error_sensors_mean']:.1f} / {d['error_sensors_min']:.1f}",
+                  f"{d['farfield_mean']:.1f} / {d['farfield_min']:.1f}", f"{d['plane_z0_mean']:.1f} / {d['plane_z0_min']:.1f}",
+                  f"{d['plane_y0_mean']:.1f} / {d['plane_y0_min']:.1f}", f"{d['near_z0_mean']:.1f}")
+    Console().print(t)
+    for r in results:
+        print(f"figure: {r['figure']}")

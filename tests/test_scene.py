@@ -116,3 +116,10 @@ def test_mesh_is_finer_near_transducers_close_to_the_body():
 
     assert len(bem.box_mesh(spec.body.size, h)[1]) <= 1.2 * scene.MAX_ELEMENTS
     assert len(bem.box_mesh(spec.body.size, h * 0.8)[1]) > scene.MAX_ELEMENTS
+
+
+def test_a_dask_distributed_executor_works_unchanged(sphere_spec):
+    distributed = pytest.importorskip("distributed")
+    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None) as client:
+        tr = scene.compute(sphere_spec, F, executor=client.get_executor())
+    assert np.array_equal(tr.present, scene.compute(sphere_spec, F).present)

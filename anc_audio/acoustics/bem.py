@@ -188,15 +188,23 @@ class BemSolver:
         np.add.at(rhs, l2g.ravel(), local.reshape(-1, len(sources)))
         return lu_solve(self._lu, rhs)
 
-    def scattered(self, points, sources):
-        """Scattered pressure at `points` (P x 3) for each source: complex P x S, DSP convention."""
+    def field(self, points, coefficients):
+        """Scattered pressure at `points` (P x 3) of surface solutions (dofs x N): complex P x N, DSP convention.
+
+        Linear in the coefficients: the field of a combination of sources is
+        the field of the same combination of their surface solutions.
+        """
         bempp = _bempp()
         from bempp_cl.api.operators.potential import helmholtz as potential
 
-        coeffs = self.surface_pressure(sources)
+        coefficients = np.asarray(coefficients).reshape(self.space.global_dof_count, -1)
         op = potential.double_layer(self.space, np.asarray(points, float).T, self.k, parameters=self._params)
-        out = np.empty((len(points), len(sources)), complex)
-        for s in range(len(sources)):
-            u = bempp.GridFunction(self.space, coefficients=coeffs[:, s])
+        out = np.empty((len(points), coefficients.shape[1]), complex)
+        for s in range(coefficients.shape[1]):
+            u = bempp.GridFunction(self.space, coefficients=coefficients[:, s])
             out[:, s] = np.conj(op.evaluate(u).ravel())
         return out
+
+    def scattered(self, points, sources):
+        """Scattered pressure at `points` (P x 3) for each source: complex P x S, DSP convention."""
+        return self.field(points, self.surface_pressure(sources))

@@ -142,6 +142,51 @@ def mesh_size(spec, frequency_hz, points):
     return max(min(h, near), min(h, h_bound))
 
 
+class Scatterer:
+    """The rigid body of a scene at one frequency: scattered fields of any sources at any points.
+
+    Built by :func:`scatterer`; the BEM's surface solutions are computed once per
+    set of sources and reused for every set of points.
+    """
+
+    def __init__(self, spec, frequency_hz, near_points):
+        self.spec = spec
+        self.k = 2 * np.pi * frequency_hz / spec.speed_of_sound
+        self.elements = 0
+        self._bem = None
+        self._solutions = {}
+        if spec.solver == "bem":
+            from . import bem
+
+            body = spec.body
+            h = mesh_size(spec, frequency_hz, near_points)
+            if body.shape == "box":
+                verts, elems = bem.box_mesh(body.size, h, body.center, body.rotation())
+            else:
+                verts, elems = bem.sphere_mesh(body.radius, h, body.center)
+            near = float(np.min(body.distance(near_points)))
+            order = int(np.clip(np.ceil(4 * h / near), 4, 20))
+            self._bem = bem.BemSolver(verts, elems, self.k, potential_order=order)
+            self.elements = self._bem.elements
+
+    def scattered(self, points, sources, weights=None):
+        """Scattered pressure at `points` (P x 3): P x S, or P x N for source `weights` (S x N)."""
+        pts = np.atleast_2d(np.asarray(points, float))
+        sources = tuple(sources)
+        n = len(sources) if weights is None else np.shape(weights)[1]
+        if self.spec.solver == "free":
+            return np.zeros((len(pts), n), complex)
+        if self.spec.solver == "series":
+            body = self.spec.body
+            out = sphere.scattered(pts, sources, self.k, body.radius, body.center)
+            return out if weights is None else out @ weights
+        if sources not in self._solutions:
+            self._solutions[sources] = self._bem.surface_pressure(sources)
+        coeffs = self._solutions[sources]
+        # the surface solutions are in bempp's convention: combine with conjugate weights
+        return self._bem.field(pts, coeffs if weights is None else coeffs @ np.conj(weights))
+
+
 def transfer_at(spec, frequency_hz, points=None):
     """Transfer matrices at one frequency.
 
@@ -157,25 +202,10 @@ def transfer_at(spec, frequency_hz, points=None):
     present, removed : ndarray (R, S) complex
     elements : int
     """
-    k = 2 * np.pi * frequency_hz / spec.speed_of_sound
     pts = np.asarray(spec.receivers if points is None else points, float)
-    removed = incident(pts, spec.sources, k)
-    if spec.solver == "free":
-        return removed, removed.copy(), 0
-    body = spec.body
-    if spec.solver == "series":
-        return removed + sphere.scattered(pts, spec.sources, k, body.radius, body.center), removed, 0
-    from . import bem
-
-    h = mesh_size(spec, frequency_hz, pts)
-    if body.shape == "box":
-        verts, elems = bem.box_mesh(body.size, h, body.center, body.rotation())
-    else:
-        verts, elems = bem.sphere_mesh(body.radius, h, body.center)
-    near = float(np.min(body.distance(pts)))
-    order = int(np.clip(np.ceil(4 * h / near), 4, 20))
-    solver = bem.BemSolver(verts, elems, k, potential_order=order)
-    return removed + solver.scattered(pts, spec.sources), removed, solver.elements
+    body = Scatterer(spec, frequency_hz, pts)
+    removed = incident(pts, spec.sources, body.k)
+    return removed + body.scattered(pts, spec.sources), removed, body.elements
 
 
 def _single_thread_worker():

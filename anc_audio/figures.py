@@ -1,0 +1,77 @@
+"""PNG figures in the spirit of the paper's (matplotlib, no screen needed)."""
+
+from pathlib import Path
+
+import numpy as np
+
+P_REF = 20e-6  # Pa
+
+
+def _db(p_pa):
+    """Level in dB SPL of peak amplitudes (RMS = peak / sqrt 2)."""
+    return 20 * np.log10(np.maximum(np.asarray(p_pa) / np.sqrt(2), 1e-12) / P_REF)
+
+
+def study_figure(result, path):
+    """One study case: error mics, polar plots (z = 0 and y = 0, far field; near field) and 3D directivity.
+
+    Returns the path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(16, 9))
+    name, f = result["name"], result["frequency_hz"]
+    fig.suptitle(f"{name} at {f:g} Hz: estimation error {100 * result['estimation_error']:.1f}%, "
+                 f"control error {100 * result['control_error']:.2g}%, "
+                 f"error mics {result['reduction_db']['error_sensors_mean']:.1f} dB quieter")
+
+    ax = fig.add_subplot(2, 3, 1)
+    pm = result["per_mic"]
+    n = np.arange(1, len(pm["scattered_pa"]) + 1)
+    ax.plot(n, _db(pm["scattered_pa"]), "o-", label="scattered, no control")
+    ax.plot(n, _db(pm["estimated_pa"]), "d--", label="estimated (G p)")
+    ax.plot(n, _db(pm["controlled_pa"]), "s-", label="with control")
+    ax.set_xlabel("outer mic")
+    ax.set_ylabel("dB SPL")
+    ax.legend(fontsize=8)
+    ax.grid(True)
+
+    polar = [("plane_z0", 2, "far field, z = 0 (azimuth)"), ("plane_y0", 3, "far field, y = 0 (from +x to +z)"),
+             ("near_z0", 4, "R = 3 m, z = 0")]
+    for key, pos, title in polar:
+        ax = fig.add_subplot(2, 3, pos, projection="polar")
+        field = result["field"][key]
+        t = np.radians(np.linspace(0, 360, len(field["before_pa"]), endpoint=False))
+        levels = (_db(field["before_pa"]), _db(field["after_pa"]))
+        ax.plot(t, levels[0], label="no control")
+        ax.plot(t, levels[1], label="control")
+        top = float(max(np.max(levels[0]), np.max(levels[1])))
+        ax.set_rlim(top - 40, top + 3)
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=7, loc="lower right")
+
+    grid = result["grid_deg"]
+    az, el = np.radians(grid["azimuth"]), np.radians(grid["elevation"])
+    before = result["field"]["sphere"]["before_pa"].reshape(az.shape)
+    after = result["field"]["sphere"]["after_pa"].reshape(az.shape)
+    scale = before.max()
+    for pos, data, title in ((5, before, "3D, no control"), (6, after, "3D, control (own scale)")):
+        ax = fig.add_subplot(2, 3, pos, projection="3d")
+        r = data / max(data.max(), 1e-300)
+        x, y, z = r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)
+        ax.plot_surface(x, y, z, facecolors=plt.cm.viridis(np.clip(r, 0, 1)), linewidth=0, antialiased=False)
+        ax.set_box_aspect((1, 1, 1))
+        lim = max(1e-3, float(np.max(np.abs(np.concatenate([x.ravel(), y.ravel(), z.ravel()])))))
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_zlim(-lim, lim)
+        ax.set_title(f"{title}: max {20 * np.log10(max(data.max(), 1e-300) / scale):.1f} dB", fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path

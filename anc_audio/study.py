@@ -1,0 +1,163 @@
+"""The paper's numerical study (section 3): what an arrangement can do, before anything is built.
+
+For a rig and a frequency, from the scene's exact fields:
+
+1. G identified from the actuators' fields as in section 2.2 (Tikhonov, lambda option);
+2. the estimation error of the primary's scattered field at the outer mics;
+3. the optimal control of the *estimated* scattered field e = G p + H_i u at the
+   outer (error) mics, H = G H_p + H_i, with optional effort weighting;
+4. the true result: the primary's scattered field plus the total field of the
+   actuators (body present), at the error mics, in the far field on a sphere
+   of radius 10 lambda (a grid of directions and the planes z = 0 and y = 0),
+   and in the near field at R = 3 m in the plane z = 0.
+
+Reductions are in dB, positive = quieter; a mean is the ratio of summed
+energies (the level of the whole set), a min is the worst single point.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .acoustics.scene import Scatterer, spec_from_rig
+from .acoustics.sources import incident
+from .calibration.identify import estimation_error, identify
+from .control.optimum import optimal_control, residual
+from .geometry import direction
+
+GRID_STEP_DEG = 5.0
+PLANE_STEP_DEG = 2.0
+NEAR_FIELD_RADIUS_M = 3.0
+FAR_FIELD_WAVELENGTHS = 10.0
+
+
+@dataclass(frozen=True)
+class Case:
+    """One job of a study: a rig at a frequency, with its options (picklable)."""
+
+    rig: object
+    frequency_hz: float
+    lam: object = 1e-3  # 'none', 'gcv' or a number relative to s_max(T_in)
+    effort: float = 0.0
+    inner_subset: int = 0  # also evaluate with this many inner mics (0: no)
+
+
+def far_field_directions(step_deg=GRID_STEP_DEG):
+    """Cell-centred (azimuth, elevation) grid in degrees and its unit vectors."""
+    el = np.arange(-90 + step_deg / 2, 90, step_deg)
+    az = np.arange(0, 360, step_deg)
+    A, E = np.meshgrid(az, el)
+    return A, E, np.stack([direction(a, e) for a, e in zip(A.ravel(), E.ravel())])
+
+
+def plane_points(plane, radius, step_deg=PLANE_STEP_DEG):
+    """Points on a circle of `radius` in the plane 'z0' (azimuth) or 'y0' (angle from +x towards +z)."""
+    t = np.radians(np.arange(0, 360, step_deg))
+    if plane == "z0":
+        return np.stack([np.cos(t), np.sin(t), 0 * t], axis=1) * radius
+    return np.stack([np.cos(t), 0 * t, np.sin(t)], axis=1) * radius
+
+
+def spread_subset(points, count):
+    """Indices of `count` points spread over the set (farthest-point sampling from the first)."""
+    points = np.asarray(points)
+    chosen = [0]
+    dist = np.linalg.norm(points - points[0], axis=1)
+    while len(chosen) < count:
+        nxt = int(np.argmax(dist))
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=1))
+    return np.sort(chosen)
+
+
+def _reduction(before, after):
+    e0, e1 = np.abs(before) ** 2, np.abs(after) ** 2
+    per_point = 10 * np.log10(e0 / np.maximum(e1, 1e-300))
+    return float(10 * np.log10(e0.sum() / max(e1.sum(), 1e-300))), float(per_point.min()), per_point
+
+
+def run_case(case):
+    """Evaluate one :class:`Case`; returns a plain dict (see README.md for its keys)."""
+    rig, f = case.rig, float(case.frequency_hz)
+    spec = spec_from_rig(rig)
+    sc = rig.scene
+    n_in, n_out, n_act = len(sc.inner), len(sc.outer), len(sc.actuators)
+    c = spec.speed_of_sound
+    lam_m = c / f
+    receivers = np.asarray(spec.receivers)
+    body = Scatterer(spec, f, receivers)
+    src = spec.sources
+    removed = incident(receivers, src, body.k)
+    scattered = body.scattered(receivers, src)
+    present = removed + scattered
+    T_in, S_out = present[:n_in, :n_act], scattered[n_in:, :n_act]
+    H_i, H_p = removed[n_in:, :n_act], present[:n_in, :n_act]
+    p_prim, s_prim = present[:n_in, n_act], scattered[n_in:, n_act]
+
+    def evaluate(rows):
+        ident = identify(T_in[rows], S_out, case.lam)
+        est = estimation_error(ident.G, p_prim[rows], s_prim)
+        est_none = estimation_error(identify(T_in[rows], S_out, "none").G, p_prim[rows], s_prim)
+        e_prim = ident.G @ p_prim[rows]
+        H = ident.G @ H_p[rows] + H_i
+        u = optimal_control(H, e_prim, case.effort)
+        return ident, est, est_none, e_prim, H, u
+
+    ident, est, est_none, e_prim, H, u = evaluate(np.arange(n_in))
+    true_out = s_prim + present[n_in:, :n_act] @ u
+    red_mean, red_min, red_mic = _reduction(s_prim, true_out)
+
+    # far field, planes, near field: primary scattered and controlled residual, in one solve
+    A, E, dirs = far_field_directions()
+    R = FAR_FIELD_WAVELENGTHS * lam_m
+    groups = {"sphere": dirs * R, "plane_z0": plane_points("z0", R), "plane_y0": plane_points("y0", R),
+              "near_z0": plane_points("z0", NEAR_FIELD_RADIUS_M)}
+    pts = np.concatenate(list(groups.values()))
+    weights = np.zeros((len(src), 2), complex)
+    weights[n_act, 0] = 1.0
+    weights[:n_act, 1] = u
+    sc_w = body.scattered(pts, src, weights)
+    inc_ctrl = incident(pts, src[:n_act], body.k) @ u
+    before, after = sc_w[:, 0], sc_w[:, 0] + sc_w[:, 1] + inc_ctrl
+    fields, start = {}, 0
+    for name, p in groups.items():
+        fields[name] = (before[start:start + len(p)], after[start:start + len(p)])
+        start += len(p)
+    reds = {name: _reduction(*fields[name]) for name in fields}
+    out = {
+        "name": rig.name,
+        "frequency_hz": f,
+        "counts": {"inner": n_in, "outer": n_out, "actuators": n_act},
+        "elements": body.elements,
+        "lambda": ident.lam,
+        "lambda_relative": ident.lam / ident.singular_values[0],
+        "condition_T_in": ident.condition,
+        "estimation_error": est,
+        "estimation_error_unregularized": est_none,
+        "control_error": residual(H, e_prim, u),
+        "reduction_db": {
+            "error_sensors_mean": red_mean, "error_sensors_min": red_min,
+            "farfield_mean": reds["sphere"][0], "farfield_min": reds["sphere"][1],
+            "plane_z0_mean": reds["plane_z0"][0], "plane_z0_min": reds["plane_z0"][1],
+            "plane_y0_mean": reds["plane_y0"][0], "plane_y0_min": reds["plane_y0"][1],
+            "near_z0_mean": reds["near_z0"][0], "near_z0_min": reds["near_z0"][1],
+        },
+        "per_mic": {"scattered_pa": np.abs(s_prim), "estimated_pa": np.abs(e_prim),
+                    "controlled_pa": np.abs(true_out), "reduction_db": red_mic},
+        "field": {name: {"before_pa": np.abs(b), "after_pa": np.abs(a)} for name, (b, a) in fields.items()},
+        "grid_deg": {"azimuth": A, "elevation": E},
+        "farfield_radius_m": R,
+    }
+    if case.inner_subset:
+        rows = spread_subset(sc.inner, case.inner_subset)
+        _, est_sub, _, _, _, _ = evaluate(rows)
+        out["subset"] = {"inner": int(case.inner_subset), "estimation_error": est_sub,
+                         "ratio_to_full": est_sub / est}
+    return out
+
+
+def run(cases, executor=None):
+    """Evaluate cases, in parallel through `executor` when given; results in the order of `cases`."""
+    if executor is None:
+        return [run_case(c) for c in cases]
+    return list(executor.map(run_case, cases))

@@ -1,0 +1,76 @@
+"""The study end to end: the BEM sphere against the exact series, and the study's own logic."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from anc_audio import rig, study
+from anc_audio.cli import main
+
+
+def _sphere_rig(solver):
+    data = {
+        "name": f"sphere-{solver}", "backend": "sim",
+        "channels": {"inner": ["1-26"], "outer": ["27-52"], "actuators": ["1-26"]},
+        "control": {"frequency_hz": 280},
+        "scene": {
+            "body": {"shape": "sphere", "radius": 0.3},
+            "inner": {"lattice": {"size": [0.7, 0.7, 0.7], "counts": [3, 3, 3]}},
+            "actuators": {"lattice": {"size": [1.2, 1.2, 1.2], "counts": [3, 3, 3]}},
+            "outer": {"lattice": {"size": [2.0, 2.0, 2.0], "counts": [3, 3, 3]}},
+            "primary": {"plane_wave": {"from_azimuth_deg": 0}, "level_pa": 1.0},
+            "solver": solver,
+        },
+    }
+    return rig.from_dict(data, f"<sphere-{solver}>")
+
+
+def test_far_field_grid_and_subsets():
+    A, E, dirs = study.far_field_directions(5.0)
+    assert dirs.shape == (36 * 72, 3) and np.allclose(np.linalg.norm(dirs, axis=1), 1.0)
+    pts = np.random.default_rng(0).normal(size=(54, 3))
+    sub = study.spread_subset(pts, 28)
+    assert len(set(sub)) == 28 and sub[0] == 0
+
+
+def test_study_of_a_sphere_series_is_consistent():
+    res = study.run_case(study.Case(_sphere_rig("series"), 280.0, lam="gcv", inner_subset=8))
+    assert 0 < res["estimation_error"] < 1
+    assert res["control_error"] < 1
+    # the study's residual at the error mics is the one its figures show
+    pm = res["per_mic"]
+    red = 10 * np.log10(np.sum(pm["scattered_pa"] ** 2) / np.sum(pm["controlled_pa"] ** 2))
+    assert res["reduction_db"]["error_sensors_mean"] == pytest.approx(red)
+    assert res["subset"]["ratio_to_full"] > 1.0  # 8 inner mics estimate worse than 26
+
+
+@pytest.mark.slow
+def test_bem_sphere_study_agrees_with_the_exact_series_end_to_end():
+    exact = study.run_case(study.Case(_sphere_rig("series"), 280.0, lam=1e-3))
+    bem = study.run_case(study.Case(_sphere_rig("bem"), 280.0, lam=1e-3))
+    assert bem["elements"] > 0 and exact["elements"] == 0
+    assert bem["estimation_error"] == pytest.approx(exact["estimation_error"], rel=0.1, abs=0.005)
+    for key in ("error_sensors_mean", "farfield_mean", "plane_z0_mean", "plane_y0_mean"):
+        assert bem["reduction_db"][key] == pytest.approx(exact["reduction_db"][key], abs=1.0), key
+    assert np.allclose(bem["per_mic"]["scattered_pa"], exact["per_mic"]["scattered_pa"], rtol=0.02)
+
+
+def test_study_command_writes_json_and_figures(tmp_path, capsys):
+    data = yaml.safe_load(open(rig.Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml"))
+    data["scene"]["body"] = {"shape": "sphere", "radius": 0.4}
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "study.json"
+    assert main(["study", str(path), "--out", str(tmp_path), "--json", str(out), "--inner-subset", "9"]) == 0
+    d = json.loads(out.read_text())
+    assert d["frequency_hz"] == 280.0
+    for key in ("estimation_error", "control_error"):
+        assert 0 <= d[key] < 1
+    assert set(d["reduction_db"]) >= {"error_sensors_mean", "error_sensors_min", "farfield_min", "farfield_mean",
+                                      "plane_z0_mean", "plane_z0_min"}
+    assert (tmp_path / "study-paper-config3-280Hz.png").stat().st_size > 10000
+    assert "study: scattered noise" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["study", str(path), "--inner-subset", "18"])
