@@ -188,22 +188,46 @@ class BemSolver:
         np.add.at(rhs, l2g.ravel(), local.reshape(-1, len(sources)))
         return lu_solve(self._lu, rhs)
 
+    def potential_matrix(self, points, chunk=64):
+        """Double-layer potential from the P1 surface coefficients to `points`: complex P x dofs.
+
+        (D u)(x) = int dG(x, y)/dn_y u(y) dS_y with G = exp(i k r) / (4 pi r)
+        (bempp-cl's convention), by Gauss quadrature of the potential order on
+        every element; one matrix serves every source.
+        """
+        from bempp_cl.api.integration.triangle_gauss import rule
+
+        g = self.grid
+        verts, elems = g.vertices.T, g.elements.T
+        l2g = np.asarray(self.space.local2global)
+        xi, w = rule(self._params.quadrature.regular)  # 2 x Q, weights summing to 1/2
+        xi, w = xi.T, 2 * w
+        basis = np.stack([1 - xi[:, 0] - xi[:, 1], xi[:, 0], xi[:, 1]], axis=1)  # Q x 3
+        v0, v1, v2 = verts[elems[:, 0]], verts[elems[:, 1]], verts[elems[:, 2]]
+        qp = v0[:, None] + xi[None, :, 0, None] * (v1 - v0)[:, None] + xi[None, :, 1, None] * (v2 - v0)[:, None]
+        normals = g.normals
+        wq = w[None, :] * g.volumes[:, None]  # E x Q
+        points = np.atleast_2d(np.asarray(points, float))
+        out = np.zeros((len(points), self.space.global_dof_count), complex)
+        for start in range(0, len(points), chunk):
+            x = points[start:start + chunk]
+            d = qp[None] - x[:, None, None, :]  # P x E x Q x 3: y - x
+            r = np.linalg.norm(d, axis=-1)
+            dn = np.einsum("peqd,ed->peq", d, normals)
+            kern = np.exp(1j * self.k * r) * (1j * self.k * r - 1) / (4 * np.pi * r**3) * dn * wq[None]
+            local = np.einsum("peq,qa->pea", kern, basis)  # P x E x 3
+            for a in range(3):
+                np.add.at(out[start:start + chunk].T, l2g[:, a], local[:, :, a].T)
+        return out
+
     def field(self, points, coefficients):
         """Scattered pressure at `points` (P x 3) of surface solutions (dofs x N): complex P x N, DSP convention.
 
         Linear in the coefficients: the field of a combination of sources is
         the field of the same combination of their surface solutions.
         """
-        bempp = _bempp()
-        from bempp_cl.api.operators.potential import helmholtz as potential
-
         coefficients = np.asarray(coefficients).reshape(self.space.global_dof_count, -1)
-        op = potential.double_layer(self.space, np.asarray(points, float).T, self.k, parameters=self._params)
-        out = np.empty((len(points), coefficients.shape[1]), complex)
-        for s in range(coefficients.shape[1]):
-            u = bempp.GridFunction(self.space, coefficients=coefficients[:, s])
-            out[:, s] = np.conj(op.evaluate(u).ravel())
-        return out
+        return np.conj(self.potential_matrix(points) @ coefficients)
 
     def scattered(self, points, sources):
         """Scattered pressure at `points` (P x 3) for each source: complex P x S, DSP convention."""
