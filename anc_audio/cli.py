@@ -120,7 +120,8 @@ def cmd_study(args):
         if args.inner_subset and not 0 < args.inner_subset < len(r.scene.inner):
             raise RigError(f"{r.path}: --inner-subset {args.inner_subset} must be between 1 and "
                            f"{len(r.scene.inner) - 1} (the rig has {len(r.scene.inner)} inner mics)")
-    cases = [study.Case(r, f, lam=args.lam, effort=args.effort, inner_subset=args.inner_subset)
+    effort = study.DEFAULT_EFFORT if args.effort is None else args.effort
+    cases = [study.Case(r, f, lam=args.lam, effort=effort, inner_subset=args.inner_subset)
              for r in rigs for f in (args.frequency or [r.control.frequency_hz])]
     workers = min(len(cases), args.workers or os.cpu_count() or 1)
     if workers > 1:
@@ -161,8 +162,8 @@ def build_parser():
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="gcv",
                    help="Tikhonov lambda for G: none, gcv (default) or a number relative to the largest "
                         "singular value")
-    p.add_argument("--effort", type=float, default=0.0,
-                   help="effort weighting of the optimal control, relative to s_max(H)^2 (default 0)")
+    p.add_argument("--effort", type=float, default=None,
+                   help="effort weighting of the optimal control, relative to s_max(H)^2 (default 1e-6)")
     p.add_argument("--inner-subset", type=int, default=0, metavar="N",
                    help="also estimate from N inner mics spread over the set (the sensors-per-wavelength rule)")
     p.add_argument("--workers", type=int, default=0, help="parallel jobs (default: one per core)")

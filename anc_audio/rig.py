@@ -124,8 +124,10 @@ class Rig:
     path: str = ""
 
     def hash(self):
-        """SHA-256 of everything in the rig that a calibration depends on."""
-        return hashlib.sha256(json.dumps(to_dict(self, path=False), sort_keys=True).encode()).hexdigest()
+        """SHA-256 of everything in the rig that a calibration depends on (not its description or file)."""
+        d = to_dict(self, path=False)
+        d.pop("description")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
 def speed_of_sound(temperature_c):
@@ -215,7 +217,7 @@ def _device(r, data, channels, backend):
     d = r.mapping(data or {}, "device", optional=("name", "samplerate_hz", "blocksize", "latency", "inputs",
                                                   "outputs"))
     name = d.get("name")
-    if name is not None and not isinstance(name, (str, int)) or isinstance(name, bool):
+    if isinstance(name, bool) or (name is not None and not isinstance(name, (str, int))):
         r.fail("device.name", f"{name!r} must be a name substring or a device index")
     inputs_used = channels.inner + channels.outer + ((channels.reference,) if channels.reference else ())
     outputs_used = channels.actuators + ((channels.primary,) if channels.primary else ())

@@ -29,6 +29,11 @@ GRID_STEP_DEG = 5.0
 PLANE_STEP_DEG = 2.0
 NEAR_FIELD_RADIUS_M = 3.0
 FAR_FIELD_WAVELENGTHS = 10.0
+# Effort weighting of the optimal control, relative to s_max(H)^2. The paper regularised the
+# secondary matrix where it was ill-conditioned; with none, configuration (1)'s H (324 x 302)
+# drives the actuators to 1e6 times the primary and the true field up by 60 dB, because the
+# optimum exploits the small mismatch between G H_p and the true scattering of the actuators.
+DEFAULT_EFFORT = 1e-6
 
 
 @dataclass(frozen=True)
@@ -38,7 +43,7 @@ class Case:
     rig: object
     frequency_hz: float
     lam: object = 1e-3  # 'none', 'gcv' or a number relative to s_max(T_in)
-    effort: float = 0.0
+    effort: float = DEFAULT_EFFORT
     inner_subset: int = 0  # also evaluate with this many inner mics (0: no)
 
 

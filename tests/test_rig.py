@@ -218,6 +218,8 @@ def test_hash_follows_geometry_and_nothing_else(tmp_path, base):
     a, _ = _load(tmp_path, base)
     b, _ = _load(tmp_path, copy.deepcopy(base))
     assert a.hash() == b.hash()
+    base["description"] = "moved to another room"
+    assert _load(tmp_path, base)[0].hash() == a.hash()
     base["scene"]["outer"]["contour"]["offset"] = 1.01
     c, _ = _load(tmp_path, base)
     assert c.hash() != a.hash()
