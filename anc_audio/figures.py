@@ -49,7 +49,7 @@ def study_figure(result, path):
         ax.plot(t, levels[0], label="no control")
         ax.plot(t, levels[1], label="control")
         top = float(max(np.max(levels[0]), np.max(levels[1])))
-        ax.set_rlim(top - 40, top + 3)
+        ax.set_rlim(max(top - 80, float(min(np.min(levels[0]), np.min(levels[1]))) - 3), top + 3)
         ax.set_title(title, fontsize=9)
         ax.legend(fontsize=7, loc="lower right")
 

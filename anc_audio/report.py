@@ -107,6 +107,8 @@ def print_study(results):
     from rich.console import Console
     from rich.table import Table
 
+    import sys
+
     t = Table(title="study: scattered noise, optimal control of the estimate (reductions in dB)")
     for col in ("rig", "f Hz", "inner/outer/act", "est. error", "control error", "error mics mean/min",
                 "far field mean/min", "z=0 mean/min", "y=0 mean/min", "R=3 m z=0 mean"):
@@ -120,6 +122,6 @@ def print_study(results):
                   f"{100 * r['control_error']:.2g}%", f"{d['error_sensors_mean']:.1f} / {d['error_sensors_min']:.1f}",
                   f"{d['farfield_mean']:.1f} / {d['farfield_min']:.1f}", f"{d['plane_z0_mean']:.1f} / {d['plane_z0_min']:.1f}",
                   f"{d['plane_y0_mean']:.1f} / {d['plane_y0_min']:.1f}", f"{d['near_z0_mean']:.1f}")
-    Console().print(t)
+    Console(width=None if sys.stdout.isatty() else 200).print(t)
     for r in results:
         print(f"figure: {r['figure']}")

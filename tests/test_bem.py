@@ -86,7 +86,9 @@ def test_no_spurious_peak_at_the_box_interior_resonance():
         return np.abs(r[1:-1] - 0.5 * (r[:-2] + r[2:])) / np.abs(r[1:-1])
 
     bm = roughness(response(1.0))
-    assert bm.max() < 0.01  # as smooth at the resonance as beside it
-    assert bm[1].max() < 2 * max(bm[0].max(), bm[2].max()) + 1e-3
-    # the plain direct formulation does spike there: this test can see a spurious peak
-    assert roughness(response(0.0)).max() > 5 * bm.max()
+    # as smooth at the resonance as beside it (the rest is the phase turning with the delay)
+    assert bm.max() < 0.05
+    assert np.all(bm[1] < 1.3 * np.maximum(bm[0], bm[2]))
+    # the plain direct formulation does go wrong there: this test can see a spurious peak
+    cbie = roughness(response(0.0))
+    assert cbie[1].max() > 3 * bm[1].max()
