@@ -73,8 +73,10 @@ def cmd_scene(args):
     spec = scene.spec_from_rig(r)
     freqs = scene.frequency_grid(r.scene.band_hz, r.scene.frequency_step_hz)
     cache_dir = Path(args.cache) if args.cache else scene.default_cache_dir(r)
-    with progress_bar(f"scene {r.name}", len(freqs)) as advance:
-        tr = scene.load_or_compute(spec, freqs, cache_dir, r.name, progress=advance)
+    tr = scene.cached(spec, freqs, cache_dir, r.name)
+    if tr is None:
+        with progress_bar(f"scene {r.name}", len(freqs)) as advance:
+            tr = scene.load_or_compute(spec, freqs, cache_dir, r.name, progress=advance)
     summary = {
         "name": r.name,
         "solver": spec.solver,

@@ -16,7 +16,7 @@ def test_shipped_cache_matches_a_recomputation_at_two_frequencies():
     r = rig.load(RIG)
     spec = scene.spec_from_rig(r)
     freqs = scene.frequency_grid(r.scene.band_hz, r.scene.frequency_step_hz)
-    path = scene.default_cache_dir(r) / f"{r.name}-{spec.key(freqs)[:16]}.npz"
+    path = scene.cache_path(spec, freqs, scene.default_cache_dir(r), r.name)
     assert path.exists(), f"{path} is missing or stale: run `anc-audio scene {r.name}` and commit it"
     shipped = scene.load_or_compute(spec, freqs, scene.default_cache_dir(r), r.name)
     assert shipped.from_cache

@@ -258,25 +258,39 @@ def compute(spec, frequencies, executor=None, progress=None):
     return Transfer(freqs, present, removed, elements, seconds=time.perf_counter() - t0)
 
 
+def cache_path(spec, frequencies, cache_dir, name="scene"):
+    """Where the transfer matrices of `spec` at `frequencies` are cached."""
+    return Path(cache_dir) / f"{name}-{spec.key(frequencies)[:16]}.npz"
+
+
+def cached(spec, frequencies, cache_dir, name="scene"):
+    """The cached transfer matrices, or None when there are none (or the file is unreadable or foreign)."""
+    path = cache_path(spec, frequencies, cache_dir, name)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as z:
+            if str(z["key"]) == spec.key(frequencies):
+                return Transfer(z["frequencies"], z["present"], z["removed"], z["elements"],
+                                cache_path=str(path), from_cache=True)
+    except (OSError, KeyError, ValueError):
+        pass
+    return None
+
+
 def load_or_compute(spec, frequencies, cache_dir, name="scene", executor=None, progress=None):
     """Transfer matrices from the cache when they are there, else computed and cached (atomically)."""
-    key = spec.key(frequencies)
-    path = Path(cache_dir) / f"{name}-{key[:16]}.npz"
-    if path.exists():
-        try:
-            with np.load(path) as z:
-                if str(z["key"]) == key:
-                    return Transfer(z["frequencies"], z["present"], z["removed"], z["elements"],
-                                    cache_path=str(path), from_cache=True)
-        except (OSError, KeyError, ValueError):
-            pass  # unreadable or foreign: recompute and overwrite
+    tr = cached(spec, frequencies, cache_dir, name)
+    if tr is not None:
+        return tr
+    path = cache_path(spec, frequencies, cache_dir, name)
     tr = compute(spec, frequencies, executor, progress)
     tr.cache_path = str(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-        np.savez_compressed(tmp, key=key, frequencies=tr.frequencies, present=tr.present, removed=tr.removed,
-                            elements=tr.elements)
+        np.savez_compressed(tmp, key=spec.key(frequencies), frequencies=tr.frequencies, present=tr.present,
+                            removed=tr.removed, elements=tr.elements)
         os.replace(tmp, path)
     except OSError as exc:
         raise SceneError(f"{path}: cannot write the scene cache: {exc.strerror}") from None
