@@ -127,9 +127,9 @@ def cmd_study(args):
              for r in rigs for f in (args.frequency or [r.control.frequency_hz])]
     workers = min(len(cases), args.workers or os.cpu_count() or 1)
     if workers > 1:
-        from .acoustics.scene import _single_thread_worker
+        from .acoustics.scene import single_thread_worker
 
-        with ProcessPoolExecutor(workers, initializer=_single_thread_worker) as pool:
+        with ProcessPoolExecutor(workers, initializer=single_thread_worker) as pool:
             results = study.run(cases, pool)
     else:
         results = study.run(cases)

@@ -208,7 +208,8 @@ def transfer_at(spec, frequency_hz, points=None):
     return removed + body.scattered(pts, spec.sources), removed, body.elements
 
 
-def _single_thread_worker():
+def single_thread_worker():
+    """Process-pool initializer: one numba thread per worker, so that the workers share the cores."""
     try:
         import numba
 
@@ -240,7 +241,7 @@ def compute(spec, frequencies, executor=None, progress=None):
     order = np.argsort(-freqs)
     own = executor is None and spec.solver == "bem" and len(freqs) > 1
     if own:
-        executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1, initializer=_single_thread_worker)
+        executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1, initializer=single_thread_worker)
     try:
         jobs = [(spec, float(freqs[i])) for i in order]
         results = executor.map(_transfer_job, jobs) if executor is not None else map(_transfer_job, jobs)
