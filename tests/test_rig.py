@@ -223,3 +223,10 @@ def test_hash_follows_geometry_and_nothing_else(tmp_path, base):
     base["scene"]["outer"]["contour"]["offset"] = 1.01
     c, _ = _load(tmp_path, base)
     assert c.hash() != a.hash()
+
+
+def test_lattice_count_formula_matches_the_generator():
+    from anc_audio import geometry
+
+    for counts in ((5, 4, 3), (9, 8, 8), (12, 8, 5), (2, 2, 2), (1, 3, 3)):
+        assert len(geometry.lattice((1.0, 1.0, 1.0), counts)) == geometry.lattice_count(counts)

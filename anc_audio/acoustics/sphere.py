@@ -10,11 +10,6 @@ from scipy.special import eval_legendre, spherical_jn, spherical_yn
 from .sources import incident
 
 
-def _terms(n_max, x):
-    n = np.arange(n_max + 1)
-    return n, spherical_jn(n, x), spherical_yn(n, x)
-
-
 def scattered(points, sources, k, radius, center=(0.0, 0.0, 0.0), tol=1e-12, n_max=3000):
     """Pressure scattered by a rigid sphere at `points` (P x 3) for each source: complex P x S.
 
@@ -46,7 +41,6 @@ def scattered(points, sources, k, radius, center=(0.0, 0.0, 0.0), tol=1e-12, n_m
             r0v = np.asarray(src.position, float) - c
             r0 = np.linalg.norm(r0v)
             cosg = pts @ r0v / (r * r0)
-            radial = None
             pref = 1j * k / (4 * np.pi)
         else:
             cosg = -(pts @ np.asarray(src.position)) / r  # cosine to the propagation direction
