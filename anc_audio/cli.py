@@ -109,8 +109,6 @@ def _lambda_arg(text):
 
 
 def cmd_study(args):
-    from concurrent.futures import ProcessPoolExecutor
-
     from . import study
     from .figures import study_figure
     from .report import print_study, study_json
@@ -127,9 +125,9 @@ def cmd_study(args):
              for r in rigs for f in (args.frequency or [r.control.frequency_hz])]
     workers = min(len(cases), args.workers or os.cpu_count() or 1)
     if workers > 1:
-        from .acoustics.scene import single_thread_worker
+        from .acoustics.scene import process_pool
 
-        with ProcessPoolExecutor(workers, initializer=single_thread_worker) as pool:
+        with process_pool(workers) as pool:
             results = study.run(cases, pool)
     else:
         results = study.run(cases)

@@ -218,6 +218,11 @@ def single_thread_worker():
         pass
 
 
+def process_pool(workers=None):
+    """A process pool of `workers` (default: one per core) single-threaded workers."""
+    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, initializer=single_thread_worker)
+
+
 def _transfer_job(args):
     spec, f = args
     return transfer_at(spec, f)
@@ -241,7 +246,7 @@ def compute(spec, frequencies, executor=None, progress=None):
     order = np.argsort(-freqs)
     own = executor is None and spec.solver == "bem" and len(freqs) > 1
     if own:
-        executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1, initializer=single_thread_worker)
+        executor = process_pool()
     try:
         jobs = [(spec, float(freqs[i])) for i in order]
         results = executor.map(_transfer_job, jobs) if executor is not None else map(_transfer_job, jobs)

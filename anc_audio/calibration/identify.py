@@ -32,19 +32,22 @@ class Identified:
         return float(s[0] / s[-1]) if s[-1] > 0 else np.inf
 
 
-def tikhonov(T_in, S_out, lam):
-    """Tikhonov-regularised G from the SVD of T_in (N_i x S) and S_out (M_o x S); `lam` absolute."""
-    U, s, Vh = np.linalg.svd(T_in, full_matrices=False)
+def tikhonov(T_in, S_out, lam, svd=None):
+    """Tikhonov-regularised G from the SVD of T_in (N_i x S) and S_out (M_o x S); `lam` absolute.
+
+    `svd`, if given, is ``np.linalg.svd(T_in, full_matrices=False)``, computed once by the caller.
+    """
+    U, s, Vh = np.linalg.svd(T_in, full_matrices=False) if svd is None else svd
     filt = s / (s**2 + lam**2) if lam > 0 else np.where(s > s[0] * 1e-14, 1.0 / np.where(s > 0, s, 1.0), 0.0)
     return Identified(G=(S_out @ Vh.conj().T * filt) @ U.conj().T, lam=float(lam), singular_values=s)
 
 
-def gcv_lambda(T_in, S_out, n_grid=200):
+def gcv_lambda(T_in, S_out, n_grid=200, svd=None):
     """Lambda minimising generalised cross-validation over a log grid from 1e-8 to 1 times s_max.
 
     The system solved is T_in^T G^T = S_out^T: each outer mic is one right-hand side.
     """
-    U, s, Vh = np.linalg.svd(T_in, full_matrices=False)
+    U, s, Vh = np.linalg.svd(T_in, full_matrices=False) if svd is None else svd
     A = T_in.T  # S x N_i, its SVD is conj(V) s U^T
     b = S_out.T  # S x M_o
     Ub = (Vh.conj() @ b)  # components of b on the left singular vectors of A
@@ -74,15 +77,16 @@ def identify(T_in, S_out, lam="gcv"):
     """
     if T_in.shape[1] != S_out.shape[1]:
         raise CalibrationError(f"T_in has {T_in.shape[1]} sources but S_out {S_out.shape[1]}")
+    svd = np.linalg.svd(T_in, full_matrices=False)
     if isinstance(lam, str):
         if lam not in LAMBDA_METHODS:
             raise CalibrationError(f"unknown lambda method {lam!r} (known: {', '.join(LAMBDA_METHODS)}, or a number)")
-        value = 0.0 if lam == "none" else gcv_lambda(T_in, S_out)
+        value = 0.0 if lam == "none" else gcv_lambda(T_in, S_out, svd=svd)
     else:
         if lam < 0:
             raise CalibrationError(f"lambda {lam:g} must not be negative")
-        value = float(lam) * np.linalg.norm(T_in, 2)
-    return tikhonov(T_in, S_out, value)
+        value = float(lam) * svd[1][0]
+    return tikhonov(T_in, S_out, value, svd=svd)
 
 
 def estimation_error(G, p_inner, s_outer):
