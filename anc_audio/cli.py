@@ -139,6 +139,40 @@ def cmd_study(args):
     return 0
 
 
+def cmd_devices(args):
+    from .backends.soundcard import list_devices
+    from .report import print_devices
+
+    devices = list_devices()
+    print_devices(devices)
+    write_json(args.json, {"devices": devices})
+    return 0
+
+
+def cmd_sim_jack(args):
+    import threading
+
+    from .backends.jack_sim import JackSimulator
+    from .backends.simulator import Simulator
+
+    r = load_rig(args.rig)
+    sim = Simulator(r, noise=not args.no_noise)
+    with JackSimulator(sim, name=args.name) as js:
+        print(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
+              f"(loudspeakers), {sim.rate_hz} Hz, rig {r.name}", flush=True)
+        print(f"use it as the sound card: device.name '{js.name}' (e.g. --backend soundcard --device {js.name}); "
+              "Ctrl+C to stop", flush=True)
+        stop = threading.Event()
+        try:
+            stop.wait(args.duration if args.duration else None)
+        except KeyboardInterrupt:
+            pass
+        if js.error is not None:
+            raise js.error
+        print(f"{js.periods} periods simulated, {js.xruns} JACK xruns", flush=True)
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="anc-audio", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
@@ -170,6 +204,18 @@ def build_parser():
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the figures (default: runs)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_study)
+
+    p = sub.add_parser("devices", help="list the audio devices PortAudio sees, with channels and rates")
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_devices)
+
+    p = sub.add_parser("sim-jack", help="run a rig's simulator as a JACK client: a virtual sound card")
+    p.add_argument("rig", help="rig file, or the name of a bundled rig (needs a scene)")
+    p.add_argument("--name", default="anc-sim", help="JACK client and device name (default: anc-sim)")
+    p.add_argument("--no-noise", action="store_true", help="no background or microphone noise")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (default: "
+                   "run until Ctrl+C)")
+    p.set_defaults(func=cmd_sim_jack)
     return parser
 
 

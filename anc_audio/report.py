@@ -125,3 +125,19 @@ def print_study(results):
     Console(width=None if sys.stdout.isatty() else 200).print(t)
     for r in results:
         print(f"figure: {r['figure']}")
+
+
+def print_devices(devices):
+    """Table of the audio devices PortAudio sees."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="audio devices (PortAudio)")
+    for col in ("#", "name", "host API", "in", "out", "default rate"):
+        table.add_column(col, justify="right" if col in ("#", "in", "out", "default rate") else "left")
+    for d in devices:
+        table.add_row(("*" if d["default"] else "") + str(d["index"]), d["name"], d["hostapi"], str(d["inputs"]),
+                      str(d["outputs"]), f"{d['default_samplerate_hz']:g} Hz")
+    Console().print(table)
+    if not devices:
+        print("no devices: is the interface connected, or a JACK server running?")

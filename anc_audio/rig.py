@@ -97,7 +97,12 @@ class Scene:
     temperature_c: float = 20.0
     density: float = 1.204
     noise: Noise = Noise()
-    latency_s: float = 0.003
+    latency_s: float = 0.003  # converter latency, drive sample to recorded sample, acoustics excluded
+    loudspeaker_band_hz: tuple = (60.0, 5000.0)  # 2nd-order high-pass and low-pass corners
+    loudspeaker_pa_at_1m: float = 2.0  # peak pressure at 1 m, free field, for a full-scale drive
+    mic_full_scale_pa: float = 10.0  # peak pressure that reads full scale
+    gain_spread_db: float = 1.0  # loudspeaker and mic gains differ from nominal by up to this
+    seed: int = 0  # of the gains and the noise
     band_hz: tuple = (40.0, 600.0)
     frequency_step_hz: float = 10.0
     elements_per_wavelength: float = 10.0
@@ -289,7 +294,8 @@ def _safety(r, data):
 def _scene(r, data, channels):
     d = r.mapping(data, "scene", required=("inner", "outer", "actuators", "primary"),
                   optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
-                            "frequency_step_hz", "elements_per_wavelength", "solver"))
+                            "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
+                            "loudspeaker_pa_at_1m", "mic_full_scale_pa", "gain_spread_db", "seed"))
     body = _body(r, d.get("body"))
     positions = {}
     for group in ("inner", "outer", "actuators"):
@@ -307,8 +313,18 @@ def _scene(r, data, channels):
     n = r.mapping(d.get("noise") or {}, "scene.noise", optional=("background_db_spl", "mic_self_db_spl"))
     noise = Noise(*(r.number(n.get(k, v), f"scene.noise.{k}", "dB SPL", low=-200.0, high=140.0)
                     for k, v in (("background_db_spl", 30.0), ("mic_self_db_spl", 25.0))))
+    speaker = r.vector(d.get("loudspeaker_band_hz", [60.0, 5000.0]), "scene.loudspeaker_band_hz", "Hz", length=2)
+    if not 0 < speaker[0] < speaker[1]:
+        r.fail("scene.loudspeaker_band_hz", f"[{speaker[0]:g}, {speaker[1]:g}] Hz must be increasing and positive")
     return Scene(
         body=body, primary=primary, noise=noise, band_hz=tuple(band), frequency_step_hz=step,
+        loudspeaker_band_hz=tuple(speaker),
+        loudspeaker_pa_at_1m=r.number(d.get("loudspeaker_pa_at_1m", 2.0), "scene.loudspeaker_pa_at_1m", "Pa",
+                                      low=0.0, open_low=True),
+        mic_full_scale_pa=r.number(d.get("mic_full_scale_pa", 10.0), "scene.mic_full_scale_pa", "Pa",
+                                   low=0.0, open_low=True),
+        gain_spread_db=r.number(d.get("gain_spread_db", 1.0), "scene.gain_spread_db", "dB", low=0.0, high=20.0),
+        seed=r.integer(d.get("seed", 0), "scene.seed", "", low=0),
         temperature_c=r.number(d.get("temperature_c", 20.0), "scene.temperature_c", "degC", low=-50.0, high=60.0),
         density=r.number(d.get("density", 1.204), "scene.density", "kg/m^3", low=0.01, high=2000.0),
         latency_s=r.number(d.get("latency_s", 0.003), "scene.latency_s", "s", low=0.0, high=1.0),

@@ -1,5 +1,11 @@
 """From frequency responses on a grid to causal FIR filters at a sample rate.
 
+Two designs. :func:`frf_to_fir` (window method) needs room before the direct
+sound for the ringing of its taper (1.5 over the taper's width); :func:`fit_fir`
+(least squares with a fixed causal support) fits the band directly and works
+with a lead of a few samples, which is what a simulated path with a short
+converter latency has.
+
 Each path keeps its bulk delay as a whole number of samples (so that long
 propagation delays cost no taps); the rest of its response, which starts a few
 samples before the direct sound, becomes the taps. Above the band the
@@ -36,6 +42,7 @@ class Fir:
     delay: np.ndarray
     taps: np.ndarray
     pre_arrival_db: np.ndarray = None
+    error: np.ndarray = None  # (R, S): in-band max |FIR - response| / max |response|, where known
 
     def response(self, frequencies):
         """Complex response at `frequencies` (Hz): (F, R, S)."""
@@ -119,3 +126,66 @@ def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pr
     h[taps - fade:] *= 0.5 * (1 + np.cos(np.pi * (np.arange(fade) + 1) / (fade + 1)))[:, None, None]
     return Fir(rate_hz=float(rate_hz), delay=delay, taps=np.ascontiguousarray(np.moveaxis(h, 0, -1)),
                pre_arrival_db=pre_db)
+
+
+def fit_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps, lead_s=0.002, stop_weight=0.03):
+    """Causal FIRs by least squares: the response in band, nothing above the grid.
+
+    Every path gets taps ``delay ... delay + taps - 1`` with ``delay`` `lead_s`
+    before its direct sound (or 0); the taps minimise the squared error to
+    `response` at the grid frequencies up to `band_hi` (and at DC, extrapolated
+    as in :func:`frf_to_fir`) plus `stop_weight` squared times the response
+    from the top of the grid to Nyquist; between `band_hi` and the top of the
+    grid the response is free, which is what lets the filters start so close
+    to the direct sound. One pseudo-inverse serves every path.
+
+    Parameters
+    ----------
+    frequencies : ndarray (F,)
+        Uniform grid df, 2 df, ..., Hz.
+    response : ndarray (F, R, S) complex
+        DSP convention.
+    rate_hz : float
+    arrival_s : ndarray (R, S)
+        Direct-sound delay of every path, s.
+    band_hi : float
+        Top of the fitted band, Hz.
+    taps : int
+    lead_s : float
+        Taps kept before the direct sound.
+    stop_weight : float
+        Weight of the stop band against the band.
+
+    Returns
+    -------
+    Fir
+        With ``error`` filled in.
+    """
+    f = np.asarray(frequencies, float)
+    df = f[0]
+    arrival = np.asarray(arrival_s, float)
+    if np.any(arrival < 0):
+        raise SceneError("a path arrives before t = 0: delay its source first")
+    if f[-1] >= rate_hz / 2:
+        raise SceneError(f"rate {rate_hz:g} Hz is too low for a grid up to {f[-1]:g} Hz")
+    band = f <= band_hi
+    # in band the response; above it, with a small weight, the response tapered to zero at the top of
+    # the grid and zero beyond, up to Nyquist (unconstrained, the transition band would ring)
+    upper_f = np.r_[f[~band], np.arange(f[-1] + df, rate_hz / 2 + 1e-9, df)]
+    fit_f = np.r_[f[band], upper_f]
+    weight = np.r_[np.ones(band.sum()), np.full(len(upper_f), stop_weight)]
+    n = np.arange(int(taps))
+    rows = np.exp(-2j * np.pi * fit_f[:, None] * n / rate_hz)
+    pinv = np.linalg.pinv(np.concatenate([rows.real, rows.imag]) * np.r_[weight, weight][:, None], rcond=1e-9)
+    delay = np.maximum(np.floor(arrival * rate_hz).astype(int) - int(np.ceil(lead_s * rate_hz)), 0)
+    upper = response[~band] * taper(f[~band], band_hi, f[-1])[:, None, None]
+    target = np.concatenate([response[band], upper, np.zeros((len(upper_f) - len(upper),) + response.shape[1:])])
+    target = target * np.exp(2j * np.pi * fit_f[:, None, None] * delay[None] / rate_hz)
+    rhs = target * weight[:, None, None]
+    h = pinv @ np.concatenate([rhs.real, rhs.imag]).reshape(2 * len(rhs), -1)
+    h = h.reshape((len(n),) + response.shape[1:])
+    rows, target = rows[: band.sum()], target[: band.sum()]
+    fitted = np.einsum("fl,lrs->frs", rows, h)
+    scale = np.maximum(np.abs(target).max(axis=0), 1e-300)
+    error = np.abs(fitted - target).max(axis=0) / scale
+    return Fir(rate_hz=float(rate_hz), delay=delay, taps=np.ascontiguousarray(np.moveaxis(h, 0, -1)), error=error)

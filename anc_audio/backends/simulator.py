@@ -1,0 +1,535 @@
+"""The physics of a simulated rig, sample by sample: what its microphones record for a drive.
+
+:class:`Simulator` turns blocks of loudspeaker drive (the device's output
+channels, float32 full scale) into blocks of microphone signals (the device's
+input channels), through the scene's transfer matrices as causal FIRs. It
+knows nothing of streams or callbacks: :mod:`anc_audio.backends.loopback` runs
+it as a sound card, :mod:`anc_audio.backends.jack_sim` as a JACK client.
+
+Signal chain of every acoustic path (DESIGN.md section 10)::
+
+    drive --decimate--> internal rate --loudspeaker gain, band-pass--> acoustics (FIR)
+          --+ background noise--> interpolate --+ mic self-noise--> mic gain --clip--> recorded
+
+The acoustics are band-limited to 1.25 times the top of the rig's band, so
+they run at a low internal rate (3 kHz for 48 kHz and a 600 Hz band) and the
+resampling is stateful and linear phase; the converter latency is the
+resampling filters' delay plus the rest as a fractional delay in the FIRs, so
+every path is delayed by exactly ``latency_samples``. The reference input, when
+the rig has one, carries the primary's electric drive delayed by the same
+latency (a loopback cable through the same converters).
+
+Units: drives and recordings in full scale; the true fields (:meth:`read_truth`)
+in pascals at the microphones, before the mic gain.
+"""
+
+import threading
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..acoustics import scene as scenes
+from ..acoustics.fir import fit_fir, frf_to_fir
+from ..dsp.multirate import Decimator, Interpolator, lowpass
+from ..errors import DeviceError, SceneError
+from . import sim_kernels
+
+# Full-scale amplitude of the primary's drive that gives the rig's level_pa at the body centre.
+PRIMARY_DRIVE = 0.5
+# The internal rate is at least this many times the top of the scene's frequency grid.
+INTERNAL_OVERSAMPLING = 4.0
+# Stop-band attenuation of the resampling filters (their pass-band ripple is the same fraction).
+RESAMPLING_ATTENUATION_DB = 60.0
+# Length of every simulated path after its bulk delay, and how much of it precedes the direct sound.
+PATH_S = 0.03
+LEAD_S = 0.002
+# Extra delay that makes the temperature interpolation causal (seconds); it is taken out again.
+_INTERP_LEAD_S = 0.02
+P_REF = 20e-6  # Pa, 0 dB SPL
+FAULTS = ("dead_mic", "clipping", "xrun")
+
+
+def internal_factor(rate_hz, top_hz, step_hz):
+    """Largest whole decimation factor whose rate is a multiple of `step_hz` and >= 4 `top_hz`."""
+    for d in range(int(rate_hz // (INTERNAL_OVERSAMPLING * top_hz)), 0, -1):
+        ratio = rate_hz / d / step_hz
+        if abs(ratio - round(ratio)) < 1e-9:
+            return d
+    raise SceneError(f"no internal rate below {rate_hz:g} Hz is a multiple of the frequency step {step_hz:g} Hz "
+                     f"and at least {INTERNAL_OVERSAMPLING:g} x {top_hz:g} Hz: change scene.frequency_step_hz")
+
+
+def loudspeaker_response(frequencies, band_hz):
+    """Second-order high-pass and low-pass (Q = 1/sqrt 2) at the corners `band_hz`: complex (F,)."""
+    s = 2j * np.pi * np.asarray(frequencies, float)
+    wl, wh = 2 * np.pi * band_hz[0], 2 * np.pi * band_hz[1]
+    q = 1 / np.sqrt(2)
+    hp = s**2 / (s**2 + s * wl / q + wl**2)
+    lp = wh**2 / (s**2 + s * wh / q + wh**2)
+    return hp * lp
+
+
+@dataclass(frozen=True)
+class Paths:
+    """The acoustic FIRs at the internal rate, laid out for one matrix product per block.
+
+    Every actuator path shares one bulk delay (``actuator_offset`` samples) and
+    ``actuator_length`` taps; row ``j A + s`` of ``actuators`` holds tap
+    ``actuator_length - 1 - j`` of actuator s for every mic, so that a sliding
+    window over the time-major drive history multiplies it. ``primary`` holds
+    the incident then the scattered primary field the same way (L x 2 mics).
+    """
+
+    actuators: np.ndarray  # (L_a A) x mics, float32
+    primary: np.ndarray  # L_p x (2 mics), float32
+    actuator_offset: int
+    actuator_length: int
+    primary_offset: int
+    primary_length: int
+    actuator_fir: object  # Fir, mics x actuators, as designed (before merging)
+    primary_fir: object  # Fir, mics x 2: incident and scattered primary field
+
+    @property
+    def history(self):
+        """Low-rate samples of drive history that one block needs besides its own."""
+        return max(self.actuator_offset + self.actuator_length, self.primary_offset + self.primary_length) - 1
+
+
+def _columns(fir, cols):
+    """The paths of source columns `cols` of a Fir."""
+    return replace(fir, delay=fir.delay[:, cols], taps=fir.taps[:, cols], error=fir.error[:, cols])
+
+
+def _reversed_taps(fir, cols):
+    """Common bulk delay of the paths in `cols`, and their taps (mics x sources x L) with it taken out."""
+    delay = fir.delay[:, cols]
+    offset = int(delay.min())
+    rel = delay - offset
+    n = fir.taps.shape[-1]
+    full = np.zeros(delay.shape + (int(rel.max()) + n,))
+    for r, s in np.ndindex(delay.shape):
+        full[r, s, rel[r, s]:rel[r, s] + n] = fir.taps[r, cols[s]]
+    return offset, full[:, :, ::-1]
+
+
+class Simulator:
+    """A simulated rig: scene physics, loudspeakers, microphones, noise, latency and faults.
+
+    Parameters
+    ----------
+    rig : Rig
+        A rig with a scene.
+    transfer : Transfer, optional
+        The scene's transfer matrices (default: from the cache, computed if needed).
+    noise : bool
+        Background and microphone self-noise on (the rig's levels) or off.
+    max_frames : int, optional
+        Largest block :meth:`process` will be given (default: 8 x the rig's block size).
+    cache_dir : path, optional
+        Where scenes are cached (default: ``cache/`` beside the rig file).
+    """
+
+    def __init__(self, rig, transfer=None, noise=True, max_frames=None, cache_dir=None):
+        if rig.scene is None:
+            raise SceneError(f"{rig.path}: scene: a simulated rig needs a scene")
+        self.rig = rig
+        sc = rig.scene
+        ch = rig.channels
+        self.rate_hz = rig.device.samplerate_hz
+        self.inputs, self.outputs = rig.device.inputs, rig.device.outputs
+        self.max_frames = int(max_frames or 8 * rig.device.blocksize)
+        self._cache_dir = cache_dir or scenes.default_cache_dir(rig)
+        self._spec = scenes.spec_from_rig(rig)
+        freqs = scenes.frequency_grid(sc.band_hz, sc.frequency_step_hz)
+        self._transfer = transfer or scenes.load_or_compute(self._spec, freqs, self._cache_dir, rig.name)
+        self.frequencies = self._transfer.frequencies
+        self.factor = internal_factor(self.rate_hz, self.frequencies[-1], self.frequencies[0])
+        self.internal_rate_hz = self.rate_hz / self.factor
+
+        # resampling, and the converter latency around it
+        h = lowpass(self.rate_hz, self.frequencies[-1], self.internal_rate_hz - self.frequencies[-1],
+                    RESAMPLING_ATTENUATION_DB)
+        self.latency_samples = int(round(sc.latency_s * self.rate_hz))
+        chain = len(h) - 1  # two linear-phase filters of len(h) taps
+        if self.latency_samples < chain:
+            raise SceneError(f"{rig.path}: scene.latency_s: {sc.latency_s * 1e3:g} ms is below the simulator's "
+                             f"resampling delay of {chain / self.rate_hz * 1e3:.2f} ms")
+        self._rest_s = (self.latency_samples - chain) / self.rate_hz
+
+        # channels, 0-based: sources are the actuators then the primary; mics the inner then the outer
+        self._mic_cols = np.array(ch.inner + ch.outer, np.int64) - 1
+        self._act_cols = np.array(ch.actuators, np.int64) - 1
+        self._primary_col = None if ch.primary is None else ch.primary - 1
+        self._reference_col = None if ch.reference is None else ch.reference - 1
+        self.mics, self.actuators = len(self._mic_cols), len(self._act_cols)
+        rng = np.random.default_rng(sc.seed)
+        spread = sc.gain_spread_db
+        self.loudspeaker_gain = 10 ** (rng.uniform(-spread, spread, self.actuators + 1) / 20)
+        self.mic_gain = 10 ** (rng.uniform(-spread, spread, self.mics) / 20)
+        seeds = np.random.SeedSequence(sc.seed).spawn(2)
+        self._rng_noise, self._rng_primary = (np.random.default_rng(x) for x in seeds)
+
+        S = self.actuators + 1
+        # the drive is decimated straight from the device's output block, or from a work block that
+        # holds the actuators and the internally generated primary
+        cols = np.r_[self._act_cols, self._primary_col] if self._primary_col is not None else np.arange(S)
+        self._decimator = Decimator(h, self.factor, cols, self.max_frames)
+        self._interpolator = Interpolator(h, self.factor, self.mics, self.max_frames)
+        # the true fields go through their own interpolator, primed from the last low-rate samples
+        self._truth_interpolator = Interpolator(h, self.factor, 3 * self.mics, self.max_frames)
+        self._truth_start = False
+        k_max = self.max_frames // self.factor + 1
+        g2 = np.sum(h**2) * self.factor  # variance gain of the interpolator for white low-rate noise
+        self.noise = bool(noise)
+        # Background noise: white in the simulated band, its RMS the rig's level. Mic self-noise: white
+        # with the density of its level spread over the device's whole band, kept in the simulated band.
+        background = (P_REF * 10 ** (sc.noise.background_db_spl / 20)) ** 2
+        self_noise = (P_REF * 10 ** (sc.noise.mic_self_db_spl / 20)) ** 2 * self.internal_rate_hz / self.rate_hz
+        self._noise_sigma = np.sqrt((background + self_noise) / g2)
+
+        # state touched by the stream thread only
+        self._drive = np.zeros((self.max_frames, S), np.float32)
+        self._out = np.zeros((self.max_frames, self.inputs), np.float32)
+        self._reference = np.zeros(self.latency_samples, np.float32)
+        self._k_max = k_max
+        # low-rate drive history, time-major: the actuators, and the primary
+        self._hist_act = np.zeros((0, self.actuators), np.float32)
+        self._hist_primary = np.zeros((0, 1), np.float32)
+        self._filled = 0
+        self._work = {}
+        self.samples = 0  # device samples processed so far
+
+        # state set by the user's thread and read once per block
+        self._lock = threading.Lock()
+        self.temperature_c = sc.temperature_c
+        self.body_offset_m = np.zeros(3)
+        self.body_present = True
+        self._dead = np.zeros(self.mics, bool)
+        self._overdrive = np.ones(self.mics)
+        self._scale = self.mic_scale.copy()  # full scale per Pa of each mic, faults included
+        self._xruns_pending = 0
+        self._truth_on = False
+        self._truth = []
+        self._primary_signal = ("tone", rig.control.frequency_hz, PRIMARY_DRIVE)
+        self._interp_fir = None
+        self._present, self._removed = self._design(self._transfer.present, self._transfer.removed)
+        self._paths = self._present
+
+    # ------------------------------------------------------------------ design
+    def _arrival_s(self, ratio=1.0):
+        """Direct-sound delay of every path (mics x sources), the plane wave's lead included."""
+        c = self._spec.speed_of_sound
+        rec = np.asarray(self._spec.receivers)
+        arr = np.stack([s.free_delay_s(rec, c) for s in self._spec.sources], axis=1) * ratio
+        return arr + self._plane_wave_delay_s()[None, :]
+
+    def _plane_wave_delay_s(self):
+        """Delay that puts a plane wave's arrival at every mic after t = 0 (0 for point sources)."""
+        c = self._spec.speed_of_sound
+        rec = np.asarray(self._spec.receivers)
+        out = np.zeros(len(self._spec.sources))
+        for i, s in enumerate(self._spec.sources):
+            if s.kind == "plane_wave":
+                out[i] = max(0.0, float(np.max(-s.free_delay_s(rec, c)))) + 1e-3
+        return out
+
+    def _design(self, present, removed, ratio=1.0):
+        """Paths for the body present and removed from transfer matrices (F x mics x sources)."""
+        sc = self.rig.scene
+        f = self.frequencies
+        A = self.actuators
+        qdot_fs = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density  # volume acceleration at full scale
+        scale = self.loudspeaker_gain * np.r_[np.full(A, qdot_fs), 1.0 / PRIMARY_DRIVE]
+        chain = loudspeaker_response(f, sc.loudspeaker_band_hz)[:, None] * scale[None, :]
+        chain = chain * np.exp(-2j * np.pi * f[:, None] * (self._rest_s + self._plane_wave_delay_s()[None, :]))
+        arrival = self._arrival_s(ratio) + self._rest_s
+
+        def design(response, cols):
+            return fit_fir(f, response * chain[:, None, cols], self.internal_rate_hz, arrival[:, cols],
+                           band_hi=sc.band_hz[1], taps=int(np.ceil(PATH_S * self.internal_rate_hz)), lead_s=LEAD_S)
+
+        both = np.r_[0:A, 0:A]
+        acts = design(np.concatenate([present[:, :, :A], removed[:, :, :A]], axis=2), both)
+        prim = design(np.concatenate([removed[:, :, A:], present[:, :, A:] - removed[:, :, A:]], axis=2), [A, A])
+        primary_offset, primary = _reversed_taps(prim, [0, 1])
+        designs = []
+        for cols, scattered in ((np.arange(A), 1.0), (np.arange(A, 2 * A), 0.0)):
+            offset, act = _reversed_taps(acts, cols)
+            R, _, L = act.shape
+            taps = np.concatenate([primary[:, 0], primary[:, 1] * scattered], axis=0)
+            designs.append(Paths(
+                actuators=np.ascontiguousarray(act.transpose(2, 1, 0).reshape(L * A, R), np.float32),
+                primary=np.ascontiguousarray(taps.T, np.float32), actuator_offset=offset, actuator_length=L,
+                primary_offset=primary_offset, primary_length=primary.shape[-1],
+                actuator_fir=_columns(acts, cols), primary_fir=prim))
+        return tuple(designs)
+
+    def _warped(self, ratio):
+        """Transfer matrices at the speed of sound c0 / ratio: T'(f) = T(f ratio) (Helmholtz scaling)."""
+        if self._interp_fir is None:
+            lead = np.exp(-2j * np.pi * self.frequencies * _INTERP_LEAD_S)[:, None, None]
+            arrival = self._arrival_s()
+            arrival = np.concatenate([arrival, arrival], axis=1) + _INTERP_LEAD_S
+            both = np.concatenate([self._transfer.present, self._transfer.removed], axis=2)
+            pw = np.exp(-2j * np.pi * self.frequencies[:, None] * self._plane_wave_delay_s()[None, :])
+            both = both * np.concatenate([pw, pw], axis=1)[:, None, :]
+            self._interp_fir = frf_to_fir(self.frequencies, both * lead, self.internal_rate_hz, arrival,
+                                          band_hi=self.rig.scene.band_hz[1])
+        f = self.frequencies * ratio
+        both = self._interp_fir.response(f) * np.exp(2j * np.pi * f * _INTERP_LEAD_S)[:, None, None]
+        pw = np.exp(2j * np.pi * f[:, None] * self._plane_wave_delay_s()[None, :])
+        both = both * np.concatenate([pw, pw], axis=1)[:, None, :]
+        S = len(self._spec.sources)
+        return both[:, :, :S], both[:, :, S:]
+
+    # ------------------------------------------------------------ user methods
+    def remove_body(self):
+        """Take the body out of the field (the mics then record the free field)."""
+        with self._lock:
+            self.body_present = False
+            self._paths = self._removed
+
+    def insert_body(self, offset_m=None):
+        """Put the body back, optionally `offset_m` (x, y, z in metres) off its first position.
+
+        An offset needs the scene of the moved body: seconds for a sphere, a full
+        scene computation (cached) for a BEM body.
+        """
+        offset = np.zeros(3) if offset_m is None else np.asarray(offset_m, float)
+        with self._lock:
+            if not np.allclose(offset, self.body_offset_m):
+                self._redesign(offset, self.temperature_c)
+            self.body_present = True
+            self._paths = self._present
+
+    def set_temperature(self, temperature_c):
+        """Change the air temperature: every path's speed of sound drifts, c = 331.3 + 0.606 T."""
+        with self._lock:
+            self._redesign(self.body_offset_m, float(temperature_c))
+            self._paths = self._present if self.body_present else self._removed
+
+    def _redesign(self, offset, temperature_c):
+        from ..rig import speed_of_sound
+
+        ratio = self._spec.speed_of_sound / speed_of_sound(temperature_c)
+        if np.any(offset != 0):
+            body = self._spec.body
+            moved = replace(body, center=tuple(np.asarray(body.center) + offset))
+            spec = replace(self._spec, body=moved)
+            tr = scenes.load_or_compute(spec, self.frequencies, self._cache_dir, self.rig.name)
+            present, removed = tr.present, tr.removed
+            if ratio != 1.0:
+                raise SceneError("a moved body and a temperature change cannot be simulated together yet")
+        elif ratio != 1.0:
+            present, removed = self._warped(ratio)
+        else:
+            present, removed = self._transfer.present, self._transfer.removed
+        self._present, self._removed = self._design(present, removed, ratio)
+        self.body_offset_m = offset
+        self.temperature_c = temperature_c
+
+    def set_primary(self, kind="tone", frequency_hz=None, level=PRIMARY_DRIVE):
+        """What drives the primary source when the rig gives it no output channel.
+
+        Parameters
+        ----------
+        kind : {'tone', 'noise', 'off'}
+        frequency_hz : float, optional
+            Of the tone (default: the rig's control frequency).
+        level : float
+            Peak (tone) or RMS (white noise) of the electric drive, full scale.
+        """
+        if kind not in ("tone", "noise", "off"):
+            raise ValueError(f"primary signal {kind!r}: expected 'tone', 'noise' or 'off'")
+        self._primary_signal = (kind, frequency_hz or self.rig.control.frequency_hz, float(level))
+
+    @property
+    def primary_internal(self):
+        """True when the simulator drives the primary itself (the rig has no primary output channel)."""
+        return self._primary_col is None
+
+    def inject_fault(self, kind, channel=None, gain_db=30.0):
+        """Break something, as it happens on hardware.
+
+        Parameters
+        ----------
+        kind : {'dead_mic', 'clipping', 'xrun'}
+            'dead_mic': the input `channel` reads a flat zero. 'clipping': the
+            preamp of `channel` (every mic when None) gains `gain_db`, so that
+            the input clips at full scale. 'xrun': the next block is dropped
+            (the stream reports it in the callback's status).
+        channel : int, optional
+            1-based device input channel of a mic.
+        """
+        if kind not in FAULTS:
+            raise ValueError(f"fault {kind!r}: expected one of {', '.join(FAULTS)}")
+        if kind == "xrun":
+            self._xruns_pending += 1
+            return
+        mics = slice(None) if channel is None and kind == "clipping" else self._mic_index(channel)
+        if kind == "dead_mic":
+            self._dead[mics] = True
+        else:
+            self._overdrive[mics] = 10 ** (gain_db / 20)
+        self._scale = self.mic_scale * self._overdrive * ~self._dead
+
+    def clear_faults(self):
+        """Every mic works again."""
+        self._dead[:] = False
+        self._overdrive[:] = 1.0
+        self._scale = self.mic_scale.copy()
+        self._xruns_pending = 0
+
+    def take_xrun(self):
+        """True (once per injected xrun) when the next block is to be dropped; for the stream."""
+        if self._xruns_pending:
+            self._xruns_pending -= 1
+            return True
+        return False
+
+    def _mic_index(self, channel):
+        hits = np.flatnonzero(self._mic_cols == (channel or 0) - 1)
+        if not hits.size:
+            raise DeviceError(f"input channel {channel} is not a mic of rig {self.rig.name}")
+        return int(hits[0])
+
+    def record_truth(self, on=True):
+        """Keep the true fields of every block from now on (see :meth:`read_truth`)."""
+        self._truth = []
+        self._truth_start = bool(on)
+        self._truth_on = bool(on)
+
+    def read_truth(self):
+        """True fields at the mics since the last call, in Pa, aligned with the recorded samples.
+
+        Returns
+        -------
+        dict of ndarray (frames x mics)
+            'incident': the primary's field with no body; 'scattered': the
+            primary's field scattered by the body; 'actuators': the total field
+            of the loudspeakers. Noise is not in them.
+        """
+        chunks, self._truth = self._truth, []
+        keys = ("incident", "scattered", "actuators")
+        both = np.concatenate(chunks) if chunks else np.zeros((0, 3 * self.mics))
+        return {k: both[:, i * self.mics:(i + 1) * self.mics] for i, k in enumerate(keys)}
+
+    @property
+    def mic_scale(self):
+        """Full scale per pascal of each mic (inner then outer), its gain included."""
+        return self.mic_gain / self.rig.scene.mic_full_scale_pa
+
+    @property
+    def paths(self):
+        """The acoustic paths in use (body present or removed)."""
+        return self._paths
+
+    # ----------------------------------------------------------- the signal
+    def _primary_drive(self, frames):
+        kind, f0, level = self._primary_signal
+        n = self.samples + np.arange(frames)
+        if kind == "tone":
+            return level * np.sin(2 * np.pi * f0 * n / self.rate_hz)
+        if kind == "noise":
+            return level * self._rng_primary.standard_normal(frames)
+        return np.zeros(frames)
+
+    def process(self, dac):
+        """Recorded input block (frames x inputs, float32) for a block of drive (frames x outputs).
+
+        Sample n of the result is what the mics record while sample n of `dac`
+        is played: every path is delayed by its propagation time plus
+        ``latency_samples``. The returned array is reused by the next call.
+        """
+        frames = dac.shape[0]
+        if dac.shape[1] != self.outputs:
+            raise DeviceError(f"drive has {dac.shape[1]} channels, the simulated device {self.outputs} outputs")
+        if frames > self.max_frames:
+            raise DeviceError(f"block of {frames} frames is longer than the {self.max_frames} the simulator "
+                              "was built for (max_frames)")
+        paths = self._paths
+        if self._primary_col is None:
+            drive = self._drive[:frames]
+            drive[:, :-1] = dac[:, self._act_cols]
+            drive[:, -1] = self._primary_drive(frames)
+            primary = drive[:, -1]
+        else:
+            drive, primary = dac, dac[:, self._primary_col]
+        z = self._decimator.process(drive)
+        k = z.shape[0]
+        if self._truth_start:
+            n = self._truth_interpolator.history
+            recent = np.zeros((n, 3 * self.mics))
+            if self._filled >= paths.history + n:
+                recent[:] = np.concatenate(self._fields(paths, self._filled, n), axis=1)
+            self._truth_interpolator.set_history(recent, self._interpolator.phase)
+            self._truth_start = False
+        self._append(z, paths)
+        incident, scattered, act = self._fields(paths, self._filled, k)
+        acoustic = (act + incident + scattered).astype(float)
+        if self.noise:
+            acoustic += self._noise_sigma * self._rng_noise.standard_normal((k, self.mics))
+        pressure = self._interpolator.process(acoustic, frames)
+        if self._truth_on:
+            parts = np.concatenate([incident, scattered, act], axis=1).astype(float)
+            self._truth.append(self._truth_interpolator.process(parts, frames).copy())
+        out = self._out[:frames]
+        sim_kernels.record(pressure, self._scale, self._mic_cols, out)
+        if self._reference_col is not None:
+            line = np.concatenate([self._reference, primary])
+            out[:, self._reference_col] = np.clip(line[:frames], -1.0, 1.0)
+            self._reference = line[frames:]
+        self.samples += frames
+        return out
+
+    def _fields(self, paths, end, k):
+        """Incident primary, scattered primary and actuator fields (k x mics, Pa) of the k low-rate
+        samples that end at history row `end`: one matrix product per group of sources."""
+        if k == 0:
+            empty = np.zeros((0, self.mics), np.float32)
+            return empty, empty, empty
+        act = _hankel_product(self._hist_act, end - paths.actuator_offset - k - paths.actuator_length + 1, k,
+                              paths.actuator_length, paths.actuators, self._work)
+        prim = _hankel_product(self._hist_primary, end - paths.primary_offset - k - paths.primary_length + 1, k,
+                               paths.primary_length, paths.primary, self._work)
+        return prim[:, : self.mics], prim[:, self.mics:], act
+
+    def _append(self, z, paths):
+        """Add the block's low-rate drive to the history, keeping what the paths need."""
+        k = z.shape[0]
+        A = self.actuators
+        keep = paths.history + self._truth_interpolator.history
+        if self._hist_act.shape[0] < keep + self._k_max:
+            size = 4 * (keep + self._k_max)
+            n = min(self._filled, keep)
+            act, prim = np.zeros((size, A), np.float32), np.zeros((size, 1), np.float32)
+            act[keep - n:keep] = self._hist_act[self._filled - n:self._filled]
+            prim[keep - n:keep] = self._hist_primary[self._filled - n:self._filled]
+            self._hist_act, self._hist_primary, self._filled = act, prim, keep
+        if self._filled + k > self._hist_act.shape[0]:
+            self._hist_act[:keep] = self._hist_act[self._filled - keep:self._filled]
+            self._hist_primary[:keep] = self._hist_primary[self._filled - keep:self._filled]
+            self._filled = keep
+        self._hist_act[self._filled:self._filled + k] = z[:, :A]
+        self._hist_primary[self._filled:self._filled + k, 0] = z[:, A]
+        self._filled += k
+
+
+def _hankel_product(history, base, k, length, weights, work):
+    """Sum over lags of drive history times time-reversed taps, as one matrix product.
+
+    Row i of the Hankel matrix is rows ``base + i ... base + i + length - 1``
+    of `history` (time-major, C-contiguous, C channels) flattened: a
+    contiguous run of the history, so the matrix is a strided view that one
+    copy makes BLAS-ready. `work` (a dict) keeps the buffers between calls.
+    """
+    C = history.shape[1]
+    width = length * C
+    key = (width, weights.shape[1])
+    if key not in work or work[key][0].shape[0] < k:
+        work[key] = (np.zeros((k, width), np.float32), np.zeros((k, weights.shape[1]), np.float32))
+    X, out = work[key][0][:k], work[key][1][:k]
+    view = np.ndarray((k, width), np.float32, buffer=history, offset=base * C * history.itemsize,
+                      strides=(C * history.itemsize, history.itemsize))
+    np.copyto(X, view)
+    return np.matmul(X, weights, out=out)
