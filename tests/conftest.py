@@ -109,6 +109,11 @@ def jack_server():
             pytest.fail("jackd -d dummy did not start")
     rate, block = client.samplerate, client.blocksize
     client.close()
+    import sys
+
+    if proc is not None and "sounddevice" in sys.modules:  # PortAudio started before the server: re-read
+        sys.modules["sounddevice"]._terminate()
+        sys.modules["sounddevice"]._initialize()
     if (rate, block) != (48000, 256):
         pytest.fail(f"the running JACK server has {rate} Hz, {block} frames; the tests need 48000 Hz, 256")
     yield
