@@ -63,6 +63,11 @@ class Reader:
             self.fail(key, f"{value:g}{u} must be at most {high:g}{u}")
         return value
 
+    def boolean(self, value, key):
+        if not isinstance(value, bool):
+            self.fail(key, f"expected true or false, got {_kind(value)}")
+        return value
+
     def integer(self, value, key, unit, low=None, high=None):
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             self.fail(key, f"expected a whole number of {unit}, got {_kind(value)}")

@@ -97,12 +97,12 @@ def cmd_scene(args):
 
 
 def _lambda_arg(text):
-    if text in ("none", "gcv"):
+    if text in ("none", "gcv", "auto"):
         return text
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not none, gcv or a number") from None
+        raise argparse.ArgumentTypeError(f"{text!r} is not auto, none, gcv or a number") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"{value:g} must not be negative")
     return value
@@ -139,6 +139,54 @@ def cmd_study(args):
     return 0
 
 
+def _backend(args, r, **sim_kwargs):
+    from .backends import open_backend
+
+    kind = args.backend or r.backend
+    if kind == "sim":
+        return open_backend(r, backend="sim", noise=not args.no_noise, **sim_kwargs)
+    return open_backend(r, backend="soundcard", device=args.device)
+
+
+def cmd_calibrate(args):
+    import time
+
+    from .calibration import calibrate
+    from .report import print_calibration, take_progress
+
+    r = load_rig(args.rig)
+    out = Path(args.out) if args.out else Path("calibrate") / r.name
+    backend = _backend(args, r)
+    t0 = time.perf_counter()
+
+    def prompt(message):
+        if args.yes:
+            print(f"{message}: --yes, going on")
+        else:
+            input(f"{message} ")
+
+    with take_progress() as progress:
+        cal = calibrate(r, backend, out, stage=args.stage, lam=args.lam, prompt=prompt, progress=progress)
+    if cal is None:
+        print(f"stage {args.stage} measured and kept in {out}; measure the other stage to complete the calibration")
+        return 0
+    summary = {**cal.summary(), "folder": str(out), "command_wall_seconds": round(time.perf_counter() - t0, 3)}
+    print_calibration(summary)
+    write_json(args.json, summary)
+    return 0
+
+
+def cmd_identify(args):
+    from .calibration import identify_folder
+    from .report import print_calibration
+
+    cal = identify_folder(args.folder, lam=args.lam)
+    summary = {**cal.summary(), "folder": str(args.folder)}
+    print_calibration(summary)
+    write_json(args.json, summary)
+    return 0
+
+
 def cmd_devices(args):
     from .backends.soundcard import list_devices
     from .report import print_devices
@@ -160,7 +208,7 @@ def cmd_sim_jack(args):
     with JackSimulator(sim, name=args.name) as js:
         print(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
               f"(loudspeakers), {sim.rate_hz} Hz, rig {r.name}", flush=True)
-        print(f"use it as the sound card: device.name '{js.name}' (e.g. --backend soundcard --device {js.name}); "
+        print(f"use it as the sound card: --backend soundcard --device {js.name} (or device.name: {js.name}); "
               "Ctrl+C to stop", flush=True)
         stop = threading.Event()
         try:
@@ -171,6 +219,12 @@ def cmd_sim_jack(args):
             raise js.error
         print(f"{js.periods} periods simulated, {js.xruns} JACK xruns", flush=True)
     return 0
+
+
+def _backend_args(p):
+    p.add_argument("--backend", choices=("sim", "soundcard"), help="override the rig's backend")
+    p.add_argument("--device", help="sound card: override device.name (e.g. anc-sim for sim-jack)")
+    p.add_argument("--no-noise", action="store_true", help="simulator: no background or microphone noise")
 
 
 def build_parser():
@@ -204,6 +258,26 @@ def build_parser():
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the figures (default: runs)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_study)
+
+    p = sub.add_parser("calibrate", help="measure FRFs with and without the body; identify G, H_i and H_p")
+    p.add_argument("rig", help="rig file, or the name of a bundled rig")
+    p.add_argument("--out", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
+    p.add_argument("--stage", choices=("present", "removed"), help="measure one stage only (the other is kept "
+                   "from the folder, or measured later)")
+    p.add_argument("--yes", action="store_true", help="answer the prompts (body in place, body removed) for scripts")
+    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
+                   help="Tikhonov lambda: auto (discrepancy principle, GCV fallback), gcv, none or a number "
+                        "relative to the largest singular value (default: the rig's calibration.lambda)")
+    _backend_args(p)
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("identify", help="identify again from the FRFs stored in a calibration folder")
+    p.add_argument("folder", help="calibration folder (e.g. calibrate/paper-config3)")
+    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
+                   help="as for calibrate (default: the stored rig's calibration.lambda)")
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("devices", help="list the audio devices PortAudio sees, with channels and rates")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")

@@ -75,3 +75,47 @@ def study_figure(result, path):
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
+
+
+def calibration_figures(cal, folder):
+    """``lambda.png`` (estimation error against lambda at f0) and ``scattered.png`` (the paper's Figs 10
+    and 11: magnitude and phase of the measured and estimated scattered field at every outer mic)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    i = cal.f0_index
+    f0 = cal.frequencies[i]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.loglog(cal.lambda_curve[:, 0], 100 * cal.lambda_curve[:, 1], "-o", ms=3, label="estimation error")
+    ax.axvline(cal.lam_relative[i], color="C1", ls="--", label=f"chosen ({cal.lam_method})")
+    ax.set_xlabel("lambda / largest singular value of T_in")
+    ax.set_ylabel("||G p - s|| / ||s||  (%)")
+    ax.set_title(f"{cal.rig['name']}: primary's scattered field at {f0:g} Hz; without regularisation "
+                 f"{100 * cal.estimation_error_unregularized:.0f}%", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(folder / "lambda.png", dpi=110)
+    plt.close(fig)
+
+    s, est = cal.scattered_primary()
+    mics = np.arange(1, len(s) + 1)
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    a.plot(mics, 20 * np.log10(np.abs(s) + 1e-12), "o-", label="measured")
+    a.plot(mics, 20 * np.log10(np.abs(est) + 1e-12), "s--", label="estimated, G p")
+    a.set_ylabel("magnitude (dB FS)")
+    a.set_title(f"{cal.rig['name']}: scattered field of the primary at {f0:g} Hz, estimation error "
+                f"{100 * cal.estimation_error:.1f}%", fontsize=9)
+    a.legend()
+    a.grid(alpha=0.3)
+    b.plot(mics, np.degrees(np.angle(s)), "o-")
+    b.plot(mics, np.degrees(np.angle(est)), "s--")
+    b.set_ylabel("phase (deg)")
+    b.set_xlabel("outer mic")
+    b.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(folder / "scattered.png", dpi=110)
+    plt.close(fig)

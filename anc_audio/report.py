@@ -141,3 +141,42 @@ def print_devices(devices):
     Console().print(table)
     if not devices:
         print("no devices: is the interface connected, or a JACK server running?")
+
+
+@contextlib.contextmanager
+def take_progress():
+    """Progress of calibration takes: one bar per stage; yields ``progress(stage, done, total, take)``."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as prog:
+        tasks = {}
+
+        def progress(stage, done, total, take):
+            if stage not in tasks:
+                tasks[stage] = prog.add_task(f"body {stage}", total=total)
+            prog.update(tasks[stage], completed=done, description=f"body {stage}: {take}")
+
+        yield progress
+
+
+def print_calibration(s):
+    """Summary table of a calibration."""
+    from rich.console import Console
+    from rich.table import Table
+
+    lam = s["lambda"]
+    t = Table(title=f"calibration of {s['name']} ({s.get('folder', '')})", show_header=False)
+    t.add_column("", style="bold")
+    t.add_column("")
+    t.add_row("control frequency", f"{s['frequency_hz']:g} Hz")
+    t.add_row("estimation error", f"{100 * s['estimation_error']:.1f} % (lambda {lam['method']}: "
+              f"{lam['relative']:.2e} x s_max), {100 * s['estimation_error_unregularized']:.1f} % without")
+    t.add_row("condition of T_in", f"{lam['condition_T_in']:.3g}")
+    t.add_row("worst path SNR", f"{s['snr_db_min']:.1f} dB (median over the band)")
+    t.add_row("round trip", "not measured (no reference)" if not s["round_trip_s"] == s["round_trip_s"]
+              else f"{1e3 * s['round_trip_s']:.2f} ms (reference input)")
+    t.add_row("FIRs at f0", ", ".join(f"{k} {100 * v:.2g} %" for k, v in s["fir_error_at_f0"].items()))
+    t.add_row("audio / wall time", f"{s['measurement_seconds']:.1f} s / {s['wall_seconds']:.1f} s")
+    for note in s.get("notes", []):
+        t.add_row("note", note)
+    Console().print(t)

@@ -68,6 +68,23 @@ class Safety:
 
 
 @dataclass(frozen=True)
+class Calibration:
+    """How `anc-audio calibrate` measures (sweeps, gates) and identifies."""
+
+    band_hz: tuple = (40.0, 600.0)  # analysis band; the sweeps reach half an octave beyond it
+    level_dbfs: float = -12.0  # RMS of each sweep
+    sweep_s: float = 2.0
+    tail_s: float = 0.5  # silence after each sweep, for the decay and the round trip
+    window_s: float = 0.25  # impulse-response window for the FRFs
+    frequency_step_hz: float = 5.0
+    method: str = "sequential"  # or 'interleaved' (overlapping sweeps, for linear rigs)
+    lam: object = "auto"  # 'auto', 'gcv', 'none' or a number relative to the largest singular value
+    retakes: int = 2
+    snr_min_db: float = 10.0
+    keep_raw: bool = True  # store every take's recording in the calibration folder
+
+
+@dataclass(frozen=True)
 class Primary:
     """The primary (noise) source of a simulated rig."""
 
@@ -126,6 +143,7 @@ class Rig:
     control: Control
     safety: Safety
     scene: object  # Scene, or None for a sound-card rig without a model
+    calibration: Calibration = Calibration()
     path: str = ""
 
     def hash(self):
@@ -193,7 +211,7 @@ def from_dict(data, source="<rig>"):
     """Validate plain data (as parsed from YAML) into a :class:`Rig`."""
     r = Reader(source)
     top = r.mapping(data, "", required=("name", "backend", "channels"),
-                    optional=("description", "device", "control", "safety", "scene"))
+                    optional=("description", "device", "control", "safety", "scene", "calibration"))
     backend = r.choice(top["backend"], "backend", BACKENDS)
     channels_map = r.mapping(top["channels"], "channels", required=("inner", "outer", "actuators"),
                              optional=("primary", "reference"))
@@ -213,9 +231,10 @@ def from_dict(data, source="<rig>"):
         if top.get("scene") is None:
             r.fail("scene", "a simulated rig needs a scene")
         scene = _scene(r, top["scene"], channels)
+    calibration = _calibration(r, top.get("calibration"), scene, control, device)
     return Rig(name=r.string(top["name"], "name"), description=r.string(top.get("description", ""), "description"),
                backend=backend, device=device, channels=channels, control=control, safety=safety,
-               scene=scene, path=source)
+               scene=scene, calibration=calibration, path=source)
 
 
 def _device(r, data, channels, backend):
@@ -289,6 +308,36 @@ def _safety(r, data):
     return Safety(output_limit=r.number(d.get("output_limit", 0.5), "safety.output_limit", "full scale",
                                         low=0.0, high=1.0, open_low=True),
                   ramp_s=r.number(d.get("ramp_s", 1.0), "safety.ramp_s", "s", low=0.0, high=60.0))
+
+
+def _calibration(r, data, scene, control, device):
+    keys = ("band_hz", "level_dbfs", "sweep_s", "tail_s", "window_s", "frequency_step_hz", "method", "lambda",
+            "retakes", "snr_min_db", "keep_raw")
+    d = r.mapping(data or {}, "calibration", optional=keys)
+    default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
+    band = r.vector(d.get("band_hz", default_band), "calibration.band_hz", "Hz", length=2)
+    if not 0 < band[0] < control.frequency_hz < band[1]:
+        r.fail("calibration.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must contain the control frequency "
+                                      f"{control.frequency_hz:g} Hz")
+    if band[1] * 2 ** 0.5 >= device.samplerate_hz / 2:
+        r.fail("calibration.band_hz", f"{band[1]:g} Hz: the sweep's half octave above it passes Nyquist")
+    lam = d.get("lambda", "auto")
+    if isinstance(lam, str):
+        r.choice(lam, "calibration.lambda", ("auto", "gcv", "none"))
+    else:
+        lam = r.number(lam, "calibration.lambda", "relative to the largest singular value", low=0.0)
+    sweep = r.number(d.get("sweep_s", 2.0), "calibration.sweep_s", "s", low=0.1, high=600.0)
+    return Calibration(
+        band_hz=tuple(band), sweep_s=sweep, lam=lam,
+        level_dbfs=r.number(d.get("level_dbfs", -12.0), "calibration.level_dbfs", "dBFS", low=-80.0, high=-3.0),
+        tail_s=r.number(d.get("tail_s", 0.5), "calibration.tail_s", "s", low=0.0, high=60.0),
+        window_s=r.number(d.get("window_s", 0.25), "calibration.window_s", "s", low=0.01, high=10.0),
+        frequency_step_hz=r.number(d.get("frequency_step_hz", 5.0), "calibration.frequency_step_hz", "Hz",
+                                   low=0.1, high=band[1] - band[0]),
+        method=r.choice(d.get("method", "sequential"), "calibration.method", ("sequential", "interleaved")),
+        retakes=r.integer(d.get("retakes", 2), "calibration.retakes", "takes", low=0, high=10),
+        snr_min_db=r.number(d.get("snr_min_db", 10.0), "calibration.snr_min_db", "dB", low=-20.0, high=100.0),
+        keep_raw=r.boolean(d.get("keep_raw", True), "calibration.keep_raw"))
 
 
 def _scene(r, data, channels):

@@ -128,33 +128,45 @@ def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pr
                pre_arrival_db=pre_db)
 
 
-def fit_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps, lead_s=0.002, stop_weight=0.03):
+def fit_fir(frequencies, response, rate_hz, arrival_s, band_hz, taps, lead_s=0.002, stop_weight=0.03,
+            out_weight=None, anchor=None, relative=False):
     """Causal FIRs by least squares: the response in band, nothing above the grid.
 
     Every path gets taps ``delay ... delay + taps - 1`` with ``delay`` `lead_s`
     before its direct sound (or 0); the taps minimise the squared error to
-    `response` at the grid frequencies up to `band_hi` (and at DC, extrapolated
-    as in :func:`frf_to_fir`) plus `stop_weight` squared times the response
-    from the top of the grid to Nyquist; between `band_hi` and the top of the
-    grid the response is free, which is what lets the filters start so close
-    to the direct sound. One pseudo-inverse serves every path.
+    `response` at the grid frequencies in `band_hz`, plus, weighted by
+    `stop_weight`, the response tapered to zero from the top of the band to
+    the top of the grid and zero from there to Nyquist (and, weighted by
+    `out_weight`, the response below the band). Between the band and the top
+    of the grid the response is almost free, which is what lets the filters
+    start so close to the direct sound. One pseudo-inverse serves every path.
 
     Parameters
     ----------
     frequencies : ndarray (F,)
-        Uniform grid df, 2 df, ..., Hz.
+        Increasing, evenly spaced above the band, Hz.
     response : ndarray (F, R, S) complex
         DSP convention.
     rate_hz : float
     arrival_s : ndarray (R, S)
         Direct-sound delay of every path, s.
-    band_hi : float
-        Top of the fitted band, Hz.
+    band_hz : float or (float, float)
+        Top of the fitted band (from 0), or its edges, Hz.
     taps : int
     lead_s : float
         Taps kept before the direct sound.
     stop_weight : float
-        Weight of the stop band against the band.
+        Weight of the frequencies above the band against the band.
+    out_weight : float, optional
+        Weight of the grid frequencies below the band (default `stop_weight`).
+    anchor : (float, float), optional
+        (frequency on the grid, weight): one frequency fitted with that weight
+        on top of the rest, for a response that must be right there (tonal control).
+    relative : bool
+        Weight each band frequency by the inverse of the paths' RMS response
+        there (capped at 100 times the median), so that the fit is as good
+        relative to the response where it is weak (a scattered field at low
+        frequency, below a loudspeaker's resonance) as where it is strong.
 
     Returns
     -------
@@ -162,30 +174,38 @@ def fit_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps, lead_s=0.0
         With ``error`` filled in.
     """
     f = np.asarray(frequencies, float)
-    df = f[0]
+    lo, hi = (0.0, float(band_hz)) if np.isscalar(band_hz) else map(float, band_hz)
+    df = f[1] - f[0] if len(f) > 1 else f[0]
     arrival = np.asarray(arrival_s, float)
     if np.any(arrival < 0):
         raise SceneError("a path arrives before t = 0: delay its source first")
     if f[-1] >= rate_hz / 2:
         raise SceneError(f"rate {rate_hz:g} Hz is too low for a grid up to {f[-1]:g} Hz")
-    band = f <= band_hi
-    # in band the response; above it, with a small weight, the response tapered to zero at the top of
-    # the grid and zero beyond, up to Nyquist (unconstrained, the transition band would ring)
-    upper_f = np.r_[f[~band], np.arange(f[-1] + df, rate_hz / 2 + 1e-9, df)]
-    fit_f = np.r_[f[band], upper_f]
-    weight = np.r_[np.ones(band.sum()), np.full(len(upper_f), stop_weight)]
+    band = (f >= lo) & (f <= hi)
+    below, above = f < lo, f > hi
+    beyond = np.arange(f[-1] + df, rate_hz / 2 + 1e-9, df)
+    pin = np.zeros(len(f), bool) if anchor is None else np.abs(f - anchor[0]) == np.abs(f - anchor[0]).min()
+    fit_f = np.r_[f[band], f[below], f[above], beyond, f[pin]]
+    inband = np.ones(band.sum())
+    if relative and band.any():
+        rms = np.sqrt(np.mean(np.abs(response[band]) ** 2, axis=(1, 2)))
+        inband = np.median(rms) / np.maximum(rms, np.median(rms) / 100)
+    weight = np.r_[inband, np.full(below.sum(), stop_weight if out_weight is None else out_weight),
+                   np.full(above.sum() + len(beyond), stop_weight), np.full(pin.sum(), 0 if anchor is None
+                                                                             else anchor[1])]
     n = np.arange(int(taps))
     rows = np.exp(-2j * np.pi * fit_f[:, None] * n / rate_hz)
     pinv = np.linalg.pinv(np.concatenate([rows.real, rows.imag]) * np.r_[weight, weight][:, None], rcond=1e-9)
-    delay = np.maximum(np.floor(arrival * rate_hz).astype(int) - int(np.ceil(lead_s * rate_hz)), 0)
-    upper = response[~band] * taper(f[~band], band_hi, f[-1])[:, None, None]
-    target = np.concatenate([response[band], upper, np.zeros((len(upper_f) - len(upper),) + response.shape[1:])])
+    delay = np.maximum(np.floor(arrival * rate_hz + 1e-9).astype(int) - int(np.ceil(lead_s * rate_hz - 1e-9)), 0)
+    tapered = response[above] * taper(f[above], hi, f[-1])[:, None, None] if above.any() else response[above]
+    target = np.concatenate([response[band], response[below], tapered,
+                             np.zeros((len(beyond),) + response.shape[1:]), response[pin]])
     target = target * np.exp(2j * np.pi * fit_f[:, None, None] * delay[None] / rate_hz)
     rhs = target * weight[:, None, None]
     h = pinv @ np.concatenate([rhs.real, rhs.imag]).reshape(2 * len(rhs), -1)
     h = h.reshape((len(n),) + response.shape[1:])
-    rows, target = rows[: band.sum()], target[: band.sum()]
-    fitted = np.einsum("fl,lrs->frs", rows, h)
-    scale = np.maximum(np.abs(target).max(axis=0), 1e-300)
-    error = np.abs(fitted - target).max(axis=0) / scale
+    nb = band.sum()
+    fitted = np.einsum("fl,lrs->frs", rows[:nb], h)
+    scale = np.maximum(np.abs(target[:nb]).max(axis=0), 1e-300)
+    error = np.abs(fitted - target[:nb]).max(axis=0) / scale
     return Fir(rate_hz=float(rate_hz), delay=delay, taps=np.ascontiguousarray(np.moveaxis(h, 0, -1)), error=error)

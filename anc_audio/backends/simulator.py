@@ -86,18 +86,13 @@ class Paths:
     actuator_length: int
     primary_offset: int
     primary_length: int
-    actuator_fir: object  # Fir, mics x actuators, as designed (before merging)
+    actuator_fir: object  # Fir, mics x 2 actuators: incident then scattered field, as designed
     primary_fir: object  # Fir, mics x 2: incident and scattered primary field
 
     @property
     def history(self):
         """Low-rate samples of drive history that one block needs besides its own."""
         return max(self.actuator_offset + self.actuator_length, self.primary_offset + self.primary_length) - 1
-
-
-def _columns(fir, cols):
-    """The paths of source columns `cols` of a Fir."""
-    return replace(fir, delay=fir.delay[:, cols], taps=fir.taps[:, cols], error=fir.error[:, cols])
 
 
 def _reversed_taps(fir, cols):
@@ -246,22 +241,26 @@ class Simulator:
 
         def design(response, cols):
             return fit_fir(f, response * chain[:, None, cols], self.internal_rate_hz, arrival[:, cols],
-                           band_hi=sc.band_hz[1], taps=int(np.ceil(PATH_S * self.internal_rate_hz)), lead_s=LEAD_S)
+                           band_hz=sc.band_hz[1], taps=int(np.ceil(PATH_S * self.internal_rate_hz)), lead_s=LEAD_S,
+                           relative=True)
 
-        both = np.r_[0:A, 0:A]
-        acts = design(np.concatenate([present[:, :, :A], removed[:, :, :A]], axis=2), both)
+        # every source's field as incident + scattered, each fitted on its own: the scattered part,
+        # often much weaker, is then as accurate relative to itself as the incident one
+        acts = design(np.concatenate([removed[:, :, :A], present[:, :, :A] - removed[:, :, :A]], axis=2),
+                      np.r_[0:A, 0:A])
         prim = design(np.concatenate([removed[:, :, A:], present[:, :, A:] - removed[:, :, A:]], axis=2), [A, A])
         primary_offset, primary = _reversed_taps(prim, [0, 1])
+        offset, both = _reversed_taps(acts, np.arange(2 * A))
+        R, _, L = both.shape
         designs = []
-        for cols, scattered in ((np.arange(A), 1.0), (np.arange(A, 2 * A), 0.0)):
-            offset, act = _reversed_taps(acts, cols)
-            R, _, L = act.shape
+        for scattered in (1.0, 0.0):
+            act = both[:, :A] + scattered * both[:, A:]
             taps = np.concatenate([primary[:, 0], primary[:, 1] * scattered], axis=0)
             designs.append(Paths(
                 actuators=np.ascontiguousarray(act.transpose(2, 1, 0).reshape(L * A, R), np.float32),
                 primary=np.ascontiguousarray(taps.T, np.float32), actuator_offset=offset, actuator_length=L,
-                primary_offset=primary_offset, primary_length=primary.shape[-1],
-                actuator_fir=_columns(acts, cols), primary_fir=prim))
+                primary_offset=primary_offset, primary_length=primary.shape[-1], actuator_fir=acts,
+                primary_fir=prim))
         return tuple(designs)
 
     def _warped(self, ratio):
@@ -418,6 +417,33 @@ class Simulator:
     def mic_scale(self):
         """Full scale per pascal of each mic (inner then outer), its gain included."""
         return self.mic_gain / self.rig.scene.mic_full_scale_pa
+
+    def transfer(self, frequencies, present=None):
+        """The simulator's own transfer matrices: what an ideal measurement of it would give.
+
+        Recorded full scale per full scale of drive, mics (inner, outer) x
+        sources (actuators, primary), at `frequencies` (Hz): the FIRs in use,
+        the loudspeakers, gains, latency and resampling filters included,
+        noise, faults and clipping not.
+
+        Parameters
+        ----------
+        frequencies : array_like (F,)
+        present : bool, optional
+            Body present or removed (default: as it is now).
+        """
+        from ..dsp.multirate import response
+
+        f = np.asarray(frequencies, float)
+        present = self.body_present if present is None else present
+        A = self.actuators
+        paths = self._present if present else self._removed
+        act = paths.actuator_fir.response(f)
+        prim = paths.primary_fir.response(f)
+        out = np.concatenate([act[:, :, :A] + present * act[:, :, A:], prim[:, :, :1] + present * prim[:, :, 1:]],
+                             axis=2)
+        chain = response(self._decimator.h, f, self.rate_hz) * response(self._interpolator.g, f, self.rate_hz)
+        return out * chain[:, None, None] * self.mic_scale[None, :, None]
 
     @property
     def paths(self):

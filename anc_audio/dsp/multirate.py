@@ -151,3 +151,19 @@ class Interpolator:
         kernels.interpolate(np.ascontiguousarray(z, float), self._poly_t, self.factor, self._hist, self._state,
                             self._out, frames, self._work_z, self._work_y)
         return self._out[:frames]
+
+
+def control_lowpass(device_rate_hz, control_rate_hz, attenuation_db=60.0):
+    """The controller's decimation and interpolation filter between the device and the control rate.
+
+    Flat to 0.4 times the control rate, stopped from 0.6 times it (where the
+    aliases of that band begin). Calibration fits the paths through the same
+    filter, so the FIRs model what the controller's kernels see.
+    """
+    return lowpass(device_rate_hz, 0.4 * control_rate_hz, 0.6 * control_rate_hz, attenuation_db)
+
+
+def response(h, frequencies, rate_hz):
+    """Frequency response of the FIR `h` at `frequencies` (DSP convention)."""
+    n = np.arange(len(h))
+    return np.exp(-2j * np.pi * np.outer(np.asarray(frequencies, float), n) / rate_hz) @ h

@@ -1,0 +1,77 @@
+"""Paths as FIRs at the control rate, through the controller's own resampling chain.
+
+The controller sees an actuator path as: its drive at the control rate,
+interpolated to the device rate, played, recorded, decimated back (both with
+:func:`~anc_audio.dsp.multirate.control_lowpass`). The measured FRFs (device
+rate, stream round trip included) times that chain's response are what its
+FIRs must match; G maps decimated mics to decimated mics, so the chain cancels
+from it. Tonal control needs the complex gain at f0, so the fit is matched
+around f0 with the rig's tap count, each path's bulk delay taken from its
+group delay there.
+"""
+
+import numpy as np
+
+from ..acoustics.fir import fit_fir
+from ..dsp.multirate import control_lowpass, response
+
+TONAL_HALF_WIDTH = 2  # grid steps on each side of f0 fitted with full weight
+OUT_WEIGHT = 0.03  # weight of the rest of the controller's band
+ANCHOR_WEIGHT = 30.0  # f0 itself: the complex gain there is what tonal control needs
+
+
+def chain_response(frequencies, device_rate_hz, control_rate_hz):
+    """Response of the controller's interpolation then decimation at `frequencies`."""
+    h = control_lowpass(device_rate_hz, control_rate_hz)
+    return response(h, frequencies, device_rate_hz) ** 2
+
+
+def group_delay_s(frequencies, resp, f0):
+    """Group delay (s) of every path (resp: F x R x S) at f0, from the phase across its neighbours."""
+    i = int(np.argmin(np.abs(frequencies - f0)))
+    a, b = max(i - 1, 0), min(i + 1, len(frequencies) - 1)
+    dphi = np.angle(resp[b] * np.conj(resp[a]))
+    return -dphi / (2 * np.pi * (frequencies[b] - frequencies[a]))
+
+
+def tonal_fir(frequencies, resp, rate_hz, f0, taps, bulk_delay=True):
+    """FIRs at `rate_hz` matched at and around f0 (f0 itself heavily weighted, full weight within two
+    grid steps, light weight elsewhere up to 0.4 times the rate), with `taps` taps.
+
+    With `bulk_delay` the taps follow a delay centred on each path's group
+    delay at f0 (a physical path); without, they start at lag 0 (G, whose
+    entries are not paths and whose group delays mean nothing).
+    """
+    keep = frequencies <= 0.4 * rate_hz
+    f, r = frequencies[keep], resp[keep]
+    step = np.median(np.diff(f)) if len(f) > 1 else 1.0
+    delay = np.zeros(r.shape[1:])
+    if bulk_delay:
+        delay = np.maximum(np.round(group_delay_s(f, r, f0) * rate_hz - (taps - 1) / 2), 0) / rate_hz
+    band = (f0 - TONAL_HALF_WIDTH * step, f0 + TONAL_HALF_WIDTH * step)
+    return fit_fir(f, r, rate_hz, delay, band, taps, lead_s=0.0, stop_weight=OUT_WEIGHT, out_weight=OUT_WEIGHT,
+                   anchor=(f0, ANCHOR_WEIGHT))
+
+
+def control_firs(frequencies, G, H_i, H_p, device_rate_hz, rate, f0, taps):
+    """G, H_i and H_p as FIRs at the control rate `rate`.
+
+    Parameters
+    ----------
+    frequencies : ndarray (F,)
+    G : ndarray (F, M_o, N_i)
+    H_i : ndarray (F, M_o, A), measured at the device rate
+    H_p : ndarray (F, N_i, A), measured at the device rate
+    device_rate_hz, rate : float
+    f0 : float
+        Control frequency.
+    taps : int
+
+    Returns
+    -------
+    dict of Fir: 'G', 'H_i', 'H_p'
+    """
+    chain = chain_response(frequencies, device_rate_hz, rate)[:, None, None]
+    return {"G": tonal_fir(frequencies, G, rate, f0, taps, bulk_delay=False),
+            "H_i": tonal_fir(frequencies, H_i * chain, rate, f0, taps),
+            "H_p": tonal_fir(frequencies, H_p * chain, rate, f0, taps)}

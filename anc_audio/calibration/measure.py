@@ -1,0 +1,299 @@
+"""Calibration takes (paper section 4.2): sweeps out, every input in, quality gates, FRFs.
+
+One stage (body present or removed) is a noise take (silence, for the noise
+floor of every FRF), then one exponential sweep per source (each actuator,
+then the primary), in turn or interleaved. Every take goes through the
+backend's block callback (:func:`~anc_audio.backends.stream.playrec`), so the
+FRFs hold everything the controller will see: converters, stream buffering,
+loudspeakers, air, mics. Quality gates per take: an xrun means a retake; an
+input at or above -1 dBFS means a retake 6 dB lower (then a refusal); a mic
+whose SNR stays under ``calibration.snr_min_db`` is refused by name.
+
+A primary source that anc-audio does not drive (no ``channels.primary``) is
+measured against the reference input instead (H1 estimate while it plays
+noise; on the simulator the backend switches it, on hardware the user does).
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..backends.stream import playrec
+from ..dsp.sweep import deconvolve, exponential_sweep, spectra
+from ..errors import CalibrationError
+
+CLIP_DBFS = -1.0
+LEVEL_STEP_DB = 6.0
+PRE_S = 0.03  # IR window start before the sweep's time zero (the band limit rings both ways)
+STAGES = ("present", "removed")
+
+
+@dataclass
+class Source:
+    """A calibration source: an actuator, or the primary."""
+
+    name: str
+    output: object  # 0-based device output, or None (primary measured against the reference)
+    primary: bool = False
+
+
+@dataclass
+class Stage:
+    """What one stage measured.
+
+    Attributes
+    ----------
+    frf : ndarray (F, mics, sources) complex
+        Recorded full scale per full scale of drive; mics are the inner then
+        the outer mics, sources the actuators then the primary.
+    noise : ndarray (F, mics, sources)
+        Noise floor of each FRF (same units); NaN where not measured.
+    """
+
+    stage: str
+    frequencies: np.ndarray
+    frf: np.ndarray
+    noise: np.ndarray
+    levels_dbfs: np.ndarray
+    recordings: dict = field(default_factory=dict)
+    round_trip_s: float = float("nan")
+    measurement_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    notes: list = field(default_factory=list)
+
+    @property
+    def snr_db(self):
+        """SNR of every FRF, dB: -inf where a mic reads a flat zero."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            snr = 20 * np.log10(np.abs(self.frf) / self.noise)
+        return np.where(np.isnan(snr) & ~np.isnan(self.noise), -np.inf, snr)
+
+
+def sources(rig):
+    """The calibration sources of a rig: its actuators, then the primary."""
+    ch = rig.channels
+    out = [Source(f"actuator {i + 1} (output {c})", c - 1) for i, c in enumerate(ch.actuators)]
+    out.append(Source("primary" + (f" (output {ch.primary})" if ch.primary else " (against the reference)"),
+                      None if ch.primary is None else ch.primary - 1, primary=True))
+    return out
+
+
+def frequency_grid(rig):
+    """Calibration frequencies: the band on a grid of ``calibration.frequency_step_hz``, control tone included."""
+    cal = rig.calibration
+    step = cal.frequency_step_hz
+    grid = np.arange(np.ceil(cal.band_hz[0] / step), np.floor(cal.band_hz[1] / step) + 1) * step
+    return np.unique(np.r_[grid, rig.control.frequency_hz])
+
+
+class Measurement:
+    """Runs the takes of a rig's stages on a backend.
+
+    Parameters
+    ----------
+    rig : Rig
+    backend : Backend
+    prompt : callable
+        ``prompt(message)`` asks the user to do something on hardware and waits.
+    progress : callable, optional
+        ``progress(stage, done, total, name)`` after every take.
+    """
+
+    def __init__(self, rig, backend, prompt, progress=None):
+        self.rig = rig
+        self.backend = backend
+        self.prompt = prompt
+        self.progress = progress
+        cal = rig.calibration
+        self.rate = backend.samplerate_hz
+        self.f1, self.f2 = cal.band_hz[0] / np.sqrt(2), cal.band_hz[1] * np.sqrt(2)
+        self.frequencies = frequency_grid(rig)
+        ch = rig.channels
+        self.mic_cols = np.array(ch.inner + ch.outer) - 1
+        self.mic_channels = list(ch.inner + ch.outer)
+        self.ref_col = None if ch.reference is None else ch.reference - 1
+        self.sources = sources(rig)
+        self.window = int(round(cal.window_s * self.rate))
+        self.pre = int(round(PRE_S * self.rate))
+        self.tail = int(round(cal.tail_s * self.rate))
+        self.simulator = getattr(backend, "simulator", None)
+
+    # ------------------------------------------------------------ one stage
+    def stage(self, stage):
+        """Measure one stage ('present' or 'removed'); returns a :class:`Stage`."""
+        t0 = time.perf_counter()
+        self._set_body(stage)
+        cal = self.rig.calibration
+        S, F, M = len(self.sources), len(self.frequencies), len(self.mic_cols)
+        frf = np.zeros((F, M, S), complex)
+        noise = np.full((F, M, S), np.nan)
+        levels = np.full(S, np.nan)
+        out = Stage(stage, self.frequencies, frf, noise, levels)
+        swept = [i for i, s in enumerate(self.sources) if s.output is not None]
+        sweep = exponential_sweep(self.f1, self.f2, cal.sweep_s, self.rate, cal.level_dbfs)
+        self._primary("off")
+        total = len(swept) + 2
+        # noise floor of the FRFs: a silent take, as if divided by the nominal sweep
+        silence = np.zeros((len(sweep) + self.tail, self.backend.outputs), np.float32)
+        rec = self._take(out, "noise", silence)
+        floor = np.abs(self._ratio(rec, sweep))
+        self._report(stage, 1, total, "noise")
+        if cal.method == "interleaved" and len(swept) > 1:
+            self._interleaved(out, swept, sweep, floor, stage, total)
+        else:
+            for n, i in enumerate(swept):
+                src = self.sources[i]
+                rec, gain = self._swept_take(out, src.name, [src.output], sweep)
+                frf[:, :, i] = self._ratio(rec, sweep * gain)
+                noise[:, :, i] = floor / gain
+                levels[i] = cal.level_dbfs + 20 * np.log10(gain)
+                if src.primary and self.ref_col is not None:
+                    out.round_trip_s = self._round_trip(rec, sweep * gain)
+                self._report(stage, n + 2, total, src.name)
+        if self.sources[-1].output is None:
+            self._primary_against_reference(out)
+        self._report(stage, total, total, "primary")
+        self._check_mics(out)
+        out.wall_seconds = time.perf_counter() - t0
+        return out
+
+    def _interleaved(self, out, swept, sweep, floor, stage, total):
+        """All swept sources in one take, each sweep `window` later than the previous one."""
+        step = self.window + self.pre
+        signal = np.zeros((len(sweep) + step * (len(swept) - 1), self.backend.outputs))
+        for n, i in enumerate(swept):
+            signal[n * step:n * step + len(sweep), self.sources[i].output] = sweep
+        rec, gain = self._swept_take(out, "interleaved sweeps", None, signal)
+        ir = deconvolve(rec[:, self.mic_cols], sweep * gain, self.rate, self.f1, self.f2)
+        for n, i in enumerate(swept):
+            out.frf[:, :, i] = self._window_spectra(ir, n * step)
+            out.noise[:, :, i] = floor / gain
+            out.levels_dbfs[i] = self.rig.calibration.level_dbfs + 20 * np.log10(gain)
+        if self.sources[-1].output is not None and self.ref_col is not None:
+            n = swept.index(len(self.sources) - 1)
+            ref = deconvolve(rec[:, [self.ref_col]], sweep * gain, self.rate, self.f1, self.f2)[:, 0]
+            out.round_trip_s = (np.argmax(np.abs(np.roll(ref, -n * step)[:len(ref) // 2]))) / self.rate
+        self._report(stage, total - 1, total, "interleaved sweeps")
+
+    # ------------------------------------------------------------- takes
+    def _swept_take(self, out, name, outputs, sweep_or_signal):
+        """A take with clipping and xrun gates; returns (recording, gain applied to the drive)."""
+        cal = self.rig.calibration
+        gain = 1.0
+        for attempt in range(cal.retakes + 1):
+            if outputs is None:
+                signal = (sweep_or_signal * gain).astype(np.float32)
+            else:
+                signal = np.zeros((len(sweep_or_signal), self.backend.outputs), np.float32)
+                signal[:, outputs[0]] = sweep_or_signal * gain
+            rec = self._take(out, name, np.concatenate([signal, np.zeros((self.tail, signal.shape[1]),
+                                                                          np.float32)]))
+            peak = np.abs(rec).max(axis=0)
+            clipped = np.flatnonzero(peak >= 10 ** (CLIP_DBFS / 20))
+            if clipped.size == 0:
+                return rec, gain
+            level = cal.level_dbfs + 20 * np.log10(gain)
+            if attempt == cal.retakes:
+                ch = ", ".join(str(c + 1) for c in clipped)
+                raise CalibrationError(f"take {name!r}: input {ch} clips (peak at or above {CLIP_DBFS:g} dBFS) even "
+                                       f"with the sweep at {level:.0f} dBFS RMS: lower the preamp gain of input {ch}")
+            out.notes.append(f"{out.stage}/{name}: input {clipped[0] + 1} clipped at {level:.0f} dBFS, "
+                             f"retaken {LEVEL_STEP_DB:g} dB lower")
+            gain *= 10 ** (-LEVEL_STEP_DB / 20)
+        raise AssertionError("unreachable")
+
+    def _take(self, out, name, signal):
+        """Play and record, retaking after an xrun."""
+        cal = self.rig.calibration
+        for attempt in range(cal.retakes + 1):
+            take = playrec(self.backend, signal)
+            out.measurement_seconds += len(signal) / self.rate
+            if take.xruns == 0:
+                if cal.keep_raw:
+                    out.recordings[name] = take.recording
+                return take.recording
+            out.notes.append(f"{out.stage}/{name}: {take.xruns} xrun(s), retaken")
+        raise CalibrationError(f"take {name!r}: xruns in all {cal.retakes + 1} attempts: raise device.blocksize or "
+                               "close other audio programs")
+
+    def _ratio(self, rec, drive):
+        """FRFs of every mic: spectrum of the whole take over that of the drive (exact for a linear rig
+        whose response has died out within the take's tail)."""
+        return spectra(rec[:, self.mic_cols], self.frequencies, self.rate) / \
+            spectra(drive, self.frequencies, self.rate)[:, None]
+
+    def _window_spectra(self, ir, start):
+        """FRFs at the calibration frequencies from the IR window that starts `pre` before `start`."""
+        n = len(ir)
+        idx = (start - self.pre + np.arange(self.window)) % n
+        t = (np.arange(self.window) - self.pre) / self.rate
+        E = np.exp(-2j * np.pi * np.outer(self.frequencies, t))
+        return E @ ir[idx]
+
+    def _round_trip(self, rec, sweep):
+        ref = deconvolve(rec[:, [self.ref_col]], sweep, self.rate, self.f1, self.f2)[:, 0]
+        return float(np.argmax(np.abs(ref[: len(ref) // 2])) / self.rate)
+
+    def _primary_against_reference(self, out):
+        """H1 = S_xy / S_xx of every mic against the reference input, while the primary plays noise."""
+        i = len(self.sources) - 1
+        if self.ref_col is None:
+            out.notes.append(f"{out.stage}/primary: no output and no reference input: not measured (no validation)")
+            return
+        if self.simulator is not None:
+            self._primary("noise")
+        else:
+            self.prompt("Switch the primary source on (broadband noise), then press Enter")
+        cal = self.rig.calibration
+        seg = int(round(self.rate / cal.frequency_step_hz))
+        n = max(int(round(4 * cal.sweep_s * self.rate)) // seg, 8) * seg
+        rec = self._take(out, "primary", np.zeros((n, self.backend.outputs), np.float32))
+        self._primary("off")
+        if self.simulator is None:
+            self.prompt("Switch the primary source off, then press Enter")
+        x = rec[:, self.ref_col].astype(float)
+        y = rec[:, self.mic_cols].astype(float)
+        win = np.hanning(seg)
+        bins = np.round(self.frequencies / (self.rate / seg)).astype(int)
+        sxy = np.zeros((len(bins), y.shape[1]), complex)
+        sxx = np.zeros(len(bins))
+        for k in range(0, n - seg + 1, seg // 2):
+            X = np.fft.rfft(win * x[k:k + seg])[bins]
+            Y = np.fft.rfft(win[:, None] * y[k:k + seg], axis=0)[bins]
+            sxy += Y * np.conj(X)[:, None]
+            sxx += np.abs(X) ** 2
+        out.frf[:, :, i] = sxy / np.maximum(sxx, 1e-300)[:, None]
+        out.levels_dbfs[i] = 20 * np.log10(np.sqrt(np.mean(x**2)) + 1e-300)
+
+    def _check_mics(self, out):
+        """Refuse a stage where a mic hears no source above the noise (a dead or unplugged mic)."""
+        snr = out.snr_db[:, :, [i for i, s in enumerate(self.sources) if not np.all(np.isnan(out.noise[:, :, i]))]]
+        if snr.size == 0:
+            return
+        best = np.max(np.median(snr, axis=0), axis=1)  # per mic: its best source, median over the band
+        thr = self.rig.calibration.snr_min_db
+        for m in np.flatnonzero(~(best >= thr)):
+            raise CalibrationError(f"stage {out.stage}: input {self.mic_channels[m]} (a mic) has an SNR of "
+                                   f"{best[m]:.1f} dB, under {thr:g} dB: is it dead or unplugged?")
+
+    # ------------------------------------------------------ the rig around
+    def _set_body(self, stage):
+        if self.simulator is not None:
+            if stage == "present":
+                self.simulator.insert_body()
+            else:
+                self.simulator.remove_body()
+        else:
+            self.prompt("Put the body in place, then press Enter" if stage == "present" else
+                        "Remove the body, then press Enter")
+
+    def _primary(self, kind):
+        if self.simulator is not None and self.simulator.primary_internal:
+            from ..backends.simulator import PRIMARY_DRIVE
+
+            self.simulator.set_primary(kind, level=PRIMARY_DRIVE / 2 if kind == "noise" else PRIMARY_DRIVE)
+
+    def _report(self, stage, done, total, name):
+        if self.progress:
+            self.progress(stage, done, total, name)

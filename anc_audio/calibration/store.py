@@ -1,0 +1,321 @@
+"""A calibration: identified from two measured stages, kept in ``calibrate/NAME/``, refused by a rig it does not fit.
+
+Folder layout (every write goes to a temporary folder that then replaces the
+old one, so an interrupted write loses nothing)::
+
+    calibration.yaml      what was measured and found: rig, rates, lambda, SNR, errors, durations
+    stage-present.npz     raw recordings, FRFs, noise floors and levels of the stage with the body
+    stage-removed.npz     the same without the body
+    paths.npz             G(f), H(f), lambda(f), and the FIRs G, H_i, H_p at the control rate
+    lambda.png            estimation error against lambda at f0
+    scattered.png         measured and estimated scattered field at the outer mics at f0 (the paper's Figs 10, 11)
+"""
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..acoustics.fir import Fir
+from ..errors import CalibrationError
+from ..rig import to_dict
+from . import fit
+from .identify import estimation_error, identify_band
+from .measure import STAGES, Stage
+
+VERSION = 1
+LAMBDA_CURVE = np.logspace(-6, 0, 49)  # relative lambdas of the error-against-lambda curve
+
+
+def rig_key(rig):
+    """The parts of a rig a calibration depends on (plain data)."""
+    d = to_dict(rig, path=False)
+    key = {"name": d["name"], "backend": d["backend"], "device": d["device"], "channels": d["channels"],
+           "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "taps")},
+           "calibration": d["calibration"]}
+    if d["scene"] is not None:
+        key["scene"] = d["scene"]
+    return key
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_rig(key, rig, source):
+    """Raise CalibrationError naming the first key where `rig` differs from the calibration's `key`."""
+    have, want = _flatten(_plain(rig_key(rig))), _flatten(_plain(key))
+    for k in sorted(set(have) | set(want)):
+        if have.get(k) != want.get(k):
+            raise CalibrationError(f"{source}: calibrated with {k} = {_short(want.get(k))}, but rig {rig.name} "
+                                   f"has {_short(have.get(k))}: run anc-audio calibrate again")
+
+
+def _short(v):
+    s = str(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+def _plain(v):
+    """YAML-safe plain data (tuples to lists, numpy scalars to Python)."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+@dataclass
+class Calibration:
+    """G, H_i, H_p identified from the two stages, with how good they are.
+
+    Attributes
+    ----------
+    frequencies : ndarray (F,)
+    G : ndarray (F, M_o, N_i)
+    H_i, H_p, H : ndarray (F, M_o, A), (F, N_i, A), (F, M_o, A); H = G H_p + H_i
+    lam, lam_relative, condition : ndarray (F,)
+    firs : dict of Fir
+        'G', 'H_i', 'H_p' at the control rate.
+    """
+
+    rig: dict
+    stages: dict
+    lam_method: object
+    frequencies: np.ndarray
+    G: np.ndarray
+    H_i: np.ndarray
+    H_p: np.ndarray
+    H: np.ndarray
+    lam: np.ndarray
+    lam_relative: np.ndarray
+    condition: np.ndarray
+    firs: dict
+    estimation_error: float
+    estimation_error_unregularized: float
+    lambda_curve: np.ndarray
+    snr_db_min: float
+    notes: list = field(default_factory=list)
+
+    @property
+    def f0_index(self):
+        return int(np.argmin(np.abs(self.frequencies - self.rig["control"]["frequency_hz"])))
+
+    @property
+    def measurement_seconds(self):
+        return float(sum(s.measurement_seconds for s in self.stages.values()))
+
+    @property
+    def wall_seconds(self):
+        return float(sum(s.wall_seconds for s in self.stages.values()))
+
+    def scattered_primary(self):
+        """Measured and estimated scattered field of the primary at the outer mics at f0: (s, G p)."""
+        n_i = self.G.shape[2]
+        i = self.f0_index
+        pres, rem = self.stages["present"].frf[i], self.stages["removed"].frf[i]
+        s = pres[n_i:, -1] - rem[n_i:, -1]
+        return s, self.G[i] @ pres[:n_i, -1]
+
+    def fir_errors(self):
+        """||FIR(f0) - target(f0)|| / ||target(f0)|| of G, H_i and H_p at the control rate (Frobenius)."""
+        i = self.f0_index
+        f0 = self.frequencies[i]
+        d = self.rig["device"]["samplerate_hz"], self.rig["control"]["rate_hz"]
+        chain = fit.chain_response(np.array([f0]), *d)[0]
+        out = {}
+        for k, ref in (("G", self.G[i]), ("H_i", self.H_i[i] * chain), ("H_p", self.H_p[i] * chain)):
+            out[k] = float(np.linalg.norm(self.firs[k].response([f0])[0] - ref) / np.linalg.norm(ref))
+        return out
+
+    def summary(self):
+        """The JSON summary of `anc-audio calibrate` and `identify`."""
+        i = self.f0_index
+        return {"name": self.rig["name"], "frequency_hz": float(self.frequencies[i]),
+                "estimation_error": self.estimation_error,
+                "estimation_error_unregularized": self.estimation_error_unregularized,
+                "lambda": {"method": self.lam_method, "absolute": float(self.lam[i]),
+                           "relative": float(self.lam_relative[i]), "condition_T_in": float(self.condition[i])},
+                "snr_db_min": self.snr_db_min,
+                "round_trip_s": float(self.stages["present"].round_trip_s),
+                "measurement_seconds": round(self.measurement_seconds, 3),
+                "wall_seconds": round(self.wall_seconds, 3),
+                "fir_error_at_f0": self.fir_errors(),
+                "notes": list(self.notes)}
+
+
+def from_stages(key, present, removed, lam=None):
+    """Identify G, H_i, H_p from the two stages (DESIGN.md section 7).
+
+    Parameters
+    ----------
+    key : dict
+        :func:`rig_key` of the rig (what a stored calibration keeps of it).
+    present, removed : Stage
+    lam : str or float, optional
+        Default: the rig's ``calibration.lambda``.
+    """
+    ch, ctl = key["channels"], key["control"]
+    lam = key["calibration"]["lam"] if lam is None else lam
+    n_i, A = len(ch["inner"]), len(ch["actuators"])
+    f0 = ctl["frequency_hz"]
+    band_hz = key["calibration"]["band_hz"]
+    f = present.frequencies
+    T_in = present.frf[:, :n_i, :A]
+    S_out = present.frf[:, n_i:, :A] - removed.frf[:, n_i:, :A]
+    # expected norm of the noise in S_out: both stages' floors over every outer mic and actuator
+    noise = np.sqrt(np.nansum(present.noise[:, n_i:, :A] ** 2 + removed.noise[:, n_i:, :A] ** 2, axis=(1, 2)))
+    G, lam_abs, lam_rel, cond = identify_band(T_in, S_out, lam, noise)
+    H_p, H_i = T_in, removed.frf[:, n_i:, :A]
+    H = G @ H_p + H_i
+    firs = fit.control_firs(f, G, H_i, H_p, key["device"]["samplerate_hz"], ctl["rate_hz"], f0, ctl["taps"])
+    i = int(np.argmin(np.abs(f - f0)))
+    p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
+    err = estimation_error(G[i], p, s)
+    G0, _, _, _ = identify_band(T_in[i:i + 1], S_out[i:i + 1], "none")
+    err0 = estimation_error(G0[0], p, s)
+    curve = np.array([[r, estimation_error(identify_band(T_in[i:i + 1], S_out[i:i + 1], float(r))[0][0], p, s)]
+                      for r in LAMBDA_CURVE])
+    snr = np.concatenate([present.snr_db[:, :, :A], removed.snr_db[:, :, :A]], axis=1)
+    band = (f >= band_hz[0]) & (f <= band_hz[1])
+    snr_min = float(np.min(np.median(snr[band], axis=0)))
+    return Calibration(rig=key, stages={"present": present, "removed": removed}, lam_method=lam,
+                       frequencies=f, G=G, H_i=H_i, H_p=H_p, H=H, lam=lam_abs, lam_relative=lam_rel,
+                       condition=cond, firs=firs, estimation_error=err, estimation_error_unregularized=err0,
+                       lambda_curve=curve, snr_db_min=snr_min, notes=present.notes + removed.notes)
+
+
+# ---------------------------------------------------------------- files
+def save_stage(stage):
+    """npz payload of a stage."""
+    rec = {f"recording:{k}": v for k, v in stage.recordings.items()}
+    return dict(frequencies=stage.frequencies, frf=stage.frf, noise=stage.noise, levels_dbfs=stage.levels_dbfs,
+                round_trip_s=stage.round_trip_s, measurement_seconds=stage.measurement_seconds,
+                wall_seconds=stage.wall_seconds, notes=np.array(stage.notes, dtype=str), **rec)
+
+
+def load_stage(path, name):
+    """A :class:`Stage` from its npz file."""
+    try:
+        with np.load(path) as z:
+            recs = {k.split(":", 1)[1]: z[k] for k in z.files if k.startswith("recording:")}
+            return Stage(name, z["frequencies"], z["frf"], z["noise"], z["levels_dbfs"], recs,
+                         float(z["round_trip_s"]), float(z["measurement_seconds"]), float(z["wall_seconds"]),
+                         [str(x) for x in z["notes"]])
+    except (OSError, KeyError, ValueError) as exc:
+        raise CalibrationError(f"{path}: not a readable calibration stage ({exc})") from None
+
+
+def _write_npz(path, payload, compress=True):
+    (np.savez_compressed if compress else np.savez)(path, **payload)
+
+
+def write(out, rig_key_, stages, calibration=None, figures=True):
+    """Write the calibration folder `out` atomically (a temporary folder replaces it).
+
+    `stages` are the stages to (re)write; a stage already in `out` and not
+    given is carried over. With `calibration` the identified paths, the YAML
+    and the figures are written too.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        for name in STAGES:
+            target = tmp / f"stage-{name}.npz"
+            if name in stages:
+                _write_npz(target, save_stage(stages[name]), compress=False)  # recordings hardly compress
+            elif (out / target.name).exists():
+                shutil.copy2(out / target.name, target)
+        meta = {"version": VERSION, "rig": _plain(rig_key_), "stages": sorted(
+            n for n in STAGES if (tmp / f"stage-{n}.npz").exists())}
+        if calibration is not None:
+            _write_npz(tmp / "paths.npz", _paths_payload(calibration))
+            meta.update(_plain(calibration.summary()))
+            meta["lambda"]["method"] = _plain(calibration.lam_method)
+            if figures:
+                from ..figures import calibration_figures
+
+                calibration_figures(calibration, tmp)
+        (tmp / "calibration.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+        old = None
+        if out.exists():
+            old = out.with_name(f".{out.name}.old{os.getpid()}")
+            os.replace(out, old)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _paths_payload(cal):
+    d = dict(frequencies=cal.frequencies, G=cal.G, H_i=cal.H_i, H_p=cal.H_p, H=cal.H, lam=cal.lam,
+             lam_relative=cal.lam_relative, condition=cal.condition, lambda_curve=cal.lambda_curve)
+    for k, fir_ in cal.firs.items():
+        d[f"{k}:delay"], d[f"{k}:taps"], d[f"{k}:error"] = fir_.delay, fir_.taps, fir_.error
+        d[f"{k}:rate_hz"] = fir_.rate_hz
+    return d
+
+
+def read_meta(folder):
+    """The calibration's YAML (and the folder), or a CalibrationError saying what is missing."""
+    folder = Path(folder)
+    path = folder / "calibration.yaml"
+    if not path.is_file():
+        raise CalibrationError(f"{folder}: no calibration here (no calibration.yaml): run anc-audio calibrate")
+    try:
+        meta = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise CalibrationError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("version") != VERSION:
+        raise CalibrationError(f"{path}: calibration format {meta.get('version') if isinstance(meta, dict) else '?'}"
+                               f", this anc-audio reads {VERSION}: run anc-audio calibrate again")
+    return meta
+
+
+def load_stages(folder, names=STAGES):
+    """The stored stages of a calibration folder."""
+    folder = Path(folder)
+    out = {}
+    for n in names:
+        p = folder / f"stage-{n}.npz"
+        if not p.is_file():
+            raise CalibrationError(f"{folder}: stage {n!r} was not measured: run anc-audio calibrate --stage {n}")
+        out[n] = load_stage(p, n)
+    return out
+
+
+def load(folder, rig):
+    """A stored calibration, refused if `rig` (its channels, rates, scene ...) does not match it."""
+    meta = read_meta(folder)
+    check_rig(meta["rig"], rig, Path(folder) / "calibration.yaml")
+    if "estimation_error" not in meta:
+        raise CalibrationError(f"{folder}: only stages {meta.get('stages')} were measured: calibration incomplete")
+    stages = load_stages(folder)
+    with np.load(Path(folder) / "paths.npz") as z:
+        firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
+                for k in ("G", "H_i", "H_p")}
+        return Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
+                           frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
+                           lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,
+                           estimation_error=meta["estimation_error"],
+                           estimation_error_unregularized=meta["estimation_error_unregularized"],
+                           lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
+                           notes=meta.get("notes", []))

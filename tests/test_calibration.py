@@ -1,0 +1,173 @@
+"""Calibration on the simulator: G and the paths against the scene, quality gates, storage, rig matching."""
+
+import json
+
+import numpy as np
+import pytest
+
+from anc_audio import cli
+from anc_audio.backends import open_backend
+from anc_audio.backends.simulator import loudspeaker_response
+from anc_audio.calibration import calibrate, identify_folder, store
+from anc_audio.calibration.fit import chain_response
+from anc_audio.calibration.identify import identify_band
+from anc_audio.errors import CalibrationError
+
+FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
+
+
+def run_calibration(make_rig, scene_cache, out, noise=False, faults=(), lam=None, **changes):
+    rig = make_rig(**{**FAST, **changes})
+    backend = open_backend(rig, noise=noise, cache_dir=scene_cache)
+    for kind, kwargs in faults:
+        backend.simulator.inject_fault(kind, **kwargs)
+    return rig, backend, calibrate(rig, backend, out, lam=lam, figures=False)
+
+
+def test_noise_free_G_equals_the_simulators_and_the_paths_match_at_f0(make_rig, scene_cache, tmp_path):
+    """The measurement recovers the rig: G from the measured FRFs against G from the simulator's own
+    transfer matrices (which test_simulator holds to the scene within 1 %), same lambda."""
+    rig, backend, cal = run_calibration(make_rig, scene_cache, tmp_path / "cal", lam=1e-3)
+    sim = backend.simulator
+    n_i, A = 4, 3
+    f = cal.frequencies
+    block = np.exp(-2j * np.pi * f * rig.device.blocksize / rig.device.samplerate_hz)[:, None, None]
+    present, removed = sim.transfer(f, present=True) * block, sim.transfer(f, present=False) * block
+    G_sim = identify_band(present[:, :n_i, :A], present[:, n_i:, :A] - removed[:, n_i:, :A], 1e-3)[0]
+    err = np.linalg.norm(cal.G - G_sim, axis=(1, 2)) / np.linalg.norm(G_sim, axis=(1, 2))
+    assert err.max() < 0.01
+    # the paths at the control rate: the simulator's response x stream block x controller chain, at f0
+    i = cal.f0_index
+    chain = chain_response(f[i:i + 1], 48000, 1200)[0]
+    for name, T in (("H_p", present[i, :n_i, :A]), ("H_i", removed[i, n_i:, :A])):
+        got = cal.firs[name].response(f[i:i + 1])[0]
+        assert np.linalg.norm(got - chain * T) < 0.01 * np.linalg.norm(chain * T), name
+    # and the simulator's response is the scene's (loudspeaker, gains and latency aside), within 1 %
+    tr = sim._transfer
+    j = int(np.searchsorted(tr.frequencies, 280.0))
+    sc = rig.scene
+    qdot = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density
+    model = (tr.present[j, :, :A] * qdot * sim.loudspeaker_gain[:A] * sim.mic_scale[:, None]
+             * loudspeaker_response([280.0], sc.loudspeaker_band_hz)[0]
+             * np.exp(-2j * np.pi * 280.0 * sim.latency_samples / 48000))
+    assert np.abs(sim.transfer([280.0], present=True)[0, :, :A] - model).max() < 0.01 * np.abs(model).max()
+
+
+def test_identify_reproduces_the_stored_firs_bit_for_bit(make_rig, scene_cache, tmp_path):
+    out = tmp_path / "cal"
+    rig, _, cal = run_calibration(make_rig, scene_cache, out, noise=True)
+    with np.load(out / "paths.npz") as z:
+        before = {k: z[k].copy() for k in z.files}
+    identify_folder(out, figures=False)
+    with np.load(out / "paths.npz") as z:
+        assert sorted(z.files) == sorted(before)
+        for k in z.files:
+            assert np.array_equal(z[k], before[k]), k
+    # another lambda gives other FIRs, and the unregularised error is the one stored
+    again = identify_folder(out, lam="none", figures=False)
+    assert not np.array_equal(again.firs["G"].taps, before["G:taps"])
+    assert again.estimation_error == pytest.approx(cal.estimation_error_unregularized)
+
+
+def test_a_dead_mic_is_refused_by_name(make_rig, scene_cache, tmp_path):
+    with pytest.raises(CalibrationError, match=r"stage present: input 3 \(a mic\) has an SNR of -inf dB, under 10 dB"):
+        run_calibration(make_rig, scene_cache, tmp_path / "cal", noise=True,
+                        faults=[("dead_mic", {"channel": 3})])
+    assert not (tmp_path / "cal").exists()  # nothing half-written
+
+
+def test_clipping_is_retaken_lower_or_refused(make_rig, scene_cache, tmp_path):
+    # 12 dB of preamp overdrive on input 5: the -12 dBFS sweeps clip it, 6 or 12 dB lower they do not
+    _, _, cal = run_calibration(make_rig, scene_cache, tmp_path / "a", noise=True,
+                                faults=[("clipping", {"channel": 5, "gain_db": 24.0})])
+    assert any("input 5 clipped" in n and "retaken 6 dB lower" in n for n in cal.notes)
+    with pytest.raises(CalibrationError, match=r"input 5 clips \(peak at or above -1 dBFS\) even with the sweep at "
+                                               r"-24 dBFS RMS: lower the preamp gain of input 5"):
+        run_calibration(make_rig, scene_cache, tmp_path / "b", noise=True,
+                        faults=[("clipping", {"channel": 5, "gain_db": 60.0})])
+
+
+def test_an_xrun_during_a_take_is_retaken(make_rig, scene_cache, tmp_path):
+    _, _, clean = run_calibration(make_rig, scene_cache, tmp_path / "a")
+    _, _, cal = run_calibration(make_rig, scene_cache, tmp_path / "b", faults=[("xrun", {})])
+    assert any("xrun" in n and "retaken" in n for n in cal.notes)
+    assert np.allclose(cal.G, clean.G, rtol=0, atol=1e-6 * np.abs(clean.G).max())
+
+
+def test_a_calibration_is_refused_by_a_rig_it_does_not_fit(make_rig, scene_cache, tmp_path):
+    out = tmp_path / "cal"
+    rig, _, _ = run_calibration(make_rig, scene_cache, out)
+    assert store.load(out, rig).estimation_error >= 0
+    cases = [
+        ({"channels__inner": ["2-5"], "channels__outer": ["6-8"], "channels__reference": 1},
+         r"calibrated with channels.inner = \[1, 2, 3, 4\], but rig sphere-test has \[2, 3, 4, 5\]"),
+        ({"device__samplerate_hz": 44100, "control__rate_hz": 1050},
+         r"calibrated with control.rate_hz = 1200.0, but rig sphere-test has 1050.0"),
+        ({"scene__temperature_c": 25.0}, r"calibrated with scene.temperature_c = 20.0, but rig sphere-test has 25.0"),
+    ]
+    for changes, message in cases:
+        with pytest.raises(CalibrationError, match=message):
+            store.load(out, make_rig(**{**FAST, **changes}))
+
+
+def test_stages_one_at_a_time(make_rig, scene_cache, tmp_path):
+    rig = make_rig(**FAST)
+    backend = open_backend(rig, noise=False, cache_dir=scene_cache)
+    out = tmp_path / "cal"
+    assert calibrate(rig, backend, out, stage="present", figures=False) is None
+    with pytest.raises(CalibrationError, match="only stages \\['present'\\] were measured"):
+        store.load(out, rig)
+    cal = calibrate(rig, backend, out, stage="removed", figures=False)
+    full = calibrate(rig, backend, tmp_path / "full", figures=False)
+    assert np.allclose(cal.G, full.G, atol=1e-6 * np.abs(full.G).max())
+
+
+def test_the_command_writes_its_summary(make_rig, scene_cache, tmp_path, monkeypatch):
+    rig = make_rig(**FAST)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "summary.json"
+    monkeypatch.setattr(cli, "load_rig", lambda name: rig)
+    import anc_audio.backends.simulator as simulator
+
+    real = simulator.Simulator.__init__
+    monkeypatch.setattr(simulator.Simulator, "__init__",
+                        lambda self, r, **kw: real(self, r, **{**kw, "cache_dir": scene_cache}))
+    assert cli.main(["calibrate", "sphere-test", "--json", str(out)]) == 0
+    s = json.loads(out.read_text())
+    for key in ("frequency_hz", "estimation_error", "estimation_error_unregularized", "lambda", "snr_db_min",
+                "measurement_seconds", "wall_seconds"):
+        assert key in s
+    assert s["frequency_hz"] == 280.0 and s["measurement_seconds"] > 0
+    assert (tmp_path / "calibrate" / "sphere-test" / "calibration.yaml").is_file()
+    assert (tmp_path / "calibrate" / "sphere-test" / "scattered.png").is_file()
+    assert cli.main(["identify", "calibrate/sphere-test", "--lambda", "none", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["lambda"]["method"] == "none"
+
+
+@pytest.mark.slow
+def test_paper_config3_with_its_default_noise(tmp_path):
+    rig = cli.load_rig("paper-config3")
+    cal = calibrate(rig, open_backend(rig), tmp_path / "cal", figures=False)
+    assert cal.estimation_error <= 0.30
+    assert cal.estimation_error_unregularized > cal.estimation_error
+    assert cal.snr_db_min > 30
+
+
+def test_interleaved_sweeps_measure_the_same_paths_in_less_time(make_rig, scene_cache, tmp_path):
+    _, _, seq = run_calibration(make_rig, scene_cache, tmp_path / "a", lam=1e-3)
+    _, _, mix = run_calibration(make_rig, scene_cache, tmp_path / "b", lam=1e-3, calibration__method="interleaved")
+    assert mix.measurement_seconds < 0.7 * seq.measurement_seconds
+    band = (seq.frequencies >= 100) & (seq.frequencies <= 500)
+    for name in ("present", "removed"):
+        a, b = seq.stages[name].frf[band, :, :3], mix.stages[name].frf[band, :, :3]
+        assert np.abs(a - b).max() < 0.01 * np.abs(a).max()
+
+
+def test_calibration_settings_are_checked(make_rig):
+    from anc_audio.errors import RigError
+
+    with pytest.raises(RigError, match=r"calibration.band_hz: \[300, 600\] Hz must contain the control frequency "
+                                       r"280 Hz"):
+        make_rig(calibration__band_hz=[300, 600])
+    with pytest.raises(RigError, match=r"calibration.method: 'fast' is not one of: sequential, interleaved"):
+        make_rig(calibration__method="fast")
