@@ -187,6 +187,58 @@ def cmd_identify(args):
     return 0
 
 
+def _run_folder(args, r):
+    import time
+
+    return Path(args.out) / f"{r.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _run(args, r, cal, backend):
+    from . import monitor
+    from .report import print_run
+
+    result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, step=args.step,
+                         display=not args.no_display, out_dir=_run_folder(args, r))
+    print_run(result.summary)
+    write_json(args.json, result.summary)
+    if result.exit_code == monitor.EXIT_DIVERGED:
+        print(f"anc-audio: the controller diverged ({result.summary['reason']}): output faded, W reset",
+              file=sys.stderr)
+    return result.exit_code
+
+
+def cmd_run(args):
+    from .calibration import store
+
+    r = load_rig(args.rig)
+    folder = Path(args.calibration) if args.calibration else Path("calibrate") / r.name
+    cal = store.load(folder, r)
+    backend = _backend(args, r, paced=not args.fast)
+    return _run(args, r, cal, backend)
+
+
+def cmd_demo(args):
+    from .calibration import calibrate, store
+    from .errors import CalibrationError
+    from .report import print_calibration, take_progress
+
+    r = load_rig("paper-config3")
+    folder = Path("calibrate") / r.name
+    args.backend, args.device, args.no_noise = "sim", None, False
+    backend = _backend(args, r, paced=not args.fast)
+    try:
+        cal = store.load(folder, r)
+        print(f"calibration: {folder} (delete it to measure again)")
+    except CalibrationError as exc:
+        print(f"calibrating first ({exc})")
+        backend.paced = False  # takes as fast as the CPU allows; the run itself keeps to the clock
+        with take_progress() as progress:
+            cal = calibrate(r, backend, folder, progress=progress)
+        backend.paced = not args.fast
+        print_calibration({**cal.summary(), "folder": str(folder)})
+    return _run(args, r, cal, backend)
+
+
 def cmd_devices(args):
     from .backends.soundcard import list_devices
     from .report import print_devices
@@ -219,6 +271,17 @@ def cmd_sim_jack(args):
             raise js.error
         print(f"{js.periods} periods simulated, {js.xruns} JACK xruns", flush=True)
     return 0
+
+
+def _run_args(p):
+    p.add_argument("--duration", type=float, default=40.0, metavar="S", help="seconds in all (default 40)")
+    p.add_argument("--before", type=float, default=5.0, metavar="S",
+                   help="seconds without control first, the reference (default 5)")
+    p.add_argument("--step", type=float, default=None, help="FELMS step (default: the rig's control.step)")
+    p.add_argument("--fast", action="store_true", help="simulator: as fast as the CPU allows, not paced")
+    p.add_argument("--no-display", action="store_true", help="no live table")
+    p.add_argument("--out", default="runs", metavar="DIR", help="folder for the log and the figure (default runs)")
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
 
 
 def _backend_args(p):
@@ -278,6 +341,17 @@ def build_parser():
                    help="as for calibrate (default: the stored rig's calibration.lambda)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("run", help="run the controller: FELMS on the scattered-error estimate, live levels")
+    p.add_argument("rig", help="rig file, or the name of a bundled rig")
+    p.add_argument("--calibration", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
+    _run_args(p)
+    _backend_args(p)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("demo", help="calibrate paper-config3 on the simulator if needed, run it, show the result")
+    _run_args(p)
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("devices", help="list the audio devices PortAudio sees, with channels and rates")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")

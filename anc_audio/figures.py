@@ -119,3 +119,39 @@ def calibration_figures(cal, folder):
     fig.tight_layout()
     fig.savefig(folder / "scattered.png", dpi=110)
     plt.close(fig)
+
+
+def run_figure(result, path):
+    """End of a run, in the spirit of the paper's Figs 12 and 13: the estimated error over time, and the
+    scattered level at every outer mic before and after control."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ctl = result.controller
+    n = min(ctl.block, ctl.log.shape[0])
+    t = np.arange(n) * ctl.block_s
+    s = result.summary
+    red = s["reduction_db"]
+    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 7))
+    a.plot(t, 10 * np.log10(np.maximum(ctl.log[:n, 2], 1e-30)))
+    a.set_xlabel("time (s)")
+    a.set_ylabel("estimated error |e|^2 (dB FS)")
+    a.set_title(f"{s['name']} at {s['frequency_hz']:g} Hz: measured {red['measured_mean']:.1f} dB mean, "
+                f"{red['measured_min']:.1f} dB min; optimum {red['optimum_mean']:.1f} dB"
+                + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
+    a.grid(alpha=0.3)
+    pm = result.per_mic
+    mics = np.arange(1, len(pm["scattered_before"]) + 1)
+    b.bar(mics - 0.2, 20 * np.log10(pm["scattered_before"] + 1e-12), 0.4, label="without control")
+    b.bar(mics + 0.2, 20 * np.log10(pm["scattered_after"] + 1e-12), 0.4, label="with control")
+    b.set_xlabel("outer mic")
+    b.set_ylabel("scattered field at f0 (dB FS)")
+    b.legend()
+    b.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -180,3 +180,25 @@ def print_calibration(s):
     for note in s.get("notes", []):
         t.add_row("note", note)
     Console().print(t)
+
+
+def print_run(s):
+    """Result table of a run."""
+    from rich.console import Console
+    from rich.table import Table
+
+    red = s["reduction_db"]
+    t = Table(title=f"run of {s['name']} at {s['frequency_hz']:g} Hz ({s['backend']}): scattered noise at the "
+                    "outer mics, dB quieter")
+    for col in ("measured mean", "measured min", "estimated mean", "truth mean", "optimum mean"):
+        t.add_column(col, justify="right")
+    t.add_row(*(f"{red[k]:.1f}" if k in red else "-" for k in
+                ("measured_mean", "measured_min", "estimated_mean", "truth_mean", "optimum_mean")))
+    Console().print(t)
+    cb = s["callback"]
+    state = "DIVERGED: " + s["reason"] if s["diverged"] else s["state"]
+    print(f"state {state}; converged after {s['converged_after_s']:.1f} s of control; xruns {s['xruns']}; "
+          f"callback mean {cb['mean_ms']:.2f} ms, p99 {cb['p99_ms']:.2f} ms, max {cb['max_ms']:.2f} ms of "
+          f"{cb['block_ms']:.2f} ms; {s['audio_seconds']:.0f} s of audio in {s['wall_seconds']:.1f} s")
+    if "figure" in s:
+        print(f"log {s['log']}, figure {s['figure']}")

@@ -22,18 +22,18 @@ import numpy as np
 from .acoustics.scene import Scatterer, spec_from_rig
 from .acoustics.sources import incident
 from .calibration.identify import estimation_error, identify
-from .control.optimum import optimal_control, residual
+from .control.optimum import DEFAULT_EFFORT, optimal_control, residual
 from .geometry import direction
 
 GRID_STEP_DEG = 5.0
 PLANE_STEP_DEG = 2.0
 NEAR_FIELD_RADIUS_M = 3.0
 FAR_FIELD_WAVELENGTHS = 10.0
-# Effort weighting of the optimal control, relative to s_max(H)^2. The paper regularised the
-# secondary matrix where it was ill-conditioned; with none, configuration (1)'s H (324 x 302)
-# drives the actuators to 1e6 times the primary and the true field up by 60 dB, because the
-# optimum exploits the small mismatch between G H_p and the true scattering of the actuators.
-DEFAULT_EFFORT = 1e-6
+# DEFAULT_EFFORT (control/optimum.py) weights the optimal control's effort relative to
+# s_max(H)^2. The paper regularised the secondary matrix where it was ill-conditioned; with
+# none, configuration (1)'s H (324 x 302) drives the actuators to 1e6 times the primary and the
+# true field up by 60 dB, because the optimum exploits the small mismatch between G H_p and the
+# true scattering of the actuators.
 
 
 @dataclass(frozen=True)

@@ -14,3 +14,30 @@ def interpolate(z, g, factor):
     up = np.zeros((len(z) * factor, z.shape[1]))
     up[::factor] = z
     return np.stack([np.convolve(up[:, c], factor * g)[: len(up)] for c in range(z.shape[1])], axis=1)
+
+
+def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True):
+    """The FELMS of DESIGN.md section 8, sample by sample, on whole signals (zero initial state).
+
+    p (N x N_i), x (N x R), G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W0 (K, A, R).
+    Returns u (N x A), e (N x M_o) and the final W.
+    """
+    W = W0.copy()
+    N = len(p)
+    K, A, R = W.shape
+    J = H.shape[0]
+    u = np.zeros((N, A))
+    e = np.zeros((N, G.shape[1]))
+
+    def past(sig, n, j):
+        return sig[n - j] if n - j >= 0 else np.zeros(sig.shape[1])
+
+    for n in range(N):
+        u[n] = sum(W[k] @ past(x, n, k) for k in range(K))
+        e[n] = sum(G[j] @ past(p, n, j) for j in range(G.shape[0])) + \
+            sum(H_i[j] @ past(u, n, j) for j in range(H_i.shape[0]))
+        if adapt:
+            f = sum(H[j].T @ past(e, n, J - 1 - j) for j in range(J))
+            for k in range(K):
+                W[k] = gamma * W[k] - alpha * np.outer(f, past(x, n, J - 1 + k))
+    return u, e, W

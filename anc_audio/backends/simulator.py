@@ -23,6 +23,7 @@ Units: drives and recordings in full scale; the true fields (:meth:`read_truth`)
 in pascals at the microphones, before the mic gain.
 """
 
+import collections
 import threading
 from dataclasses import dataclass, replace
 
@@ -204,7 +205,7 @@ class Simulator:
         self._scale = self.mic_scale.copy()  # full scale per Pa of each mic, faults included
         self._xruns_pending = 0
         self._truth_on = False
-        self._truth = []
+        self._truth = collections.deque()
         self._primary_signal = ("tone", rig.control.frequency_hz, PRIMARY_DRIVE)
         self._interp_fir = None
         self._present, self._removed = self._design(self._transfer.present, self._transfer.removed)
@@ -394,7 +395,7 @@ class Simulator:
 
     def record_truth(self, on=True):
         """Keep the true fields of every block from now on (see :meth:`read_truth`)."""
-        self._truth = []
+        self._truth.clear()
         self._truth_start = bool(on)
         self._truth_on = bool(on)
 
@@ -406,12 +407,18 @@ class Simulator:
         dict of ndarray (frames x mics)
             'incident': the primary's field with no body; 'scattered': the
             primary's field scattered by the body; 'actuators': the total field
-            of the loudspeakers. Noise is not in them.
+            of the loudspeakers. Noise is not in them. 'start': the index of
+            the first sample, counted in samples simulated since the simulator
+            was built.
         """
-        chunks, self._truth = self._truth, []
+        chunks = []
+        while self._truth:  # a deque: the stream thread appends while this thread pops
+            chunks.append(self._truth.popleft())
         keys = ("incident", "scattered", "actuators")
-        both = np.concatenate(chunks) if chunks else np.zeros((0, 3 * self.mics))
-        return {k: both[:, i * self.mics:(i + 1) * self.mics] for i, k in enumerate(keys)}
+        both = np.concatenate([c for _, c in chunks]) if chunks else np.zeros((0, 3 * self.mics))
+        out = {k: both[:, i * self.mics:(i + 1) * self.mics] for i, k in enumerate(keys)}
+        out["start"] = chunks[0][0] if chunks else self.samples
+        return out
 
     @property
     def mic_scale(self):
@@ -498,7 +505,7 @@ class Simulator:
         pressure = self._interpolator.process(acoustic, frames)
         if self._truth_on:
             parts = np.concatenate([incident, scattered, act], axis=1).astype(float)
-            self._truth.append(self._truth_interpolator.process(parts, frames).copy())
+            self._truth.append((self.samples, self._truth_interpolator.process(parts, frames).copy()))
         out = self._out[:frames]
         sim_kernels.record(pressure, self._scale, self._mic_cols, out)
         if self._reference_col is not None:

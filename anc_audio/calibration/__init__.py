@@ -46,7 +46,10 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
         store.check_rig(meta["rig"], rig, out / "calibration.yaml")
         have = store.load_stages(out, [n for n in meta.get("stages", []) if n != stage])
     m = Measurement(rig, backend, prompt or (lambda msg: input(msg + " ")), progress)
-    measured = {n: m.stage(n) for n in (STAGES if stage is None else (stage,))}
+    try:
+        measured = {n: m.stage(n) for n in (STAGES if stage is None else (stage,))}
+    finally:
+        m.restore()
     stages = {**have, **measured}
     cal = None
     if all(n in stages for n in STAGES):

@@ -288,6 +288,12 @@ class Measurement:
             self.prompt("Put the body in place, then press Enter" if stage == "present" else
                         "Remove the body, then press Enter")
 
+    def restore(self):
+        """Leave the rig as a run expects it: the body in place, the simulator's own primary on."""
+        if self.simulator is not None:
+            self.simulator.insert_body()
+            self._primary("tone")
+
     def _primary(self, kind):
         if self.simulator is not None and self.simulator.primary_internal:
             from ..backends.simulator import PRIMARY_DRIVE

@@ -6,6 +6,10 @@ with the effort weight beta relative to the largest squared singular value of H.
 
 import numpy as np
 
+# Effort weight (relative to s_max(H)^2) used by the study and the run's optimum: it keeps an
+# ill-conditioned H (the paper's configuration 1) from asking for huge drives.
+DEFAULT_EFFORT = 1e-6
+
 
 def optimal_control(H, e_primary, effort=0.0):
     """Optimal actuator amplitudes.

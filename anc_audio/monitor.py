@@ -1,0 +1,240 @@
+"""`anc-audio run`: the controller on a stream, watched live, evaluated and recorded.
+
+The stream callback is the controller's (one kernel call per block) plus two
+integer comparisons for the schedule: control off for ``before_s`` (the
+uncontrolled reference), then ramp-in and adaptation until ``duration_s``.
+The main thread draws the live table from what the kernel leaves (its log
+rows and recorded control-rate signals), reads the simulator's truth taps,
+and on Ctrl+C fades out before closing.
+"""
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .backends.stream import CallbackStop
+from .control.controller import LOG_FIELDS, Controller
+from .control.evaluate import converged_after_s, evaluate, lock_in
+
+EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 3, 130
+EVAL_S = 5.0  # the converged window: the last seconds of the run
+SETTLE_S = 1.0  # skipped at the start (filters filling)
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    per_mic: dict
+    controller: object
+    exit_code: int
+    timeline: dict = field(default_factory=dict)
+
+
+class _Truth:
+    """Lock-in of the simulator's true residual (scattered + actuators) at the outer mics, per window."""
+
+    def __init__(self, sim, windows, f0):
+        self.sim, self.windows, self.f0 = sim, windows, f0
+        self.n0 = sim.samples
+        self.n_i = len(sim.rig.channels.inner)
+        self.parts = {w: [] for w in range(len(windows))}
+        sim.record_truth()
+
+    def pull(self):
+        t = self.sim.read_truth()
+        if not len(t["incident"]):
+            return
+        start = t["start"] - self.n0
+        resid = (t["scattered"] + t["actuators"])[:, self.n_i:]
+        fs = self.sim.rate_hz
+        for w, (a, b) in enumerate(self.windows):
+            lo, hi = int(a * fs) - start, int(b * fs) - start
+            lo, hi = max(lo, 0), min(hi, len(resid))
+            if hi > lo:
+                self.parts[w].append((start + lo, resid[lo:hi]))
+
+    def phasors(self):
+        out = []
+        fs = self.sim.rate_hz
+        for w in range(len(self.windows)):
+            if not self.parts[w]:
+                return None
+            origin = self.parts[w][0][0]
+            sig = np.concatenate([p for _, p in self.parts[w]])
+            out.append(lock_in(sig, self.f0, fs, 0, len(sig), origin))
+        return tuple(out)
+
+
+def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
+        on_block=None):
+    """Run the controller for `duration_s` seconds on `backend`; evaluate; write the log and figure.
+
+    Parameters
+    ----------
+    on_block : callable, optional
+        ``on_block(controller, indata)`` called in the callback before the kernel, for tests that
+        break things (a NaN in the inputs, a step change).
+
+    Returns
+    -------
+    RunResult
+    """
+    if duration_s < before_s + EVAL_S + 1.0:
+        from .errors import ControlError
+
+        raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
+                           f"the last {EVAL_S:g} s are the evaluation")
+    ctl = Controller(rig, calibration, backend.blocksize, record_s=duration_s + 1.0, step=step)
+    fs = backend.samplerate_hz
+    start_block = int(round(before_s * fs / backend.blocksize))
+    end_block = int(round(duration_s * fs / backend.blocksize))
+    windows = ((SETTLE_S, before_s), (duration_s - EVAL_S, duration_s))
+    sim = getattr(backend, "simulator", None)
+    truth = None
+    if sim is not None:
+        if sim.primary_internal:
+            sim.set_primary("tone", rig.control.frequency_hz)
+        truth = _Truth(sim, windows, rig.control.frequency_hz)
+    done = threading.Event()
+
+    def callback(indata, outdata, frames, time_info, status):
+        if on_block is not None:
+            on_block(ctl, indata)
+        ctl.callback(indata, outdata, frames, time_info, status)
+        if ctl.block == start_block:
+            ctl.start_control()
+        if ctl.block >= end_block:
+            raise CallbackStop
+
+    code = EXIT_OK
+    live = _Live(ctl, calibration, windows) if display else None
+    t0 = time.perf_counter()
+    stream = backend.stream(callback, finished_callback=done.set)
+    try:
+        with stream:
+            if live:
+                live.start()
+            while not done.wait(0.1):
+                if truth:
+                    truth.pull()
+                if live:
+                    live.update()
+    except KeyboardInterrupt:
+        ctl.stop()
+        deadline = time.perf_counter() + 1.0
+        while not ctl.faded and time.perf_counter() < deadline and not done.is_set():
+            time.sleep(0.01)
+        code = EXIT_INTERRUPTED
+    finally:
+        if live:
+            live.close()
+    wall = time.perf_counter() - t0
+    if truth:
+        truth.pull()
+    if ctl.diverged:
+        code = EXIT_DIVERGED
+    elapsed = ctl.block * ctl.block_s
+    after = (max(elapsed - EVAL_S, before_s), elapsed) if code == EXIT_INTERRUPTED else windows[1]
+    reductions, per_mic = evaluate(ctl, calibration, windows[0], after,
+                                   truth.phasors() if truth and code == EXIT_OK else None)
+    cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
+    summary = {
+        "name": rig.name, "frequency_hz": rig.control.frequency_hz,
+        "reduction_db": reductions,
+        "per_mic": {k: np.round(v, 6).tolist() for k, v in per_mic.items()},
+        "converged_after_s": converged_after_s(ctl, before_s),
+        "xruns": int(ctl.xruns),
+        "callback": {"mean_ms": float(cb.mean()) if cb.size else 0.0,
+                     "p99_ms": float(np.percentile(cb, 99)) if cb.size else 0.0,
+                     "max_ms": float(cb.max()) if cb.size else 0.0, "block_ms": 1e3 * ctl.block_s},
+        "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode,
+        "step": float(ctl.fs[1]), "audio_seconds": elapsed, "wall_seconds": wall,
+        "backend": getattr(backend, "name", type(backend).__name__),
+    }
+    result = RunResult(summary, per_mic, ctl, code)
+    if out_dir is not None:
+        write_records(result, Path(out_dir))
+    return result
+
+
+def write_records(result, folder):
+    """The per-block log (CSV) and the end-of-run figure."""
+    from .figures import run_figure
+
+    folder.mkdir(parents=True, exist_ok=True)
+    ctl = result.controller
+    n = min(ctl.block, ctl.log.shape[0])
+    t = np.arange(n) * ctl.block_s
+    data = np.column_stack([t, ctl.log[:n], ctl.callback_s[:n] * 1e3])
+    header = "time_s," + ",".join(LOG_FIELDS) + ",callback_ms"
+    np.savetxt(folder / "log.csv", data, delimiter=",", header=header, comments="", fmt="%.6g")
+    result.summary["log"] = str(folder / "log.csv")
+    result.summary["figure"] = str(run_figure(result, folder / "run.png"))
+
+
+class _Live:
+    """The live terminal table (rich), redrawn a few times a second from the kernel's log and recordings."""
+
+    def __init__(self, ctl, calibration, windows):
+        from .control.evaluate import primary_incident
+
+        self.ctl, self.windows = ctl, windows
+        self.inc = primary_incident(calibration, ctl.generated, ctl.primary_level)
+        self.before = None
+        self.live = None
+
+    def start(self):
+        from rich.live import Live
+
+        self.live = Live(self._table(), refresh_per_second=4, transient=False)
+        self.live.start()
+
+    def update(self):
+        if self.live:
+            self.live.update(self._table())
+
+    def close(self):
+        if self.live:
+            self.live.update(self._table())
+            self.live.stop()
+
+    def _levels(self):
+        ctl = self.ctl
+        outer, e, x = ctl.recorded()
+        fc, f0 = ctl.rate_hz, ctl.rig.control.frequency_hz
+        n = len(e)
+        if n < fc:
+            return None
+        a = n - int(fc)
+        E = lock_in(e, f0, fc, a, n)
+        S = lock_in(outer, f0, fc, a, n) - self.inc * lock_in(x, f0, fc, a, n)[0]
+        if self.before is None and n / fc >= self.windows[0][1]:
+            self.before = (E, S)
+        return E, S
+
+    def _table(self):
+        from rich.table import Table
+
+        ctl = self.ctl
+        row = ctl.log[max(min(ctl.block, ctl.log.shape[0]) - 1, 0)]
+        load = 100 * ctl.callback_s[max(ctl.block - 1, 0)] / ctl.block_s if ctl.block else 0.0
+        title = (f"{ctl.rig.name}  t = {ctl.block * ctl.block_s:5.1f} s  state: {ctl.mode}"
+                 f"{' (' + ctl.reason + ')' if ctl.reason else ''}  load {load:4.1f} %  xruns {ctl.xruns}  "
+                 f"|W| {np.sqrt(row[3]):.3g}")
+        t = Table(title=title)
+        for col in ("outer mic", "estimated (dB FS)", "measured scattered (dB FS)", "reduction (dB)"):
+            t.add_column(col, justify="right")
+        lv = self._levels()
+        if lv is None:
+            return t
+        E, S = lv
+        for m in range(len(E)):
+            red = ""
+            if self.before is not None and ctl.block * ctl.block_s > self.windows[0][1] + 1:
+                red = f"{20 * np.log10(abs(self.before[1][m]) / max(abs(S[m]), 1e-300)):.1f}"
+            t.add_row(str(m + 1), f"{20 * np.log10(abs(E[m]) + 1e-300):.1f}",
+                      f"{20 * np.log10(abs(S[m]) + 1e-300):.1f}", red)
+        return t
