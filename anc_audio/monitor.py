@@ -82,9 +82,12 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     -------
     RunResult
     """
-    if duration_s < before_s + EVAL_S + 1.0:
-        from .errors import ControlError
+    from .errors import ControlError
 
+    if before_s < SETTLE_S + 0.5:
+        raise ControlError(f"--before {before_s:g} s is too short: the uncontrolled level is measured from "
+                           f"{SETTLE_S:g} s on, over at least half a second")
+    if duration_s < before_s + EVAL_S + 1.0:
         raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
                            f"the last {EVAL_S:g} s are the evaluation")
     ctl = Controller(rig, calibration, backend.blocksize, record_s=duration_s + 1.0, step=step)

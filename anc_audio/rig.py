@@ -319,10 +319,11 @@ def _calibration(r, data, scene, control, device):
             "retakes", "snr_min_db", "keep_raw")
     d = r.mapping(data or {}, "calibration", optional=keys)
     default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
-    band = r.vector(d.get("band_hz", default_band), "calibration.band_hz", "Hz", length=2)
+    key = "calibration.band_hz" if "band_hz" in d else "scene.band_hz"  # the default is the scene's band
+    band = r.vector(d.get("band_hz", default_band), key, "Hz", length=2)
     if not 0 < band[0] < control.frequency_hz < band[1]:
-        r.fail("calibration.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must contain the control frequency "
-                                      f"{control.frequency_hz:g} Hz")
+        r.fail(key, f"[{band[0]:g}, {band[1]:g}] Hz must contain the control frequency {control.frequency_hz:g} Hz"
+                    + ("" if "band_hz" in d else " (calibration measures in it)"))
     if band[1] * 2 ** 0.5 >= device.samplerate_hz / 2:
         r.fail("calibration.band_hz", f"{band[1]:g} Hz: the sweep's half octave above it passes Nyquist")
     lam = d.get("lambda", "auto")

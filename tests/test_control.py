@@ -1,0 +1,174 @@
+"""The controller: convergence to the optimum, safety (divergence, NaN, stop), no compilation once running."""
+
+import numpy as np
+import pytest
+
+from anc_audio import monitor
+from anc_audio.backends import open_backend
+from anc_audio.calibration import calibrate
+from anc_audio.cli import load_rig, main
+from anc_audio.control import kernels
+from anc_audio.control.controller import compose
+from anc_audio.control.evaluate import lock_in, reduction_db
+from anc_audio.control.optimum import optimal_control
+from anc_audio.dsp import kernels as dsp_kernels
+
+FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
+
+
+def test_felms_settles_at_the_frequency_domain_optimum():
+    """A synthetic plant in the estimator's own structure: p = p_primary + H_p * u, e = G * p + H_i * u."""
+    rng = np.random.default_rng(3)
+    N_i, M_o, A, K = 4, 5, 3, 4
+    fc, f0 = 1200.0, 280.0
+    G = rng.standard_normal((3, M_o, N_i)) * 0.4
+    H_p = np.zeros((6, N_i, A))
+    H_p[2:] = rng.standard_normal((4, N_i, A)) * 0.3  # two samples of delay
+    H_i = np.zeros((8, M_o, A))
+    H_i[3:] = rng.standard_normal((5, M_o, A)) * 0.3
+    H = compose(G, H_p, H_i)
+    n = 60000
+    w = 2 * np.pi * f0 / fc
+    x = np.sin(w * np.arange(n))[:, None]
+    phase = rng.uniform(0, 2 * np.pi, N_i)
+    p_primary = np.sin(w * np.arange(n)[:, None] + phase)
+    W = np.zeros((K, A, 1))
+    rings = (np.zeros((G.shape[0], N_i)), np.zeros((H_i.shape[0], A)), np.zeros((K + H.shape[0] - 1, 1)),
+             np.zeros((H.shape[0], M_o)))
+    pos = np.full(4, -1, np.int64)
+    u, e, f = np.zeros((n, A)), np.zeros((n, M_o)), np.zeros(A)
+    Hf = np.tensordot(np.exp(-1j * w * np.arange(H.shape[0])), H, axes=(0, 0))
+    alpha = 0.02 / (np.linalg.svd(Hf, compute_uv=False)[0] ** 2 * K * 0.5)
+    for i in range(n):
+        p = p_primary[i] + sum(H_p[j] @ u[i - j] for j in range(1, H_p.shape[0]) if i - j >= 0)
+        kernels.felms(p[None], x[i:i + 1], G, H_i, H, W, *rings, pos, alpha, 1.0, 1, u[i:i + 1], e[i:i + 1], f)
+    # the optimum at f0: the primary's estimate E_p = G(f0) P, and the path H(f0)
+    Gf = np.tensordot(np.exp(-1j * w * np.arange(G.shape[0])), G, axes=(0, 0))
+    E_p = Gf @ lock_in(p_primary, f0, fc, 0, 12000)
+    best = np.linalg.norm(E_p + Hf @ optimal_control(Hf, E_p))
+    reached = np.linalg.norm(lock_in(e, f0, fc, n - 12000, n))
+    assert abs(20 * np.log10(reached / best)) < 0.5
+    assert reduction_db(E_p, reached)[1] > 3.0  # and that is a real reduction
+
+
+@pytest.fixture
+def calibrated(make_rig, scene_cache, tmp_path):
+    rig = make_rig(**FAST)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False)
+    return rig, backend, cal
+
+
+def watch_outputs(backend):
+    """Record the peak of every block the loudspeakers get (and whether it was finite)."""
+    sim = backend.simulator
+    real = sim.process
+    peaks = []
+
+    def process(dac):
+        peaks.append(float(np.max(np.abs(dac[:, sim._act_cols]))) if np.all(np.isfinite(dac)) else np.nan)
+        return real(dac)
+
+    sim.process = process
+    return peaks
+
+
+def test_a_step_100_times_too_large_is_caught_and_faded(calibrated):
+    rig, backend, cal = calibrated
+    peaks = watch_outputs(backend)
+    ctl0 = monitor.Controller(rig, cal, backend.blocksize)
+    res = monitor.run(rig, backend, cal, duration_s=12.0, before_s=2.0, step=100 * ctl0.alpha, display=False)
+    assert res.exit_code == monitor.EXIT_DIVERGED and res.summary["diverged"]
+    assert "estimated error rose" in res.summary["reason"] or "norm" in res.summary["reason"]
+    assert np.nanmax(peaks) <= rig.safety.output_limit
+    log = res.controller.log[:res.controller.block]
+    first = int(np.flatnonzero(log[:, 0] == kernels.DIVERGED)[0])
+    after = int(np.ceil(0.06 / res.controller.block_s))  # 50 ms fade plus the interpolation filter
+    assert np.all(log[first + after:, 4] == 0.0)
+    assert np.all(res.controller.W == 0.0)  # reset
+
+
+def test_a_nan_in_the_inputs_is_caught_and_the_output_silenced(calibrated):
+    rig, backend, cal = calibrated
+    peaks = watch_outputs(backend)
+    blocks = {"n": 0}
+
+    def poison(ctl, indata):
+        blocks["n"] += 1
+        if blocks["n"] == int(6.0 / ctl.block_s):
+            indata[0, 0] = np.nan
+
+    res = monitor.run(rig, backend, cal, duration_s=12.0, before_s=2.0, display=False, on_block=poison)
+    assert res.exit_code == monitor.EXIT_DIVERGED and res.summary["reason"] == "NaN or Inf in the signals or " \
+                                                                              "the filters"
+    assert not np.any(np.isnan(peaks)) and max(peaks) <= rig.safety.output_limit
+    assert peaks[-1] == 0.0
+
+
+def test_stop_fades_out_within_50_ms(calibrated):
+    rig, backend, cal = calibrated
+
+    def stop_at_8s(ctl, indata):
+        if ctl.block == int(8.0 / ctl.block_s):
+            ctl.stop()
+
+    res = monitor.run(rig, backend, cal, duration_s=12.0, before_s=2.0, display=False, on_block=stop_at_8s)
+    log = res.controller.log[:res.controller.block]
+    stop = int(8.0 / res.controller.block_s)
+    assert log[stop - 2, 4] > 0
+    assert np.all(log[stop + int(np.ceil(0.06 / res.controller.block_s)):, 4] == 0.0)
+    assert res.summary["state"] == "stopped"
+
+
+def test_no_compilation_once_the_stream_runs(calibrated):
+    rig, backend, cal = calibrated
+    funcs = (kernels.process_block, kernels.felms, dsp_kernels.decimate, dsp_kernels.interpolate)
+    ctl = monitor.Controller(rig, cal, backend.blocksize)  # compiles and warms up
+    before = [len(f.signatures) for f in funcs]
+    res = monitor.run(rig, backend, cal, duration_s=9.0, before_s=2.0, display=False)
+    assert [len(f.signatures) for f in funcs] == before == [1, 1, 1, 1]
+    assert res.exit_code == 0 and ctl.block == 0
+
+
+def test_an_xrun_freezes_adaptation_and_the_run_goes_on(calibrated):
+    rig, backend, cal = calibrated
+
+    def xrun_at_7s(ctl, indata):
+        if ctl.block == int(7.0 / ctl.block_s):
+            backend.simulator.inject_fault("xrun")
+
+    res = monitor.run(rig, backend, cal, duration_s=14.0, before_s=2.0, display=False, on_block=xrun_at_7s)
+    assert res.summary["xruns"] == 1 and res.exit_code == 0
+    assert res.summary["reduction_db"]["measured_mean"] > 3.0
+
+
+def test_run_exits_3_when_it_diverges(calibrated, tmp_path, monkeypatch):
+    rig, backend, cal = calibrated
+    monkeypatch.chdir(tmp_path)
+    import anc_audio.cli as cli
+
+    monkeypatch.setattr(cli, "load_rig", lambda name: rig)
+    monkeypatch.setattr(cli, "_backend", lambda args, r, **kw: backend)
+    code = main(["run", "sphere-test", "--calibration", str(tmp_path / "cal"), "--duration", "10", "--before",
+                 "2", "--step", "10", "--no-display", "--json", str(tmp_path / "run.json")])
+    assert code == monitor.EXIT_DIVERGED
+    import json
+
+    s = json.loads((tmp_path / "run.json").read_text())
+    for key in ("reduction_db", "per_mic", "converged_after_s", "xruns", "callback", "diverged"):
+        assert key in s
+    assert set(s["callback"]) == {"mean_ms", "p99_ms", "max_ms", "block_ms"}
+
+
+@pytest.mark.slow
+def test_paper_config3_whole_pipeline(tmp_path):
+    rig = load_rig("paper-config3")
+    backend = open_backend(rig)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False)
+    res = monitor.run(rig, backend, cal, duration_s=40.0, before_s=5.0, display=False, out_dir=tmp_path / "run")
+    red = res.summary["reduction_db"]
+    assert res.exit_code == 0 and res.summary["xruns"] == 0
+    assert red["measured_mean"] >= 10.0 and red["measured_min"] >= 5.0
+    assert abs(red["measured_mean"] - red["optimum_mean"]) <= 2.0
+    assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0
+    assert (tmp_path / "run" / "run.png").is_file() and (tmp_path / "run" / "log.csv").is_file()
