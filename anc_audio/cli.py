@@ -249,6 +249,33 @@ def cmd_devices(args):
     return 0
 
 
+SIM_COMMANDS = "remove | insert [DX DY DZ] | temperature C | fault dead_mic|clipping|xrun [CHANNEL] | clear | quit"
+
+
+def sim_command(sim, line):
+    """Apply one `sim-jack` command line to a simulator; returns the reply."""
+    words = line.split()
+    if not words:
+        return ""
+    cmd, rest = words[0], words[1:]
+    try:
+        if cmd == "remove":
+            sim.remove_body()
+        elif cmd == "insert":
+            sim.insert_body(tuple(float(v) for v in rest) if rest else None)
+        elif cmd == "temperature":
+            sim.set_temperature(float(rest[0]))
+        elif cmd == "fault":
+            sim.inject_fault(rest[0], channel=int(rest[1]) if len(rest) > 1 else None)
+        elif cmd == "clear":
+            sim.clear_faults()
+        else:
+            return f"error: unknown command {cmd!r} (commands: {SIM_COMMANDS})"
+    except (ValueError, IndexError, AncError) as exc:
+        return f"error: {line.strip()}: {exc}"
+    return f"ok {line.strip()}"
+
+
 def cmd_sim_jack(args):
     import threading
 
@@ -261,10 +288,26 @@ def cmd_sim_jack(args):
         print(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
               f"(loudspeakers), {sim.rate_hz} Hz, rig {r.name}", flush=True)
         print(f"use it as the sound card: --backend soundcard --device {js.name} (or device.name: {js.name}); "
-              "Ctrl+C to stop", flush=True)
+              f"commands on stdin: {SIM_COMMANDS}; Ctrl+C to stop", flush=True)
         stop = threading.Event()
+        if args.duration:
+            threading.Timer(args.duration, stop.set).start()
+
+        def commands():
+            for line in sys.stdin:
+                if line.strip() == "quit":
+                    break
+                reply = sim_command(sim, line)
+                if reply:
+                    print(reply, flush=True)
+            else:
+                return  # end of input: keep running until the duration or Ctrl+C
+            stop.set()
+
+        threading.Thread(target=commands, daemon=True).start()
         try:
-            stop.wait(args.duration if args.duration else None)
+            while not stop.wait(0.2):
+                pass
         except KeyboardInterrupt:
             pass
         if js.error is not None:

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -45,3 +46,57 @@ def test_twenty_seconds_through_sounddevice_match_the_loopback_simulator(sim_jac
     lag = min(errors, key=errors.get)
     assert errors[lag] < 1e-4, errors
     assert np.abs(ref).max() > 0.01  # the mics heard something
+
+
+def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_server, tmp_path):
+    """Calibrate and run paper-config3 through PortAudio on the JACK dummy server, the simulator a JACK
+    client in its own process (the body moved by sim-jack's stdin commands when calibrate asks), then
+    the same on the loopback backend."""
+    import os
+
+    import yaml
+
+    from anc_audio import monitor
+    from anc_audio import rig as rigs
+    from anc_audio.backends import open_backend
+    from anc_audio.calibration import calibrate
+
+    data = yaml.safe_load((Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml").read_text())
+    data["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3}  # real-time takes: keep them short
+    path = tmp_path / "config3-fast.yaml"
+    path.write_text(yaml.safe_dump(data))
+    os.symlink(Path(__file__).resolve().parent.parent / "rigs" / "cache", tmp_path / "cache")  # the shipped scene
+    rig = rigs.load(path)
+    proc = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", str(path), "--name", "anc-sim-run"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert "ready" in proc.stdout.readline()
+        proc.stdout.readline()
+
+        def prompt(message):
+            proc.stdin.write(("remove" if "Remove" in message else "insert") + "\n")
+            proc.stdin.flush()
+            assert proc.stdout.readline().startswith("ok ")
+
+        backend = SoundcardBackend(rig, device="anc-sim-run")
+        cal = calibrate(rig, backend, tmp_path / "cal-jack", prompt=prompt, figures=False)
+        prompt("Put the body back")
+        # JACK here runs without real-time priority on shared cores: an occasional late period is the
+        # machine's, not the callback's (its load is about 10 %); one more run is allowed for that
+        runs = []
+        for _ in range(2):
+            runs.append(monitor.run(rig, backend, cal, duration_s=25.0, display=False))
+            if runs[-1].summary["xruns"] == 0:
+                break
+        jack_run = runs[-1]
+    finally:
+        proc.stdin.write("quit\n")
+        proc.stdin.flush()
+        proc.wait(10)
+    loop = open_backend(rig)
+    loop_run = monitor.run(rig, loop, calibrate(rig, loop, tmp_path / "cal-loop", figures=False), duration_s=25.0,
+                           display=False)
+    assert jack_run.summary["xruns"] == 0 and jack_run.exit_code == 0, [r.summary["xruns"] for r in runs]
+    assert jack_run.summary["callback"]["p99_ms"] < 0.5 * jack_run.summary["callback"]["block_ms"]
+    a, b = jack_run.summary["reduction_db"]["measured_mean"], loop_run.summary["reduction_db"]["measured_mean"]
+    assert b >= 10.0 and abs(a - b) <= 1.0, (a, b)

@@ -28,7 +28,7 @@ ERROR_RISE = 4.0  # diverged when the smoothed |e|^2 exceeds this many times its
 XRUN_FREEZE_S = 0.1  # adaptation frozen this long after an xrun
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
-LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples")
+LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun")
 
 
 def dense(fir):

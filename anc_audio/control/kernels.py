@@ -223,10 +223,11 @@ def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun
         for i in range(frames):
             outdata[i, primary_col] = settings[11] * np.sin(w1 * (fs[9] + i))
     fs[9] += frames
-    # 6. the block's log row: mode, reason, |e|^2, |W|^2, output peak, control samples
+    # 6. the block's log row: mode, reason, |e|^2, |W|^2, output peak, control samples, xrun
     log[log_row, 0] = fs[0]
     log[log_row, 1] = fs[7]
     log[log_row, 2] = e_pow
     log[log_row, 3] = w_norm
     log[log_row, 4] = peak
     log[log_row, 5] = k
+    log[log_row, 6] = xrun
