@@ -135,7 +135,9 @@ def run_figure(result, path):
     s = result.summary
     red = s["reduction_db"]
     fig, (a, b) = plt.subplots(2, 1, figsize=(9, 7))
-    a.plot(t, 10 * np.log10(np.maximum(ctl.log[:n, 2], 1e-30)))
+    e_pow = ctl.log[:n, 2]
+    live = e_pow > 0  # the first blocks have no estimate yet
+    a.plot(t[live], 10 * np.log10(e_pow[live]))
     a.set_xlabel("time (s)")
     a.set_ylabel("estimated error |e|^2 (dB FS)")
     a.set_title(f"{s['name']} at {s['frequency_hz']:g} Hz: measured {red['measured_mean']:.1f} dB mean, "
@@ -144,12 +146,12 @@ def run_figure(result, path):
     a.grid(alpha=0.3)
     pm = result.per_mic
     mics = np.arange(1, len(pm["scattered_before"]) + 1)
-    b.bar(mics - 0.2, 20 * np.log10(pm["scattered_before"] + 1e-12), 0.4, label="without control")
-    b.bar(mics + 0.2, 20 * np.log10(pm["scattered_after"] + 1e-12), 0.4, label="with control")
+    b.plot(mics, 20 * np.log10(pm["scattered_before"] + 1e-12), "o-", label="without control")
+    b.plot(mics, 20 * np.log10(pm["scattered_after"] + 1e-12), "s-", label="with control")
     b.set_xlabel("outer mic")
     b.set_ylabel("scattered field at f0 (dB FS)")
     b.legend()
-    b.grid(alpha=0.3, axis="y")
+    b.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)

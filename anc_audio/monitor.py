@@ -203,6 +203,7 @@ class _Live:
         if self.live:
             self.live.update(self._table())
             self.live.stop()
+            print()
 
     def _levels(self):
         ctl = self.ctl
