@@ -249,37 +249,10 @@ def cmd_devices(args):
     return 0
 
 
-SIM_COMMANDS = "remove | insert [DX DY DZ] | temperature C | fault dead_mic|clipping|xrun [CHANNEL] | clear | quit"
-
-
-def sim_command(sim, line):
-    """Apply one `sim-jack` command line to a simulator; returns the reply."""
-    words = line.split()
-    if not words:
-        return ""
-    cmd, rest = words[0], words[1:]
-    try:
-        if cmd == "remove":
-            sim.remove_body()
-        elif cmd == "insert":
-            sim.insert_body(tuple(float(v) for v in rest) if rest else None)
-        elif cmd == "temperature":
-            sim.set_temperature(float(rest[0]))
-        elif cmd == "fault":
-            sim.inject_fault(rest[0], channel=int(rest[1]) if len(rest) > 1 else None)
-        elif cmd == "clear":
-            sim.clear_faults()
-        else:
-            return f"error: unknown command {cmd!r} (commands: {SIM_COMMANDS})"
-    except (ValueError, IndexError, AncError) as exc:
-        return f"error: {line.strip()}: {exc}"
-    return f"ok {line.strip()}"
-
-
 def cmd_sim_jack(args):
     import threading
 
-    from .backends.jack_sim import JackSimulator
+    from .backends.jack_sim import COMMANDS, JackSimulator, command
     from .backends.simulator import Simulator
 
     r = load_rig(args.rig)
@@ -288,7 +261,7 @@ def cmd_sim_jack(args):
         print(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
               f"(loudspeakers), {sim.rate_hz} Hz, rig {r.name}", flush=True)
         print(f"use it as the sound card: --backend soundcard --device {js.name} (or device.name: {js.name}); "
-              f"commands on stdin: {SIM_COMMANDS}; Ctrl+C to stop", flush=True)
+              f"commands on stdin: {COMMANDS}; Ctrl+C to stop", flush=True)
         stop = threading.Event()
         if args.duration:
             threading.Timer(args.duration, stop.set).start()
@@ -297,7 +270,7 @@ def cmd_sim_jack(args):
             for line in sys.stdin:
                 if line.strip() == "quit":
                     break
-                reply = sim_command(sim, line)
+                reply = command(sim, line)
                 if reply:
                     print(reply, flush=True)
             else:

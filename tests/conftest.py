@@ -97,15 +97,18 @@ def jack_server():
             if os.environ.get("CI"):
                 pytest.fail("jackd is not installed (apt install jackd2)")
             pytest.skip("jackd is not installed")
-        proc = subprocess.Popen(["jackd", "--no-realtime", "-d", "dummy", "-r", "48000", "-p", "256"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        for _ in range(50):
-            time.sleep(0.1)
-            client = _jack_client()
+        for mode in (["-R", "-P", "70"], ["--no-realtime"]):  # real-time where the machine allows it
+            proc = subprocess.Popen(["jackd", *mode, "-d", "dummy", "-r", "48000", "-p", "256"],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for _ in range(30):
+                time.sleep(0.1)
+                client = _jack_client()
+                if client is not None or proc.poll() is not None:
+                    break
             if client is not None:
                 break
-        else:
             proc.terminate()
+        else:
             pytest.fail("jackd -d dummy did not start")
     rate, block = client.samplerate, client.blocksize
     client.close()

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from anc_audio.acoustics import scene as scenes
 from anc_audio.backends.simulator import PRIMARY_DRIVE, P_REF, Simulator, loudspeaker_response
 from anc_audio.errors import DeviceError, SceneError
 

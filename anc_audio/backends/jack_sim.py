@@ -13,7 +13,7 @@ import threading
 
 import numpy as np
 
-from ..errors import DeviceError
+from ..errors import AncError, DeviceError
 
 INSTALL_JACK = ("the JACK client library is missing: pip install 'anc-audio[jack]' (jack-client) and install "
                 "the system package jackd2 (Debian/Ubuntu: sudo apt install jackd2)")
@@ -88,3 +88,30 @@ class JackSimulator:
 
     def __exit__(self, *exc):
         self.close()
+
+
+COMMANDS = "remove | insert [DX DY DZ] | temperature C | fault dead_mic|clipping|xrun [CHANNEL] | clear | quit"
+
+
+def command(sim, line):
+    """Apply one `sim-jack` command line to a simulator (what a person in the room would do); returns the reply."""
+    words = line.split()
+    if not words:
+        return ""
+    cmd, rest = words[0], words[1:]
+    try:
+        if cmd == "remove":
+            sim.remove_body()
+        elif cmd == "insert":
+            sim.insert_body(tuple(float(v) for v in rest) if rest else None)
+        elif cmd == "temperature":
+            sim.set_temperature(float(rest[0]))
+        elif cmd == "fault":
+            sim.inject_fault(rest[0], channel=int(rest[1]) if len(rest) > 1 else None)
+        elif cmd == "clear":
+            sim.clear_faults()
+        else:
+            return f"error: unknown command {cmd!r} (commands: {COMMANDS})"
+    except (ValueError, IndexError, AncError) as exc:
+        return f"error: {line.strip()}: {exc}"
+    return f"ok {line.strip()}"

@@ -25,87 +25,20 @@ in pascals at the microphones, before the mic gain.
 
 import collections
 import threading
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from ..acoustics import scene as scenes
-from ..acoustics.fir import fit_fir, frf_to_fir
 from ..dsp.multirate import Decimator, Interpolator, lowpass
 from ..errors import DeviceError, SceneError
 from . import sim_kernels
+from .sim_paths import PRIMARY_DRIVE, Paths, PathDesign, internal_factor, loudspeaker_response  # noqa: F401
 
-# Full-scale amplitude of the primary's drive that gives the rig's level_pa at the body centre.
-PRIMARY_DRIVE = 0.5
-# The internal rate is at least this many times the top of the scene's frequency grid.
-INTERNAL_OVERSAMPLING = 4.0
 # Stop-band attenuation of the resampling filters (their pass-band ripple is the same fraction).
 RESAMPLING_ATTENUATION_DB = 60.0
-# Length of every simulated path after its bulk delay, and how much of it precedes the direct sound.
-PATH_S = 0.03
-LEAD_S = 0.002
-# Extra delay that makes the temperature interpolation causal (seconds); it is taken out again.
-_INTERP_LEAD_S = 0.02
 P_REF = 20e-6  # Pa, 0 dB SPL
 FAULTS = ("dead_mic", "clipping", "xrun")
-
-
-def internal_factor(rate_hz, top_hz, step_hz):
-    """Largest whole decimation factor whose rate is a multiple of `step_hz` and >= 4 `top_hz`."""
-    for d in range(int(rate_hz // (INTERNAL_OVERSAMPLING * top_hz)), 0, -1):
-        ratio = rate_hz / d / step_hz
-        if abs(ratio - round(ratio)) < 1e-9:
-            return d
-    raise SceneError(f"no internal rate below {rate_hz:g} Hz is a multiple of the frequency step {step_hz:g} Hz "
-                     f"and at least {INTERNAL_OVERSAMPLING:g} x {top_hz:g} Hz: change scene.frequency_step_hz")
-
-
-def loudspeaker_response(frequencies, band_hz):
-    """Second-order high-pass and low-pass (Q = 1/sqrt 2) at the corners `band_hz`: complex (F,)."""
-    s = 2j * np.pi * np.asarray(frequencies, float)
-    wl, wh = 2 * np.pi * band_hz[0], 2 * np.pi * band_hz[1]
-    q = 1 / np.sqrt(2)
-    hp = s**2 / (s**2 + s * wl / q + wl**2)
-    lp = wh**2 / (s**2 + s * wh / q + wh**2)
-    return hp * lp
-
-
-@dataclass(frozen=True)
-class Paths:
-    """The acoustic FIRs at the internal rate, laid out for one matrix product per block.
-
-    Every actuator path shares one bulk delay (``actuator_offset`` samples) and
-    ``actuator_length`` taps; row ``j A + s`` of ``actuators`` holds tap
-    ``actuator_length - 1 - j`` of actuator s for every mic, so that a sliding
-    window over the time-major drive history multiplies it. ``primary`` holds
-    the incident then the scattered primary field the same way (L x 2 mics).
-    """
-
-    actuators: np.ndarray  # (L_a A) x mics, float32
-    primary: np.ndarray  # L_p x (2 mics), float32
-    actuator_offset: int
-    actuator_length: int
-    primary_offset: int
-    primary_length: int
-    actuator_fir: object  # Fir, mics x 2 actuators: incident then scattered field, as designed
-    primary_fir: object  # Fir, mics x 2: incident and scattered primary field
-
-    @property
-    def history(self):
-        """Low-rate samples of drive history that one block needs besides its own."""
-        return max(self.actuator_offset + self.actuator_length, self.primary_offset + self.primary_length) - 1
-
-
-def _reversed_taps(fir, cols):
-    """Common bulk delay of the paths in `cols`, and their taps (mics x sources x L) with it taken out."""
-    delay = fir.delay[:, cols]
-    offset = int(delay.min())
-    rel = delay - offset
-    n = fir.taps.shape[-1]
-    full = np.zeros(delay.shape + (int(rel.max()) + n,))
-    for r, s in np.ndindex(delay.shape):
-        full[r, s, rel[r, s]:rel[r, s] + n] = fir.taps[r, cols[s]]
-    return offset, full[:, :, ::-1]
 
 
 class Simulator:
@@ -207,80 +140,10 @@ class Simulator:
         self._truth_on = False
         self._truth = collections.deque()
         self._primary_signal = ("tone", rig.control.frequency_hz, PRIMARY_DRIVE)
-        self._interp_fir = None
-        self._present, self._removed = self._design(self._transfer.present, self._transfer.removed)
+        self._paths_design = PathDesign(self._spec, self._transfer, sc, self.internal_rate_hz, self._rest_s,
+                                        self.loudspeaker_gain)
+        self._present, self._removed = self._paths_design.design(self._transfer.present, self._transfer.removed)
         self._paths = self._present
-
-    # ------------------------------------------------------------------ design
-    def _arrival_s(self, ratio=1.0):
-        """Direct-sound delay of every path (mics x sources), the plane wave's lead included."""
-        c = self._spec.speed_of_sound
-        rec = np.asarray(self._spec.receivers)
-        arr = np.stack([s.free_delay_s(rec, c) for s in self._spec.sources], axis=1) * ratio
-        return arr + self._plane_wave_delay_s()[None, :]
-
-    def _plane_wave_delay_s(self):
-        """Delay that puts a plane wave's arrival at every mic after t = 0 (0 for point sources)."""
-        c = self._spec.speed_of_sound
-        rec = np.asarray(self._spec.receivers)
-        out = np.zeros(len(self._spec.sources))
-        for i, s in enumerate(self._spec.sources):
-            if s.kind == "plane_wave":
-                out[i] = max(0.0, float(np.max(-s.free_delay_s(rec, c)))) + 1e-3
-        return out
-
-    def _design(self, present, removed, ratio=1.0):
-        """Paths for the body present and removed from transfer matrices (F x mics x sources)."""
-        sc = self.rig.scene
-        f = self.frequencies
-        A = self.actuators
-        qdot_fs = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density  # volume acceleration at full scale
-        scale = self.loudspeaker_gain * np.r_[np.full(A, qdot_fs), 1.0 / PRIMARY_DRIVE]
-        chain = loudspeaker_response(f, sc.loudspeaker_band_hz)[:, None] * scale[None, :]
-        chain = chain * np.exp(-2j * np.pi * f[:, None] * (self._rest_s + self._plane_wave_delay_s()[None, :]))
-        arrival = self._arrival_s(ratio) + self._rest_s
-
-        def design(response, cols):
-            return fit_fir(f, response * chain[:, None, cols], self.internal_rate_hz, arrival[:, cols],
-                           band_hz=sc.band_hz[1], taps=int(np.ceil(PATH_S * self.internal_rate_hz)), lead_s=LEAD_S,
-                           relative=True)
-
-        # every source's field as incident + scattered, each fitted on its own: the scattered part,
-        # often much weaker, is then as accurate relative to itself as the incident one
-        acts = design(np.concatenate([removed[:, :, :A], present[:, :, :A] - removed[:, :, :A]], axis=2),
-                      np.r_[0:A, 0:A])
-        prim = design(np.concatenate([removed[:, :, A:], present[:, :, A:] - removed[:, :, A:]], axis=2), [A, A])
-        primary_offset, primary = _reversed_taps(prim, [0, 1])
-        offset, both = _reversed_taps(acts, np.arange(2 * A))
-        R, _, L = both.shape
-        designs = []
-        for scattered in (1.0, 0.0):
-            act = both[:, :A] + scattered * both[:, A:]
-            taps = np.concatenate([primary[:, 0], primary[:, 1] * scattered], axis=0)
-            designs.append(Paths(
-                actuators=np.ascontiguousarray(act.transpose(2, 1, 0).reshape(L * A, R), np.float32),
-                primary=np.ascontiguousarray(taps.T, np.float32), actuator_offset=offset, actuator_length=L,
-                primary_offset=primary_offset, primary_length=primary.shape[-1], actuator_fir=acts,
-                primary_fir=prim))
-        return tuple(designs)
-
-    def _warped(self, ratio):
-        """Transfer matrices at the speed of sound c0 / ratio: T'(f) = T(f ratio) (Helmholtz scaling)."""
-        if self._interp_fir is None:
-            lead = np.exp(-2j * np.pi * self.frequencies * _INTERP_LEAD_S)[:, None, None]
-            arrival = self._arrival_s()
-            arrival = np.concatenate([arrival, arrival], axis=1) + _INTERP_LEAD_S
-            both = np.concatenate([self._transfer.present, self._transfer.removed], axis=2)
-            pw = np.exp(-2j * np.pi * self.frequencies[:, None] * self._plane_wave_delay_s()[None, :])
-            both = both * np.concatenate([pw, pw], axis=1)[:, None, :]
-            self._interp_fir = frf_to_fir(self.frequencies, both * lead, self.internal_rate_hz, arrival,
-                                          band_hi=self.rig.scene.band_hz[1])
-        f = self.frequencies * ratio
-        both = self._interp_fir.response(f) * np.exp(2j * np.pi * f * _INTERP_LEAD_S)[:, None, None]
-        pw = np.exp(2j * np.pi * f[:, None] * self._plane_wave_delay_s()[None, :])
-        both = both * np.concatenate([pw, pw], axis=1)[:, None, :]
-        S = len(self._spec.sources)
-        return both[:, :, :S], both[:, :, S:]
 
     # ------------------------------------------------------------ user methods
     def remove_body(self):
@@ -321,10 +184,10 @@ class Simulator:
             if ratio != 1.0:
                 raise SceneError("a moved body and a temperature change cannot be simulated together yet")
         elif ratio != 1.0:
-            present, removed = self._warped(ratio)
+            present, removed = self._paths_design.warped(ratio)
         else:
             present, removed = self._transfer.present, self._transfer.removed
-        self._present, self._removed = self._design(present, removed, ratio)
+        self._present, self._removed = self._paths_design.design(present, removed, ratio)
         self.body_offset_m = offset
         self.temperature_c = temperature_c
 
