@@ -58,6 +58,7 @@ class Control:
     step: object = "auto"  # 'auto' or a positive number
     leakage: float = 0.0
     primary_level: float = 0.5  # peak of the primary's drive when anc-audio generates it, full scale
+    reference: str = "tonal"  # 'tonal' (paths fitted at f0) or 'broadband' (fitted over the band)
 
 
 @dataclass(frozen=True)
@@ -287,7 +288,7 @@ def _check_channels(r, ch, device):
 
 def _control(r, data, device):
     d = r.mapping(data or {}, "control", optional=("frequency_hz", "rate_hz", "taps", "step", "leakage",
-                                                   "primary_level"))
+                                                   "primary_level", "reference"))
     rate = r.number(d.get("rate_hz", 1200.0), "control.rate_hz", "Hz", low=100.0)
     ratio = device.samplerate_hz / rate
     if abs(ratio - round(ratio)) > 1e-9:
@@ -304,7 +305,8 @@ def _control(r, data, device):
                    taps=r.integer(d.get("taps", 6), "control.taps", "taps", low=1, high=4096),
                    step=step, leakage=r.number(d.get("leakage", 0.0), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(d.get("primary_level", 0.5), "control.primary_level", "full scale",
-                                          low=0.0, high=1.0, open_low=True))
+                                          low=0.0, high=1.0, open_low=True),
+                   reference=r.choice(d.get("reference", "tonal"), "control.reference", ("tonal", "broadband")))
 
 
 def _safety(r, data):

@@ -171,3 +171,15 @@ def test_calibration_settings_are_checked(make_rig):
         make_rig(calibration__band_hz=[300, 600])
     with pytest.raises(RigError, match=r"calibration.method: 'fast' is not one of: sequential, interleaved"):
         make_rig(calibration__method="fast")
+
+
+def test_broadband_paths_are_fitted_over_the_band(make_rig, scene_cache, tmp_path):
+    rig, backend, cal = run_calibration(make_rig, scene_cache, tmp_path / "cal", lam=1e-3,
+                                        control__reference="broadband", control__taps=48)
+    f = cal.frequencies
+    band = (f >= 60.0) & (f <= 0.4 * 1200)
+    chain = chain_response(f[band], 48000, 1200)[:, None, None]
+    for name, target in (("H_i", cal.H_i[band] * chain), ("H_p", cal.H_p[band] * chain)):
+        got = cal.firs[name].response(f[band])
+        err = np.linalg.norm(got - target, axis=(1, 2)) / np.linalg.norm(target, axis=(1, 2))
+        assert np.median(err) < 0.02, (name, np.median(err))

@@ -53,7 +53,23 @@ def tonal_fir(frequencies, resp, rate_hz, f0, taps, bulk_delay=True):
                    anchor=(f0, ANCHOR_WEIGHT))
 
 
-def control_firs(frequencies, G, H_i, H_p, device_rate_hz, rate, f0, taps):
+def broadband_fir(frequencies, resp, rate_hz, band_lo, taps, bulk_delay=True):
+    """Causal FIRs at `rate_hz` fitted by least squares over the band from `band_lo` to 0.4 times the rate
+    (the controller's pass band), with `taps` taps after each path's bulk delay (its median group
+    delay over the band, less a quarter of the taps; none for G)."""
+    keep = frequencies <= 0.4 * rate_hz
+    f, r = frequencies[keep], resp[keep]
+    delay = np.zeros(r.shape[1:])
+    if bulk_delay:
+        inband = f >= band_lo
+        phase = np.unwrap(np.angle(r[inband]), axis=0)
+        slope = -np.median(np.diff(phase, axis=0) / (2 * np.pi * np.diff(f[inband]))[:, None, None], axis=0)
+        delay = np.maximum(np.round(slope * rate_hz - taps / 4), 0) / rate_hz
+    return fit_fir(f, r, rate_hz, delay, (band_lo, f[-1]), taps, lead_s=0.0, stop_weight=OUT_WEIGHT,
+                   out_weight=OUT_WEIGHT)
+
+
+def control_firs(frequencies, G, H_i, H_p, device_rate_hz, rate, f0, taps, reference="tonal", band_lo=None):
     """G, H_i and H_p as FIRs at the control rate `rate`.
 
     Parameters
@@ -66,12 +82,21 @@ def control_firs(frequencies, G, H_i, H_p, device_rate_hz, rate, f0, taps):
     f0 : float
         Control frequency.
     taps : int
+    reference : {'tonal', 'broadband'}
+        Tonal: matched at and around f0. Broadband: least squares over the band from `band_lo`.
+    band_lo : float, optional
+        Bottom of the broadband fit (Hz).
 
     Returns
     -------
     dict of Fir: 'G', 'H_i', 'H_p'
     """
     chain = chain_response(frequencies, device_rate_hz, rate)[:, None, None]
+    if reference == "broadband":
+        lo = frequencies[0] if band_lo is None else band_lo
+        return {"G": broadband_fir(frequencies, G, rate, lo, taps, bulk_delay=False),
+                "H_i": broadband_fir(frequencies, H_i * chain, rate, lo, taps),
+                "H_p": broadband_fir(frequencies, H_p * chain, rate, lo, taps)}
     return {"G": tonal_fir(frequencies, G, rate, f0, taps, bulk_delay=False),
             "H_i": tonal_fir(frequencies, H_i * chain, rate, f0, taps),
             "H_p": tonal_fir(frequencies, H_p * chain, rate, f0, taps)}

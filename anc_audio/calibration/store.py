@@ -35,11 +35,19 @@ def rig_key(rig):
     """The parts of a rig a calibration depends on (plain data)."""
     d = to_dict(rig, path=False)
     key = {"name": d["name"], "backend": d["backend"], "device": d["device"], "channels": d["channels"],
-           "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "taps")},
+           "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "taps", "reference")},
            "calibration": d["calibration"]}
     if d["scene"] is not None:
         key["scene"] = d["scene"]
     return key
+
+
+def _key_hash(key):
+    """SHA-256 of the calibration-relevant part of a rig."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(_plain(key), sort_keys=True).encode()).hexdigest()
 
 
 def _flatten(d, prefix=""):
@@ -182,7 +190,8 @@ def from_stages(key, present, removed, lam=None):
     G, lam_abs, lam_rel, cond = identify_band(T_in, S_out, lam, noise)
     H_p, H_i = T_in, removed.frf[:, n_i:, :A]
     H = G @ H_p + H_i
-    firs = fit.control_firs(f, G, H_i, H_p, key["device"]["samplerate_hz"], ctl["rate_hz"], f0, ctl["taps"])
+    firs = fit.control_firs(f, G, H_i, H_p, key["device"]["samplerate_hz"], ctl["rate_hz"], f0, ctl["taps"],
+                            ctl.get("reference", "tonal"), band_hz[0])
     i = int(np.argmin(np.abs(f - f0)))
     p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
     err = estimation_error(G[i], p, s)
@@ -241,7 +250,7 @@ def write(out, rig_key_, stages, calibration=None, figures=True):
                 _write_npz(target, save_stage(stages[name]), compress=False)  # recordings hardly compress
             elif (out / target.name).exists():
                 shutil.copy2(out / target.name, target)
-        meta = {"version": VERSION, "rig": _plain(rig_key_), "stages": sorted(
+        meta = {"version": VERSION, "rig_hash": _key_hash(rig_key_), "rig": _plain(rig_key_), "stages": sorted(
             n for n in STAGES if (tmp / f"stage-{n}.npz").exists())}
         if calibration is not None:
             _write_npz(tmp / "paths.npz", _paths_payload(calibration))

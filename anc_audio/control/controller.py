@@ -76,6 +76,9 @@ class Controller:
 
     def __init__(self, rig, calibration, blocksize, record_s=120.0, step=None):
         ch, ctl = rig.channels, rig.control
+        if ctl.reference != "tonal":
+            raise ControlError(f"{rig.path}: control.reference: {ctl.reference!r}: the controller runs tonal "
+                               "references so far (calibration already fits broadband paths)")
         self.rig = rig
         self.fs_hz = rig.device.samplerate_hz
         self.rate_hz = ctl.rate_hz
