@@ -212,9 +212,9 @@ def cmd_run(args):
 
     r = load_rig(args.rig)
     folder = Path(args.calibration) if args.calibration else Path("calibrate") / r.name
-    cal = store.load(folder, r)
+    store.load(folder, r)  # refuse a mismatched calibration before opening any device
     backend = _backend(args, r, paced=not args.fast)
-    return _run(args, r, cal, backend)
+    return _run(args, r, store.load(folder, r, backend), backend)
 
 
 def cmd_demo(args):
@@ -227,7 +227,7 @@ def cmd_demo(args):
     args.backend, args.device, args.no_noise = "sim", None, False
     backend = _backend(args, r, paced=not args.fast)
     try:
-        cal = store.load(folder, r)
+        cal = store.load(folder, r, backend)
         print(f"calibration: {folder} (delete it to measure again)")
     except CalibrationError as exc:
         print(f"calibrating first ({exc})")

@@ -183,3 +183,16 @@ def test_broadband_paths_are_fitted_over_the_band(make_rig, scene_cache, tmp_pat
         got = cal.firs[name].response(f[band])
         err = np.linalg.norm(got - target, axis=(1, 2)) / np.linalg.norm(target, axis=(1, 2))
         assert np.median(err) < 0.02, (name, np.median(err))
+
+
+def test_a_calibration_is_refused_through_another_backend(make_rig, scene_cache, tmp_path):
+    out = tmp_path / "cal"
+    rig, backend, _ = run_calibration(make_rig, scene_cache, out)
+    assert store.load(out, rig, backend).estimation_error >= 0
+
+    class OtherCard:
+        name = "Scarlett 18i20"
+
+    with pytest.raises(CalibrationError, match=r"measured through LoopbackBackend 'loopback simulator', now run "
+                                               r"through OtherCard 'Scarlett 18i20': the round trip differs"):
+        store.load(out, rig, OtherCard())

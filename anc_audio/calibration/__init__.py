@@ -44,6 +44,9 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     if stage is not None and (out / "calibration.yaml").exists():
         meta = store.read_meta(out)
         store.check_rig(meta["rig"], rig, out / "calibration.yaml")
+        if meta.get("measured_with") not in (None, store.measured_with(backend)):
+            raise CalibrationError(f"{out}: its other stage was measured through {meta['measured_with']}: measure "
+                                   "both stages through the same backend")
         have = store.load_stages(out, [n for n in meta.get("stages", []) if n != stage])
     m = Measurement(rig, backend, prompt or (lambda msg: input(msg + " ")), progress)
     try:
@@ -54,7 +57,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     cal = None
     if all(n in stages for n in STAGES):
         cal = store.from_stages(key, stages["present"], stages["removed"], lam)
-    store.write(out, key, measured, cal, figures=figures)
+    store.write(out, key, measured, cal, figures=figures, through=store.measured_with(backend))
     return cal
 
 

@@ -233,7 +233,12 @@ def _write_npz(path, payload, compress=True):
     (np.savez_compressed if compress else np.savez)(path, **payload)
 
 
-def write(out, rig_key_, stages, calibration=None, figures=True):
+def measured_with(backend):
+    """What a calibration was measured through: the round trip of its paths depends on it."""
+    return {"backend": type(backend).__name__, "device": str(getattr(backend, "name", ""))}
+
+
+def write(out, rig_key_, stages, calibration=None, figures=True, through=None):
     """Write the calibration folder `out` atomically (a temporary folder replaces it).
 
     `stages` are the stages to (re)write; a stage already in `out` and not
@@ -252,6 +257,9 @@ def write(out, rig_key_, stages, calibration=None, figures=True):
                 shutil.copy2(out / target.name, target)
         meta = {"version": VERSION, "rig_hash": _key_hash(rig_key_), "rig": _plain(rig_key_), "stages": sorted(
             n for n in STAGES if (tmp / f"stage-{n}.npz").exists())}
+        if through is None and (out / "calibration.yaml").exists():
+            through = read_meta(out).get("measured_with")
+        meta["measured_with"] = through
         if calibration is not None:
             _write_npz(tmp / "paths.npz", _paths_payload(calibration))
             meta.update(_plain(calibration.summary()))
@@ -311,10 +319,16 @@ def load_stages(folder, names=STAGES):
     return out
 
 
-def load(folder, rig):
-    """A stored calibration, refused if `rig` (its channels, rates, scene ...) does not match it."""
+def load(folder, rig, backend=None):
+    """A stored calibration, refused if `rig` (its channels, rates, scene ...) does not match it, or if
+    it was measured through another kind of backend or device than `backend` (another round trip)."""
     meta = read_meta(folder)
     check_rig(meta["rig"], rig, Path(folder) / "calibration.yaml")
+    if backend is not None and meta.get("measured_with") not in (None, measured_with(backend)):
+        was, now = meta["measured_with"], measured_with(backend)
+        raise CalibrationError(f"{Path(folder) / 'calibration.yaml'}: measured through {was['backend']} "
+                               f"{was['device']!r}, now run through {now['backend']} {now['device']!r}: the round trip "
+                               "differs; calibrate again through this one")
     if "estimation_error" not in meta:
         raise CalibrationError(f"{folder}: only stages {meta.get('stages')} were measured: calibration incomplete")
     stages = load_stages(folder)
