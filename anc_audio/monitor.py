@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .backends.stream import CallbackStop
+from .backends.stream import CallbackStop, no_gc_pauses
 from .control.controller import LOG_FIELDS, Controller
 from .control.evaluate import converged_after_s, evaluate, lock_in
 
@@ -117,7 +117,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     t0 = time.perf_counter()
     stream = backend.stream(callback, finished_callback=done.set)
     try:
-        with stream:
+        with no_gc_pauses(), stream:
             if live:
                 live.start()
             while not done.wait(0.1):

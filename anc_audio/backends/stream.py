@@ -17,6 +17,8 @@ a ``with`` block.
 the way a calibration take does, on any backend.
 """
 
+import contextlib
+import gc
 import threading
 from dataclasses import dataclass, fields
 
@@ -100,6 +102,24 @@ class Guard:
             raise exc
 
 
+@contextlib.contextmanager
+def no_gc_pauses():
+    """Hold Python's cyclic garbage collector while a stream runs.
+
+    A full collection of a large heap stops every Python thread for several
+    milliseconds, the audio callback's included: more than a block. Nothing on
+    the real-time path makes reference cycles, so the collector can wait.
+    """
+    was = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 @dataclass
 class Take:
     """What :func:`playrec` recorded.
@@ -167,7 +187,7 @@ def playrec(backend, signal, extra_frames=0, timeout_s=None):
 
     stream = backend.stream(callback, finished_callback=done.set)
     limit = timeout_s if timeout_s is not None else 2 * total / backend.samplerate_hz + 10.0
-    with stream:
+    with no_gc_pauses(), stream:
         if not done.wait(limit):
             raise DeviceError(f"take did not finish within {limit:.0f} s: is the audio device running?")
     return Take(recording, backend.samplerate_hz, state["xruns"], flags)
