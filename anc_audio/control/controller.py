@@ -133,8 +133,8 @@ class Controller:
         # steering and safety
         f0 = ctl.frequency_hz
         self.H_f0 = fir_response(self.H, f0, self.rate_hz)
-        self.x_power = 0.5 if self.generated else None
-        self.alpha = self.auto_step() if (step or ctl.step) == "auto" else float(step or ctl.step)
+        self.auto = (step or ctl.step) == "auto"
+        self.alpha = self.auto_step() if self.auto else float(step or ctl.step)
         self.gamma = 1.0 - self.alpha * ctl.leakage
         w_max = 10 * rig.safety.output_limit * np.sqrt(A * K) / (self.primary_level if self.generated else 0.1)
         self.settings = np.array([n_i, m_o, f0, self.rate_hz, max(rig.safety.ramp_s, 1e-3), FADE_S, w_max,
@@ -152,19 +152,22 @@ class Controller:
         self._warm_up()
 
     # ------------------------------------------------------------ the step
-    def auto_step(self):
-        """A stable, fast step from the calibrated H at f0.
+    def auto_step(self, x_power=None):
+        """A stable, fast step from the calibrated H at f0, normalised by the reference power.
 
         The update is a gradient step on |e|^2 delayed by the FIR length J of H:
         its fastest mode, of gain alpha P_x K s_max^2 / 2 per sample, is kept at
         a fraction AUTO_MU of pi / (2 J + 1), where a loop delayed by J samples
-        stops being stable.
+        stops being stable. P_x is the mean square of the reference: 0.5 for the
+        generated tone; measured before control for a reference input (until then,
+        that of a tone at `control.primary_level`).
         """
         s_max = np.linalg.svd(self.H_f0, compute_uv=False)[0]
         J = self.H.shape[0]
         K = self.W.shape[0]
-        p_x = 0.5 if self.generated else 0.5 * 0.5**2
-        return float(AUTO_MU * (np.pi / (2 * J + 1)) / (0.5 * p_x * K * s_max**2))
+        if x_power is None:
+            x_power = 0.5 if self.generated else 0.5 * self.primary_level**2
+        return float(AUTO_MU * (np.pi / (2 * J + 1)) / (0.5 * x_power * K * s_max**2))
 
     # ---------------------------------------------------------- callback
     def _call(self, indata, outdata, xrun):
@@ -202,8 +205,14 @@ class Controller:
 
     # ---------------------------------------------------------- steering
     def start_control(self):
-        """Take the error level so far as the baseline, then ramp in and adapt."""
+        """Take the error level so far as the baseline (and, with ``step: auto`` and a reference input, the
+        reference's power for the step), then ramp in and adapt."""
         self.fs[4] = max(self.fs[5], 1e-30)
+        if self.auto and not self.generated:
+            x = self.recorded()[2]
+            power = float(np.mean(x[len(x) // 5:] ** 2)) if len(x) > 10 else 0.0
+            if power > 0:
+                self.set_step(self.auto_step(power))
         self.fs[0] = RAMPING
 
     def stop(self):
