@@ -103,19 +103,25 @@ class Guard:
 
 
 @contextlib.contextmanager
-def no_gc_pauses():
-    """Hold Python's cyclic garbage collector while a stream runs.
+def no_gc_pauses(switch_interval_s=0.0005):
+    """Keep Python from stalling the audio callback's thread while a stream runs.
 
-    A full collection of a large heap stops every Python thread for several
-    milliseconds, the audio callback's included: more than a block. Nothing on
-    the real-time path makes reference cycles, so the collector can wait.
+    The cyclic garbage collector is held (a full collection of a large heap
+    stops every Python thread for several milliseconds, more than a block;
+    nothing on the real-time path makes reference cycles), and the GIL's
+    switch interval drops from 5 ms to `switch_interval_s`, so that the
+    callback waits at most that long for a busy thread to hand the GIL over.
     """
-    was = gc.isenabled()
+    import sys
+
+    was, interval = gc.isenabled(), sys.getswitchinterval()
     gc.collect()
     gc.disable()
+    sys.setswitchinterval(switch_interval_s)
     try:
         yield
     finally:
+        sys.setswitchinterval(interval)
         if was:
             gc.enable()
 
