@@ -17,7 +17,7 @@ import numpy as np
 
 from .backends.stream import CallbackStop, no_gc_pauses
 from .control.controller import LOG_FIELDS, Controller
-from .control.evaluate import converged_after_s, evaluate, lock_in
+from .control.evaluate import converged_after_s, evaluate, lock_in, window_phasors
 
 EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 3, 130
 EVAL_S = 5.0  # the converged window: the last seconds of the run
@@ -207,15 +207,11 @@ class _Live:
 
     def _levels(self):
         ctl = self.ctl
-        outer, e, x = ctl.recorded()
-        fc, f0 = ctl.rate_hz, ctl.rig.control.frequency_hz
-        n = len(e)
-        if n < fc:
+        n = int(ctl.rec_pos[0])
+        if n < ctl.rate_hz:
             return None
-        a = n - int(fc)
-        E = lock_in(e, f0, fc, a, n)
-        S = lock_in(outer, f0, fc, a, n) - self.inc * lock_in(x, f0, fc, a, n)[0]
-        if self.before is None and n / fc >= self.windows[0][1]:
+        E, S = window_phasors(ctl, self.inc, n - int(ctl.rate_hz), n)
+        if self.before is None and n / ctl.rate_hz >= self.windows[0][1]:
             self.before = (E, S)
         return E, S
 

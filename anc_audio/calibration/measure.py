@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..backends.stream import playrec
-from ..dsp.sweep import deconvolve, exponential_sweep, spectra
+from ..dsp.sweep import deconvolve, exponential_sweep, spectra, spectrum
 from ..errors import CalibrationError
 
 CLIP_DBFS = -1.0
@@ -171,9 +171,7 @@ class Measurement:
             out.noise[:, :, i] = floor / gain
             out.levels_dbfs[i] = self.rig.calibration.level_dbfs + 20 * np.log10(gain)
         if self.sources[-1].output is not None and self.ref_col is not None:
-            n = swept.index(len(self.sources) - 1)
-            ref = deconvolve(rec[:, [self.ref_col]], sweep * gain, self.rate, self.f1, self.f2)[:, 0]
-            out.round_trip_s = (np.argmax(np.abs(np.roll(ref, -n * step)[:len(ref) // 2]))) / self.rate
+            out.round_trip_s = self._round_trip(rec, sweep * gain, swept.index(len(self.sources) - 1) * step)
         self._report(stage, total - 1, total, "interleaved sweeps")
 
     # ------------------------------------------------------------- takes
@@ -224,15 +222,13 @@ class Measurement:
             spectra(drive, self.frequencies, self.rate)[:, None]
 
     def _window_spectra(self, ir, start):
-        """FRFs at the calibration frequencies from the IR window that starts `pre` before `start`."""
-        n = len(ir)
-        idx = (start - self.pre + np.arange(self.window)) % n
-        t = (np.arange(self.window) - self.pre) / self.rate
-        E = np.exp(-2j * np.pi * np.outer(self.frequencies, t))
-        return E @ ir[idx]
+        """FRFs at the calibration frequencies from the IR window that starts `pre` before `start`
+        (time zero at `start`: where that source's sweep began)."""
+        return spectrum(ir, start - self.pre, self.window, self.frequencies, self.rate, origin=start)
 
-    def _round_trip(self, rec, sweep):
-        ref = deconvolve(rec[:, [self.ref_col]], sweep, self.rate, self.f1, self.f2)[:, 0]
+    def _round_trip(self, rec, sweep, start=0):
+        """Seconds from the sweep that began at sample `start` to its peak on the reference input."""
+        ref = np.roll(deconvolve(rec[:, [self.ref_col]], sweep, self.rate, self.f1, self.f2)[:, 0], -start)
         return float(np.argmax(np.abs(ref[: len(ref) // 2])) / self.rate)
 
     def _primary_against_reference(self, out):

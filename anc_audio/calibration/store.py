@@ -24,7 +24,7 @@ from ..acoustics.fir import Fir
 from ..errors import CalibrationError
 from ..rig import to_dict
 from . import fit
-from .identify import estimation_error, identify_band
+from .identify import estimation_error, identify_band, tikhonov
 from .measure import STAGES, Stage
 
 VERSION = 1
@@ -195,9 +195,9 @@ def from_stages(key, present, removed, lam=None):
     i = int(np.argmin(np.abs(f - f0)))
     p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
     err = estimation_error(G[i], p, s)
-    G0, _, _, _ = identify_band(T_in[i:i + 1], S_out[i:i + 1], "none")
-    err0 = estimation_error(G0[0], p, s)
-    curve = np.array([[r, estimation_error(identify_band(T_in[i:i + 1], S_out[i:i + 1], float(r))[0][0], p, s)]
+    svd = np.linalg.svd(T_in[i], full_matrices=False)  # one SVD for the unregularised G and the curve
+    err0 = estimation_error(tikhonov(T_in[i], S_out[i], 0.0, svd=svd).G, p, s)
+    curve = np.array([[r, estimation_error(tikhonov(T_in[i], S_out[i], r * svd[1][0], svd=svd).G, p, s)]
                       for r in LAMBDA_CURVE])
     snr = np.concatenate([present.snr_db[:, :, :A], removed.snr_db[:, :, :A]], axis=1)
     band = (f >= band_hz[0]) & (f <= band_hz[1])

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from ..dsp.multirate import control_lowpass
+from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from . import kernels
 from .kernels import ADAPTING, DIVERGED, FROZEN, OFF, RAMPING, STOPPED
@@ -103,24 +103,12 @@ class Controller:
         self.primary_col = -1 if ch.primary is None else ch.primary - 1
         self.ref_col = -1 if self.generated else n_i + m_o
         self.primary_level = ctl.primary_level
-        # multirate front-end, with the calibration's own chain
+        # multirate front-end, with the calibration's own chain: the dsp classes hold the state, the block
+        # kernel calls their kernels on it
         h = control_lowpass(self.fs_hz, self.rate_hz)
-        self.dec_h = h
-        C = len(self.in_cols)
+        self.decimator = Decimator(h, self.factor, self.in_cols, self.blocksize)
+        self.interpolator = Interpolator(h, self.factor, A, self.blocksize)
         k_max = self.blocksize // self.factor + 2
-        self.dec_buf = np.zeros((2 * len(h), C))
-        self.dec_state = np.zeros(2, np.int64)
-        self.dec_out = np.zeros((k_max, C))
-        taps = -(-len(h) // self.factor) * self.factor
-        padded = np.zeros(taps)
-        padded[: len(h)] = h
-        self.int_poly = np.ascontiguousarray(self.factor * padded.reshape(-1, self.factor))
-        J = self.int_poly.shape[0]
-        self.int_hist = np.zeros((2 * J + k_max, A))
-        self.int_state = np.array([J, 0], np.int64)
-        self.int_out = np.zeros((self.blocksize, A))
-        self.int_work_z = np.zeros((k_max * A, J))
-        self.int_work_y = np.zeros((k_max * A, self.factor))
         # FELMS state
         Jh = self.H.shape[0]
         self.p_hist = np.zeros((self.G.shape[0], n_i))
@@ -173,9 +161,7 @@ class Controller:
     def _call(self, indata, outdata, xrun):
         row = min(self.block, self.log.shape[0] - 1)
         kernels.process_block(indata, outdata, self.in_cols, self.act_cols, self.primary_col, self.ref_col, xrun,
-                              self.dec_h, self.factor, self.dec_buf, self.dec_state, self.dec_out,
-                              self.int_poly, self.int_hist, self.int_state, self.int_out, self.int_work_z,
-                              self.int_work_y, self.G, self.H_i, self.H, self.W, self.p_hist, self.u_hist,
+                              *self.decimator.kernel_state(), *self.interpolator.kernel_state(), self.G, self.H_i, self.H, self.W, self.p_hist, self.u_hist,
                               self.x_hist, self.e_hist, self.pos, self.f, self.u_blk, self.e_blk, self.x_blk,
                               self.fs, self.settings, self.log, row, self.rec, self.rec_pos)
 
@@ -200,7 +186,7 @@ class Controller:
         self.rec_pos[0] = 0
 
     def _state_arrays(self):
-        return (self.dec_buf, self.dec_state, self.dec_out, self.int_hist, self.int_state, self.int_out, self.W,
+        return (*self.decimator.kernel_state()[2:], *self.interpolator.kernel_state()[1:], self.W,
                 self.p_hist, self.u_hist, self.x_hist, self.e_hist, self.pos, self.fs, self.log, self.rec)
 
     # ---------------------------------------------------------- steering

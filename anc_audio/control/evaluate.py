@@ -57,6 +57,15 @@ def optimum(calibration, effort=DEFAULT_EFFORT):
     return measured, estimated
 
 
+def window_phasors(ctl, incident, start, stop):
+    """Estimate e and measured scattered field (outer mics minus the incident primary field, scaled by the
+    reference) at f0 over control samples ``start:stop``: (E, S)."""
+    f0, fc = ctl.rig.control.frequency_hz, ctl.rate_hz
+    outer, e, x = ctl.recorded()
+    S = lock_in(outer, f0, fc, start, stop) - incident * lock_in(x, f0, fc, start, stop)[0]
+    return lock_in(e, f0, fc, start, stop), S
+
+
 def evaluate(ctl, calibration, before, after, truth=None):
     """Reductions of a run.
 
@@ -74,16 +83,12 @@ def evaluate(ctl, calibration, before, after, truth=None):
     -------
     dict
     """
-    f0, fc = ctl.rig.control.frequency_hz, ctl.rate_hz
-    outer, e, x = ctl.recorded()
-    wb = [int(round(t * fc)) for t in before]
-    wa = [int(round(t * fc)) for t in after]
-    Yb, Ya = lock_in(outer, f0, fc, *wb), lock_in(outer, f0, fc, *wa)
-    Xb, Xa = lock_in(x, f0, fc, *wb)[0], lock_in(x, f0, fc, *wa)[0]
+    fc = ctl.rate_hz
     inc = primary_incident(calibration, ctl.generated, ctl.primary_level)
-    Sb, Sa = Yb - inc * Xb, Ya - inc * Xa
+    Eb, Sb = window_phasors(ctl, inc, *(int(round(t * fc)) for t in before))
+    Ea, Sa = window_phasors(ctl, inc, *(int(round(t * fc)) for t in after))
     per, mean = reduction_db(Sb, Sa)
-    _, est = reduction_db(lock_in(e, f0, fc, *wb), lock_in(e, f0, fc, *wa))
+    _, est = reduction_db(Eb, Ea)
     opt_measured, opt_estimated = optimum(calibration)
     out = {"measured_mean": mean, "measured_min": float(per.min()), "estimated_mean": est,
            "optimum_mean": opt_measured, "optimum_estimated_mean": opt_estimated}

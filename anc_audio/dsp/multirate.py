@@ -73,6 +73,11 @@ class Decimator:
         self._buf[:] = 0.0
         self._state[:] = 0
 
+    def kernel_state(self):
+        """(h, factor, buffer, state, output) as :func:`kernels.decimate` takes them after its input and
+        columns, for a compiled caller that runs the kernel itself."""
+        return self.h, self.factor, self._buf, self._state, self._out
+
     def process(self, x):
         """Convert a block (frames x channels, float32); returns a view of the new low-rate samples."""
         if x.shape[0] > self.max_frames:
@@ -140,6 +145,11 @@ class Interpolator:
         """Forget the signal seen so far."""
         self._hist[:] = 0.0
         self._state[:] = (self.history, 0)
+
+    def kernel_state(self):
+        """(polyphase filter, history, state, output, scratch z, scratch y) as :func:`kernels.interpolate`
+        takes them around its factor and frame count, for a compiled caller that runs the kernel itself."""
+        return self._poly_t, self._hist, self._state, self._out, self._work_z, self._work_y
 
     def process(self, z, frames):
         """Next `frames` high-rate samples (a view, frames x channels) from low-rate samples `z`."""

@@ -99,14 +99,14 @@ def spectra(x, frequencies, rate_hz):
     return out[:, 0] if flat else out
 
 
-def spectrum(ir, start, length, frequencies, rate_hz):
-    """DTFT at `frequencies` of ``ir[start : start + length]``, with time zero at sample 0 of `ir`.
+def spectrum(ir, start, length, frequencies, rate_hz, origin=0):
+    """DTFT at `frequencies` of ``ir[start : start + length]``, with time zero at sample `origin` of `ir`.
 
     `start` may be negative (circular, as :func:`deconvolve` returns it).
     Returns complex (F, channels).
     """
     n = len(ir)
     idx = (start + np.arange(length)) % n
-    t = (start + np.arange(length)) / rate_hz
+    t = (start - origin + np.arange(length)) / rate_hz
     E = np.exp(-2j * np.pi * np.outer(np.asarray(frequencies, float), t))
     return E @ ir[idx]
