@@ -1,13 +1,189 @@
-"""Benchmarks: how much faster than real time the project's real-time parts run.
+"""Benchmarks: how much of one core the real-time parts need (`anc-audio bench`).
 
-Medians of repeated runs in one process, on synthetic drive; run them on one
-core (``benchmarks/simulator.py`` sets the BLAS and numba thread counts to 1
-before numpy loads) for figures that compare across machines.
+Everything runs on one thread (BLAS limited to one with threadpoolctl), on
+synthetic data, with medians of repeated runs in one process:
+
+- the controller's per-block work, exactly what the stream callback runs
+  (decimation of every input, reference, FELMS, safety, interpolation of
+  every output), for a rig's channel counts, control rate, block size, tap
+  counts, update block and precision;
+- the FELMS alone, and a plain NumPy per-sample FELMS (tensor products per
+  sample, the way adaptive-filter code in Python packages runs) on the same
+  sizes: their ratio;
+- a one-thread matrix product (numpy matmul) as the roofline, in the
+  controller's precision;
+- the loopback simulator's real-time factor.
 """
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
+
+from .control.controller import Controller
+from .control.felms import PRECISIONS
+from .rig import from_dict
+
+PAPER_RIGS = ("paper-config1", "paper-config2", "paper-config3")
+
+
+@contextmanager
+def one_thread():
+    """BLAS on one thread inside the block (numba's kernels are single-threaded already)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
+def _median_time(fn, repeats, min_s=0.2):
+    """Median seconds per call of `fn`, each repeat running it long enough to be timed."""
+    fn()
+    t0 = time.perf_counter()
+    fn()
+    once = max(time.perf_counter() - t0, 1e-7)
+    n = max(1, int(min_s / repeats / once))
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        runs.append((time.perf_counter() - t0) / n)
+    return float(np.median(runs))
+
+
+def gemm_peak_gflops(precision="float32", n=1024, repeats=5):
+    """GFLOP/s of one square matrix product on one thread."""
+    rng = np.random.default_rng(0)
+    a, b = (rng.standard_normal((n, n)).astype(PRECISIONS[precision]) for _ in range(2))
+    with one_thread():
+        s = _median_time(lambda: a @ b, repeats)
+    return 2 * n**3 / s / 1e9
+
+
+def synthetic_rig(name, inner, outer, actuators, taps, control_rate_hz=1200.0, samplerate_hz=48000,
+                  blocksize=256, update=1, precision="float64", path_taps=None):
+    """A sound-card rig of the given sizes (reference input, no primary output) for timing."""
+    data = {"name": name, "backend": "soundcard",
+            "device": {"samplerate_hz": samplerate_hz, "blocksize": blocksize, "inputs": inner + outer + 1,
+                       "outputs": actuators},
+            "channels": {"inner": [f"1-{inner}"], "outer": [f"{inner + 1}-{inner + outer}"],
+                         "reference": inner + outer + 1, "actuators": [f"1-{actuators}"]},
+            "control": {"rate_hz": control_rate_hz, "frequency_hz": min(280.0, control_rate_hz / 4),
+                        "taps": taps, "path_taps": path_taps or taps, "update": update, "precision": precision,
+                        "step": 1e-9}}
+    return from_dict(data, f"<bench {name}>")
+
+
+def synthetic_paths(rig, seed=0):
+    """Random lag-first G, H_i, H with the rig's sizes and its path tap count (small: W stays bounded)."""
+    ch, L = rig.channels, rig.control.path_taps
+    rng = np.random.default_rng(seed)
+    n_i, m_o, A = len(ch.inner), len(ch.outer), len(ch.actuators)
+    scale = 0.1 / np.sqrt(L)
+    return {"G": scale * rng.standard_normal((L, m_o, n_i)), "H_i": scale * rng.standard_normal((L, m_o, A)),
+            "H": scale * rng.standard_normal((L, m_o, A))}
+
+
+def numpy_felms_us(paths, taps, samples):
+    """Microseconds per sample of a plain NumPy per-sample FELMS: tap-delay lines shifted in place, one
+    tensor product per sum of DESIGN.md section 8, W updated every sample (the form of the adaptive
+    filters in Python packages such as pyroomacoustics and padasip)."""
+    G, H_i, H = paths["G"], paths["H_i"], paths["H"]
+    Lg, Mo, Ni = G.shape
+    Li, _, A = H_i.shape
+    J, K = H.shape[0], taps
+    rng = np.random.default_rng(1)
+    p = rng.standard_normal((samples, Ni))
+    x = rng.standard_normal(samples)
+    W = np.zeros((K, A))
+    ph, uh, eh, xh = np.zeros((Lg, Ni)), np.zeros((Li, A)), np.zeros((J, Mo)), np.zeros(K + J - 1)
+    H_rev = np.ascontiguousarray(H[::-1])  # e(n - J + 1 + j) meets H_j: the newest e meets H_{J-1}
+
+    def run():
+        for n in range(samples):
+            xh[1:] = xh[:-1]
+            xh[0] = x[n]
+            ph[1:] = ph[:-1]
+            ph[0] = p[n]
+            u = xh[:K] @ W
+            uh[1:] = uh[:-1]
+            uh[0] = u
+            e = np.tensordot(G, ph, axes=([0, 2], [0, 1])) + np.tensordot(H_i, uh, axes=([0, 2], [0, 1]))
+            eh[1:] = eh[:-1]
+            eh[0] = e
+            f = np.tensordot(H_rev, eh, axes=([0, 1], [0, 1]))
+            W[...] -= 1e-9 * np.outer(xh[J - 1:J - 1 + K], f)
+
+    with one_thread():
+        return _median_time(run, 3, min_s=0.5) / samples * 1e6
+
+
+def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
+    """Time the controller's per-block work and its FELMS for `rig` (a sound-card or simulated rig).
+
+    Returns
+    -------
+    dict
+        ``name``, sizes, ``us_per_sample`` (the whole per-block work per control sample),
+        ``core_fraction`` (of one core, in real time), ``gflops`` (the FELMS's and the front-end's
+        operations per second), ``felms_us_per_sample``, ``numpy_us_per_sample``, ``numpy_ratio``
+        (NumPy per-sample FELMS over this FELMS), and the setup.
+    """
+    ch, ctl = rig.channels, rig.control
+    paths = paths or synthetic_paths(rig)
+    block = rig.device.blocksize
+    c = Controller(rig, paths, block, record_s=1.0, step=1e-9)
+    c.start_control()
+    c.fs[0] = 2  # adapting (ramp skipped): the full per-block work
+    rng = np.random.default_rng(2)
+    n_blocks = 16
+    ins = (1e-3 * rng.standard_normal((n_blocks, block, rig.device.inputs))).astype(np.float32)
+    out = np.zeros((block, rig.device.outputs), np.float32)
+    i = [0]
+
+    def one_block():
+        c._call(ins[i[0] % n_blocks], out, 0)
+        c.log[:] = 0.0
+        c.rec_pos[0] = 0
+        i[0] += 1
+
+    per_sample_rows = block / c.factor
+    fe = c.felms
+    k = int(round(per_sample_rows))
+    p = rng.standard_normal((k, len(ch.inner)))
+    x = rng.standard_normal((k, 1))
+    u, e = np.zeros((k, len(ch.actuators))), np.zeros((k, len(ch.outer)))
+    from .control import kernels
+
+    def felms_only():
+        kernels.felms(p, x, *fe.kernel_state(), 1e-12, 1.0, 1, u, e)
+
+    with one_thread():
+        s_block = _median_time(one_block, repeats)
+        s_felms = _median_time(felms_only, repeats) / k
+    frontend = 2 * (len(c.decimator.h) * len(c.in_cols) * per_sample_rows
+                    + c.interpolator.history * (len(ch.actuators) + 1) * block)
+    flops = fe.flops_per_sample() * per_sample_rows + frontend
+    if numpy_samples is None:
+        numpy_samples = max(5, int(2e-2 / max(s_felms * 10, 1e-7)))
+    np_us = numpy_felms_us(paths, ctl.taps, numpy_samples)
+    return {"name": rig.name, "inner": len(ch.inner), "outer": len(ch.outer), "actuators": len(ch.actuators),
+            "taps": ctl.taps, "path_taps": ctl.path_taps, "control_rate_hz": ctl.rate_hz,
+            "samplerate_hz": rig.device.samplerate_hz, "blocksize": block, "update": ctl.update,
+            "precision": ctl.precision, "us_per_sample": s_block / per_sample_rows * 1e6,
+            "core_fraction": s_block / (block / rig.device.samplerate_hz), "gflops": flops / s_block / 1e9,
+            "felms_us_per_sample": s_felms * 1e6, "numpy_us_per_sample": np_us,
+            "numpy_ratio": np_us / (s_felms * 1e6)}
+
+
+def case_rig(rig, taps=None):
+    """The synthetic rig with `rig`'s sizes, rates, block, update and precision; `taps` for both the
+    control filters and the paths (default: the rig's own)."""
+    ch, ctl = rig.channels, rig.control
+    return synthetic_rig(rig.name, len(ch.inner), len(ch.outer), len(ch.actuators), taps or ctl.taps,
+                         ctl.rate_hz, rig.device.samplerate_hz, rig.device.blocksize, ctl.update, ctl.precision,
+                         path_taps=taps or ctl.path_taps)
 
 
 def simulator_realtime_factor(rig, seconds=5.0, repeats=5, blocksize=None, seed=0):
@@ -35,14 +211,15 @@ def simulator_realtime_factor(rig, seconds=5.0, repeats=5, blocksize=None, seed=
     rng = np.random.default_rng(seed)
     n_blocks = int(seconds * sim.rate_hz) // block
     drive = (0.05 * rng.standard_normal((n_blocks * block, sim.outputs))).astype(np.float32)
-    for i in range(min(n_blocks, 20)):  # warm up: compilation, caches, the history buffer
-        sim.process(drive[i * block:(i + 1) * block])
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for i in range(n_blocks):
+    with one_thread():
+        for i in range(min(n_blocks, 20)):  # warm up: compilation, caches, the history buffer
             sim.process(drive[i * block:(i + 1) * block])
-        runs.append(n_blocks * block / sim.rate_hz / (time.perf_counter() - t0))
+        runs = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for i in range(n_blocks):
+                sim.process(drive[i * block:(i + 1) * block])
+            runs.append(n_blocks * block / sim.rate_hz / (time.perf_counter() - t0))
     median = float(np.median(runs))
     return {"median": median, "runs": runs, "blocksize": block,
             "us_per_block": block / sim.rate_hz / median * 1e6}

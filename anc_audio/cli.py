@@ -255,11 +255,11 @@ def cmd_sim_jack(args):
     from .backends.jack_sim import COMMANDS, JackSimulator, command
     from .backends.simulator import Simulator
 
-    from .backends.stream import no_gc_pauses
+    from .backends.stream import no_stalls
 
     r = load_rig(args.rig)
     sim = Simulator(r, noise=not args.no_noise)
-    with no_gc_pauses(), JackSimulator(sim, name=args.name) as js:
+    with no_stalls(), JackSimulator(sim, name=args.name) as js:
         print(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
               f"(loudspeakers), {sim.rate_hz} Hz, rig {r.name}", flush=True)
         print(f"use it as the sound card: --backend soundcard --device {js.name} (or device.name: {js.name}); "

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .backends.stream import CallbackStop, no_gc_pauses
-from .control.controller import LOG_FIELDS, Controller
-from .control.evaluate import converged_after_s, evaluate, lock_in, window_phasors
+from .backends.stream import CallbackStop, no_stalls
+from .control.controller import LOG_FIELDS, Controller, paths
+from .control.evaluate import Levels, converged_after_s, evaluate, lock_in
 
 EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 3, 130
 EVAL_S = 5.0  # the converged window: the last seconds of the run
@@ -34,27 +34,28 @@ class RunResult:
 
 
 class _Truth:
-    """Lock-in of the simulator's true residual (scattered + actuators) at the outer mics, per window."""
+    """The simulator's true residual (scattered + actuators) at the outer mics, per window: its lock-in at
+    f0, or its amplitude in the band (the square root of its power there)."""
 
-    def __init__(self, sim, windows, f0):
-        self.sim, self.windows, self.f0 = sim, windows, f0
+    def __init__(self, sim, windows, f0, band_hz=None):
+        self.sim, self.windows, self.f0, self.band_hz = sim, windows, f0, band_hz
         self.n0 = sim.samples
         self.n_i = len(sim.rig.channels.inner)
         self.parts = {w: [] for w in range(len(windows))}
         sim.record_truth()
 
     def pull(self):
-        t = self.sim.read_truth()
-        if not len(t["incident"]):
-            return
-        start = t["start"] - self.n0
-        resid = (t["scattered"] + t["actuators"])[:, self.n_i:]
-        fs = self.sim.rate_hz
-        for w, (a, b) in enumerate(self.windows):
-            lo, hi = int(a * fs) - start, int(b * fs) - start
-            lo, hi = max(lo, 0), min(hi, len(resid))
-            if hi > lo:
-                self.parts[w].append((start + lo, resid[lo:hi]))
+        """Keep the parts of the new truth blocks that fall in the windows (only those are copied: the
+        callback waits for the GIL while this runs)."""
+        fs, mics = self.sim.rate_hz, self.sim.mics
+        for start, block in self.sim.truth_chunks():
+            start -= self.n0
+            for w, (a, b) in enumerate(self.windows):
+                lo, hi = max(int(a * fs) - start, 0), min(int(b * fs) - start, len(block))
+                if hi > lo:
+                    part = block[lo:hi]
+                    resid = part[:, mics:2 * mics] + part[:, 2 * mics:]  # scattered + actuators
+                    self.parts[w].append((start + lo, resid[:, self.n_i:]))
 
     def phasors(self):
         out = []
@@ -64,8 +65,20 @@ class _Truth:
                 return None
             origin = self.parts[w][0][0]
             sig = np.concatenate([p for _, p in self.parts[w]])
-            out.append(lock_in(sig, self.f0, fs, 0, len(sig), origin))
+            if self.band_hz is None:
+                out.append(lock_in(sig, self.f0, fs, 0, len(sig), origin))
+            else:
+                out.append(band_amplitude(sig, fs, self.band_hz))
         return tuple(out)
+
+
+def band_amplitude(signal, rate_hz, band_hz):
+    """Square root of each column's power between the band's edges (Welch, 1 Hz resolution)."""
+    from scipy.signal import welch
+
+    f, psd = welch(signal, fs=rate_hz, nperseg=min(int(rate_hz), len(signal)), axis=0)
+    keep = (f >= band_hz[0]) & (f <= band_hz[1])
+    return np.sqrt(psd[keep].sum(axis=0) * (f[1] - f[0]))
 
 
 def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
@@ -90,7 +103,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if duration_s < before_s + EVAL_S + 1.0:
         raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
                            f"the last {EVAL_S:g} s are the evaluation")
-    ctl = Controller(rig, calibration, backend.blocksize, record_s=duration_s + 1.0, step=step)
+    ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step)
     fs = backend.samplerate_hz
     start_block = int(round(before_s * fs / backend.blocksize))
     end_block = int(round(duration_s * fs / backend.blocksize))
@@ -99,8 +112,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     truth = None
     if sim is not None:
         if sim.primary_internal:
-            sim.set_primary("tone", rig.control.frequency_hz)
-        truth = _Truth(sim, windows, rig.control.frequency_hz)
+            sim.set_primary("noise" if ctl.broadband else "tone", rig.control.frequency_hz)
+        truth = _Truth(sim, windows, rig.control.frequency_hz, ctl.band_hz if ctl.broadband else None)
     done = threading.Event()
 
     def callback(indata, outdata, frames, time_info, status):
@@ -117,7 +130,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     t0 = time.perf_counter()
     stream = backend.stream(callback, finished_callback=done.set)
     try:
-        with no_gc_pauses(), stream:
+        with no_stalls(), stream:
             if live:
                 live.start()
             while not done.wait(0.1):
@@ -145,7 +158,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                                    truth.phasors() if truth and code == EXIT_OK else None)
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
-        "name": rig.name, "frequency_hz": rig.control.frequency_hz,
+        "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
+        "band_hz": list(ctl.band_hz) if ctl.broadband else None,
         "reduction_db": reductions,
         "per_mic": {k: np.round(v, 6).tolist() for k, v in per_mic.items()},
         "converged_after_s": converged_after_s(ctl, before_s),
@@ -182,10 +196,8 @@ class _Live:
     """The live terminal table (rich), redrawn a few times a second from the kernel's log and recordings."""
 
     def __init__(self, ctl, calibration, windows):
-        from .control.evaluate import primary_incident
-
         self.ctl, self.windows = ctl, windows
-        self.inc = primary_incident(calibration, ctl.generated, ctl.primary_level)
+        self.levels = Levels(ctl, calibration)
         self.before = None
         self.live = None
 
@@ -210,7 +222,7 @@ class _Live:
         n = int(ctl.rec_pos[0])
         if n < ctl.rate_hz:
             return None
-        E, S = window_phasors(ctl, self.inc, n - int(ctl.rate_hz), n)
+        E, S, _ = self.levels.window(n - int(ctl.rate_hz), n)
         if self.before is None and n / ctl.rate_hz >= self.windows[0][1]:
             self.before = (E, S)
         return E, S

@@ -55,8 +55,11 @@ def print_check(rig, summary):
         t.add_row(g, _ranges(ch), str(len(ch)), "-" if d is None else f"{d:.3f}")
     console.print(t)
     c = rig.control
-    console.print(f"device {rig.device.samplerate_hz} Hz, block {rig.device.blocksize}; control {c.frequency_hz:g} Hz "
-                  f"at {c.rate_hz:g} Hz, {c.taps} taps, step {c.step}")
+    what = (f"broadband {c.band_hz[0]:g}-{c.band_hz[1]:g} Hz" if c.reference == "broadband"
+            else f"{c.frequency_hz:g} Hz")
+    console.print(f"device {rig.device.samplerate_hz} Hz, block {rig.device.blocksize}; control {what} at "
+                  f"{c.rate_hz:g} Hz, {c.taps} taps (paths {c.path_taps}), W updated every {c.update} sample(s), "
+                  f"{c.precision}, step {c.step}")
     if rig.scene is not None:
         sc = rig.scene
         console.print(f"body {sc.body.shape} {tuple(sc.body.size)} m, c = {sc.speed_of_sound:.1f} m/s, "
@@ -188,8 +191,10 @@ def print_run(s):
     from rich.table import Table
 
     red = s["reduction_db"]
-    t = Table(title=f"run of {s['name']} at {s['frequency_hz']:g} Hz ({s['backend']}): scattered noise at the "
-                    "outer mics, dB quieter")
+    where = (f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz (broadband)" if s.get("band_hz")
+             else f"{s['frequency_hz']:g} Hz")
+    t = Table(title=f"run of {s['name']} at {where} ({s['backend']}): scattered noise at the outer mics, "
+                    "dB quieter")
     for col in ("measured mean", "measured min", "estimated mean", "truth mean", "optimum mean"):
         t.add_column(col, justify="right")
     t.add_row(*(f"{red[k]:.1f}" if k in red else "-" for k in

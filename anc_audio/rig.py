@@ -59,6 +59,10 @@ class Control:
     leakage: float = 0.0
     primary_level: float = 0.5  # peak of the primary's drive when anc-audio generates it, full scale
     reference: str = "tonal"  # 'tonal' (paths fitted at f0) or 'broadband' (fitted over the band)
+    path_taps: int = None  # taps of the fitted paths G, H_i, H_p (after their bulk delays); default: taps
+    update: int = 1  # control samples per W update (1: every sample; more: one matrix product per block)
+    precision: str = "float64"  # of the controller's paths and filters: float64 or float32
+    band_hz: tuple = None  # band of the broadband drive and evaluation; default: calibration band to 0.4 x rate
 
 
 @dataclass(frozen=True)
@@ -234,6 +238,9 @@ def from_dict(data, source="<rig>"):
             r.fail("scene", "a simulated rig needs a scene")
         scene = _scene(r, top["scene"], channels)
     calibration = _calibration(r, top.get("calibration"), scene, control, device)
+    if control.band_hz is None:  # the broadband drive's default: the calibration band, within the pass band
+        control = dataclasses.replace(control, band_hz=(calibration.band_hz[0], min(calibration.band_hz[1],
+                                                                        0.4 * control.rate_hz)))
     return Rig(name=r.string(top["name"], "name"), description=r.string(top.get("description", ""), "description"),
                backend=backend, device=device, channels=channels, control=control, safety=safety,
                scene=scene, calibration=calibration, path=source)
@@ -288,7 +295,8 @@ def _check_channels(r, ch, device):
 
 def _control(r, data, device):
     d = r.mapping(data or {}, "control", optional=("frequency_hz", "rate_hz", "taps", "step", "leakage",
-                                                   "primary_level", "reference"))
+                                                   "primary_level", "reference", "path_taps", "update",
+                                                   "precision", "band_hz"))
     rate = r.number(d.get("rate_hz", 1200.0), "control.rate_hz", "Hz", low=100.0)
     ratio = device.samplerate_hz / rate
     if abs(ratio - round(ratio)) > 1e-9:
@@ -301,12 +309,22 @@ def _control(r, data, device):
         r.choice(step, "control.step", ("auto",))
     else:
         step = r.number(step, "control.step", "", low=0.0, open_low=True)
-    return Control(frequency_hz=freq, rate_hz=rate,
-                   taps=r.integer(d.get("taps", 6), "control.taps", "taps", low=1, high=4096),
+    taps = r.integer(d.get("taps", 6), "control.taps", "taps", low=1, high=4096)
+    band = None
+    if d.get("band_hz") is not None:
+        band = tuple(r.vector(d["band_hz"], "control.band_hz", "Hz", length=2))
+        if not 0 < band[0] < band[1] <= 0.4 * rate:
+            r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
+                                      f"0.4 x the control rate ({0.4 * rate:g} Hz), the controller's pass band")
+    return Control(frequency_hz=freq, rate_hz=rate, taps=taps,
                    step=step, leakage=r.number(d.get("leakage", 0.0), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(d.get("primary_level", 0.5), "control.primary_level", "full scale",
                                           low=0.0, high=1.0, open_low=True),
-                   reference=r.choice(d.get("reference", "tonal"), "control.reference", ("tonal", "broadband")))
+                   reference=r.choice(d.get("reference", "tonal"), "control.reference", ("tonal", "broadband")),
+                   path_taps=r.integer(d.get("path_taps", taps), "control.path_taps", "taps", low=1, high=4096),
+                   update=r.integer(d.get("update", 1), "control.update", "control samples", low=1, high=65536),
+                   precision=r.choice(d.get("precision", "float64"), "control.precision", ("float64", "float32")),
+                   band_hz=band)
 
 
 def _safety(r, data):

@@ -16,11 +16,12 @@ def interpolate(z, g, factor):
     return np.stack([np.convolve(up[:, c], factor * g)[: len(up)] for c in range(z.shape[1])], axis=1)
 
 
-def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True):
+def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1):
     """The FELMS of DESIGN.md section 8, sample by sample, on whole signals (zero initial state).
 
     p (N x N_i), x (N x R), G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W0 (K, A, R).
-    Returns u (N x A), e (N x M_o) and the final W.
+    With `update` > 1, W changes at the end of every `update` samples: leakage gamma per sample and the
+    summed gradient of those samples. Returns u (N x A), e (N x M_o) and the final W.
     """
     W = W0.copy()
     N = len(p)
@@ -28,6 +29,7 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True):
     J = H.shape[0]
     u = np.zeros((N, A))
     e = np.zeros((N, G.shape[1]))
+    step = np.zeros_like(W)
 
     def past(sig, n, j):
         return sig[n - j] if n - j >= 0 else np.zeros(sig.shape[1])
@@ -39,5 +41,8 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True):
         if adapt:
             f = sum(H[j].T @ past(e, n, J - 1 - j) for j in range(J))
             for k in range(K):
-                W[k] = gamma * W[k] - alpha * np.outer(f, past(x, n, J - 1 + k))
+                step[k] += np.outer(f, past(x, n, J - 1 + k))
+        if (n + 1) % update == 0:
+            W = gamma ** (update if adapt else 0) * W - alpha * step
+            step[...] = 0.0
     return u, e, W

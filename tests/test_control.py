@@ -8,7 +8,8 @@ from anc_audio.backends import open_backend
 from anc_audio.calibration import calibrate
 from anc_audio.cli import load_rig, main
 from anc_audio.control import kernels
-from anc_audio.control.controller import compose
+from anc_audio.control.controller import compose, paths
+from anc_audio.control.felms import Felms
 from anc_audio.control.evaluate import lock_in, reduction_db
 from anc_audio.control.optimum import optimal_control
 from anc_audio.dsp import kernels as dsp_kernels
@@ -16,8 +17,10 @@ from anc_audio.dsp import kernels as dsp_kernels
 FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
 
 
-def test_felms_settles_at_the_frequency_domain_optimum():
-    """A synthetic plant in the estimator's own structure: p = p_primary + H_p * u, e = G * p + H_i * u."""
+@pytest.mark.parametrize("update", [1, 32])
+def test_felms_settles_at_the_frequency_domain_optimum(update):
+    """A synthetic plant in the estimator's own structure: p = p_primary + H_p * u, e = G * p + H_i * u;
+    W changing every sample, or once per 32 samples with the summed gradient (the blocked form)."""
     rng = np.random.default_rng(3)
     N_i, M_o, A, K = 4, 5, 3, 4
     fc, f0 = 1200.0, 280.0
@@ -32,16 +35,13 @@ def test_felms_settles_at_the_frequency_domain_optimum():
     x = np.sin(w * np.arange(n))[:, None]
     phase = rng.uniform(0, 2 * np.pi, N_i)
     p_primary = np.sin(w * np.arange(n)[:, None] + phase)
-    W = np.zeros((K, A, 1))
-    rings = (np.zeros((G.shape[0], N_i)), np.zeros((H_i.shape[0], A)), np.zeros((K + H.shape[0] - 1, 1)),
-             np.zeros((H.shape[0], M_o)))
-    pos = np.full(4, -1, np.int64)
-    u, e, f = np.zeros((n, A)), np.zeros((n, M_o)), np.zeros(A)
+    u, e = np.zeros((n, A)), np.zeros((n, M_o))
     Hf = np.tensordot(np.exp(-1j * w * np.arange(H.shape[0])), H, axes=(0, 0))
     alpha = 0.02 / (np.linalg.svd(Hf, compute_uv=False)[0] ** 2 * K * 0.5)
+    fe = Felms(G, H_i, H, K, update=update, max_rows=1)
     for i in range(n):
         p = p_primary[i] + sum(H_p[j] @ u[i - j] for j in range(1, H_p.shape[0]) if i - j >= 0)
-        kernels.felms(p[None], x[i:i + 1], G, H_i, H, W, *rings, pos, alpha, 1.0, 1, u[i:i + 1], e[i:i + 1], f)
+        u[i:i + 1], e[i:i + 1] = fe.run(p[None], x[i:i + 1], alpha / update, 1.0)
     # the optimum at f0: the primary's estimate E_p = G(f0) P, and the path H(f0)
     Gf = np.tensordot(np.exp(-1j * w * np.arange(G.shape[0])), G, axes=(0, 0))
     E_p = Gf @ lock_in(p_primary, f0, fc, 0, 12000)
@@ -76,7 +76,7 @@ def watch_outputs(backend):
 def test_a_step_100_times_too_large_is_caught_and_faded(calibrated):
     rig, backend, cal = calibrated
     peaks = watch_outputs(backend)
-    ctl0 = monitor.Controller(rig, cal, backend.blocksize)
+    ctl0 = monitor.Controller(rig, paths(cal), backend.blocksize)
     res = monitor.run(rig, backend, cal, duration_s=12.0, before_s=2.0, step=100 * ctl0.alpha, display=False)
     assert res.exit_code == monitor.EXIT_DIVERGED and res.summary["diverged"]
     assert "estimated error rose" in res.summary["reason"] or "norm" in res.summary["reason"]
@@ -123,10 +123,10 @@ def test_stop_fades_out_within_50_ms(calibrated):
 def test_no_compilation_once_the_stream_runs(calibrated):
     rig, backend, cal = calibrated
     funcs = (kernels.process_block, kernels.felms, dsp_kernels.decimate, dsp_kernels.interpolate)
-    ctl = monitor.Controller(rig, cal, backend.blocksize)  # compiles and warms up
+    ctl = monitor.Controller(rig, paths(cal), backend.blocksize)  # compiles and warms up
     before = [len(f.signatures) for f in funcs]
     res = monitor.run(rig, backend, cal, duration_s=9.0, before_s=2.0, display=False)
-    assert [len(f.signatures) for f in funcs] == before == [1, 1, 1, 1]
+    assert [len(f.signatures) for f in funcs] == before == [2, 2, 1, 1]  # float64 and float32
     assert res.exit_code == 0 and ctl.block == 0
 
 

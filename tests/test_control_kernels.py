@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from anc_audio.control import kernels
+from anc_audio.control.felms import Felms
 from naive import felms as felms_reference
 
 N_I, M_O, A, R, K, LG, LI, J = 3, 2, 2, 1, 4, 3, 5, 6
@@ -23,31 +23,41 @@ def case():
     return p, x, G, H_i, H, W0
 
 
-def run_kernel(case, blocks, alpha=1e-3, gamma=0.9999):
+def run_kernel(case, blocks, update=1, precision="float64", rows=64, alpha=1e-3, gamma=0.9999):
+    """The kernel called on consecutive `blocks` (each cut into calls of at most `rows` samples: from 16 on,
+    the windows are columns of its products, below they are rows)."""
     p, x, G, H_i, H, W0 = case
-    W = W0.copy()
-    rings = (np.zeros((LG, N_I)), np.zeros((LI, A)), np.zeros((K + J - 1, R)), np.zeros((J, M_O)))
-    pos = np.full(4, -1, np.int64)
+    fe = Felms(G, H_i, H, K, R, update=update, max_rows=rows, precision=precision)
+    assert fe.across == (rows >= 16)
+    fe.W = W0
     u, e, i = np.zeros((len(p), A)), np.zeros((len(p), M_O)), 0
-    f = np.zeros(A)
     for b in blocks:
-        kernels.felms(p[i:i + b], x[i:i + b], G, H_i, H, W, *rings, pos, alpha, gamma, 1, u[i:i + b], e[i:i + b], f)
+        u[i:i + b], e[i:i + b] = fe.run(p[i:i + b], x[i:i + b], alpha, gamma)
         i += b
-    return u, e, W
+    return u, e, fe.W
 
 
-def test_felms_kernel_equals_numpy(case):
-    u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-3, gamma=0.9999)
-    u, e, W = run_kernel(case, [len(case[0])])
+@pytest.mark.parametrize("update, rows", [(1, 64), (16, 64), (16, 8)])
+def test_felms_kernel_equals_numpy(case, update, rows):
+    u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-3, gamma=0.9999, update=update)
+    u, e, W = run_kernel(case, [64] * 156 + [16], update, rows=rows)
     assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
     assert np.abs(W - case[5]).max() > 1e-3  # it adapted
 
 
-def test_felms_kernel_is_invariant_to_the_block_split(case):
-    whole = run_kernel(case, [10000])
+@pytest.mark.parametrize("update, rows", [(1, 64), (16, 64), (16, 8)])
+def test_felms_kernel_is_invariant_to_the_block_split(case, update, rows):
+    whole = run_kernel(case, [10000], update, rows=rows)
     rng = np.random.default_rng(1)
     cuts = np.diff(np.r_[0, np.sort(rng.choice(np.arange(1, 10000), 300, replace=False)), 10000])
     for blocks in (cuts, [7] * 1428 + [4], [1] * 10000):
-        split = run_kernel(case, blocks)
+        split = run_kernel(case, blocks, update, rows=rows)
         for a, b in zip(whole, split):
-            assert np.array_equal(a, b)
+            assert np.abs(a - b).max() < 1e-12
+
+
+def test_felms_in_single_precision_follows_double(case):
+    u64, e64, W64 = run_kernel(case, [64] * 156 + [16], 16)
+    u32, e32, W32 = run_kernel(case, [64] * 156 + [16], 16, precision="float32")
+    assert np.abs(e32 - e64).max() < 1e-4 * np.abs(e64).max()
+    assert np.abs(W32 - W64).max() < 1e-4 * np.abs(W64).max()

@@ -39,13 +39,13 @@ def test_decimator_equals_numpy_for_any_split(h):
         for b in blocks:
             out.append(dec.process(x[pos:pos + b]).copy())
             pos += b
-        assert np.abs(np.concatenate(out) - ref).max() < 1e-9
+        assert np.abs(np.concatenate(out) - ref).max() < 1e-5  # float32 sums of unit samples
 
 
 def test_decimator_takes_the_columns_it_is_given(h):
     x = np.random.default_rng(1).standard_normal((500, 4)).astype(np.float32)
     y = Decimator(h, D, [3, 1], 500).process(x)
-    assert np.allclose(y, decimate(x[:, [3, 1]], h, D), atol=1e-9)
+    assert np.allclose(y, decimate(x[:, [3, 1]], h, D), atol=1e-5)
 
 
 def test_interpolator_equals_numpy_for_any_split(h):

@@ -270,10 +270,18 @@ def cache_path(spec, frequencies, cache_dir, name="scene"):
 
 
 def cached(spec, frequencies, cache_dir, name="scene"):
-    """The cached transfer matrices, or None when there are none (or the file is unreadable or foreign)."""
+    """The cached transfer matrices, or None when there are none (or the file is unreadable or foreign).
+
+    The file's name starts with the rig's name, but its key is the scene's:
+    a rig of another name with the same scene (a copy with other control
+    settings) finds it too.
+    """
     path = cache_path(spec, frequencies, cache_dir, name)
     if not path.exists():
-        return None
+        same = sorted(Path(cache_dir).glob(f"*-{spec.key(frequencies)[:16]}.npz"))
+        if not same:
+            return None
+        path = same[0]
     try:
         with np.load(path) as z:
             if str(z["key"]) == spec.key(frequencies):

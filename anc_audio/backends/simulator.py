@@ -274,14 +274,20 @@ class Simulator:
             the first sample, counted in samples simulated since the simulator
             was built.
         """
-        chunks = []
-        while self._truth:  # a deque: the stream thread appends while this thread pops
-            chunks.append(self._truth.popleft())
+        chunks = self.truth_chunks()
         keys = ("incident", "scattered", "actuators")
         both = np.concatenate([c for _, c in chunks]) if chunks else np.zeros((0, 3 * self.mics))
         out = {k: both[:, i * self.mics:(i + 1) * self.mics] for i, k in enumerate(keys)}
         out["start"] = chunks[0][0] if chunks else self.samples
         return out
+
+    def truth_chunks(self):
+        """The blocks of true fields since the last call, unjoined: [(start, frames x (incident, scattered,
+        actuators) x mics)], for a reader that keeps only some of them (joining costs a copy)."""
+        chunks = []
+        while self._truth:  # a deque: the stream thread appends while this thread pops
+            chunks.append(self._truth.popleft())
+        return chunks
 
     @property
     def mic_scale(self):

@@ -103,23 +103,28 @@ class Guard:
 
 
 @contextlib.contextmanager
-def no_gc_pauses(switch_interval_s=0.0005):
-    """Keep Python from stalling the audio callback's thread while a stream runs.
+def no_stalls(switch_interval_s=0.0005):
+    """Keep the process from stalling the audio callback's thread while a stream runs.
 
     The cyclic garbage collector is held (a full collection of a large heap
     stops every Python thread for several milliseconds, more than a block;
-    nothing on the real-time path makes reference cycles), and the GIL's
-    switch interval drops from 5 ms to `switch_interval_s`, so that the
-    callback waits at most that long for a busy thread to hand the GIL over.
+    nothing on the real-time path makes reference cycles); the GIL's switch
+    interval drops from 5 ms to `switch_interval_s`, so that the callback
+    waits at most that long for a busy thread to hand the GIL over; and BLAS
+    runs on the calling thread only (its worker threads would wake for the
+    callback's small matrix products and wait for cores the stream needs).
     """
     import sys
+
+    from threadpoolctl import threadpool_limits
 
     was, interval = gc.isenabled(), sys.getswitchinterval()
     gc.collect()
     gc.disable()
     sys.setswitchinterval(switch_interval_s)
     try:
-        yield
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
     finally:
         sys.setswitchinterval(interval)
         if was:
@@ -193,7 +198,7 @@ def playrec(backend, signal, extra_frames=0, timeout_s=None):
 
     stream = backend.stream(callback, finished_callback=done.set)
     limit = timeout_s if timeout_s is not None else 2 * total / backend.samplerate_hz + 10.0
-    with no_gc_pauses(), stream:
+    with no_stalls(), stream:
         if not done.wait(limit):
             raise DeviceError(f"take did not finish within {limit:.0f} s: is the audio device running?")
     return Take(recording, backend.samplerate_hz, state["xruns"], flags)

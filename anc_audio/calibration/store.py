@@ -35,7 +35,7 @@ def rig_key(rig):
     """The parts of a rig a calibration depends on (plain data)."""
     d = to_dict(rig, path=False)
     key = {"name": d["name"], "backend": d["backend"], "device": d["device"], "channels": d["channels"],
-           "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "taps", "reference")},
+           "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "path_taps", "reference")},
            "calibration": d["calibration"]}
     if d["scene"] is not None:
         key["scene"] = d["scene"]
@@ -190,7 +190,7 @@ def from_stages(key, present, removed, lam=None):
     G, lam_abs, lam_rel, cond = identify_band(T_in, S_out, lam, noise)
     H_p, H_i = T_in, removed.frf[:, n_i:, :A]
     H = G @ H_p + H_i
-    firs = fit.control_firs(f, G, H_i, H_p, key["device"]["samplerate_hz"], ctl["rate_hz"], f0, ctl["taps"],
+    firs = fit.control_firs(f, G, H_i, H_p, key["device"]["samplerate_hz"], ctl["rate_hz"], f0, ctl["path_taps"],
                             ctl.get("reference", "tonal"), band_hz[0])
     i = int(np.argmin(np.abs(f - f0)))
     p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]

@@ -16,6 +16,7 @@ import numpy as np
 from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from . import kernels
+from .felms import Felms
 from .kernels import ADAPTING, DIVERGED, FROZEN, OFF, RAMPING, STOPPED
 
 MODES = {OFF: "off", RAMPING: "ramping", ADAPTING: "adapting", FROZEN: "frozen", DIVERGED: "diverged",
@@ -28,6 +29,8 @@ ERROR_RISE = 4.0  # diverged when the smoothed |e|^2 exceeds this many times its
 XRUN_FREEZE_S = 0.1  # adaptation frozen this long after an xrun
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
+NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
+NOISE_TAPS = 129  # of its band-pass at the control rate
 LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun")
 
 
@@ -58,27 +61,43 @@ def fir_response(taps, f, rate_hz):
     return np.tensordot(z, taps, axes=(0, 0))
 
 
+def paths(calibration):
+    """The calibration's FIRs as the controller's lag-first arrays: G, H_i and H = G * H_p + H_i."""
+    G, H_i = dense(calibration.firs["G"]), dense(calibration.firs["H_i"])
+    return {"G": G, "H_i": H_i, "H": compose(G, dense(calibration.firs["H_p"]), H_i)}
+
+
+def noise_filter(band_hz, rate_hz, rms=NOISE_RMS, taps=NOISE_TAPS):
+    """Band-pass FIR at the control rate that turns unit white noise into the broadband drive (`rms`)."""
+    from scipy.signal import firwin
+
+    h = firwin(taps, band_hz, pass_zero=False, fs=rate_hz, window=("kaiser", 8.0))
+    return h * (rms / np.sqrt(np.sum(h**2)))
+
+
 class Controller:
     """FELMS with the scattered-error estimator, safety beside it.
 
     Parameters
     ----------
     rig : Rig
-    calibration : Calibration
-        From :func:`anc_audio.calibration.store.load` (so it matches the rig).
+    paths : dict
+        ``G``, ``H_i``, ``H``: lag-first FIRs at the control rate (see :func:`paths`; the calibration
+        from :func:`anc_audio.calibration.store.load`, so that it matches the rig).
     blocksize : int
         Frames per callback.
     record_s : float
         Control-rate signals kept for the evaluation (seconds).
     step : float or 'auto', optional
         Default: the rig's ``control.step``.
+    band_hz : (float, float), optional
+        Band of the generated broadband drive and of the evaluation; default: the rig's ``control.band_hz``.
+    seed : int
+        Of the broadband drive.
     """
 
-    def __init__(self, rig, calibration, blocksize, record_s=120.0, step=None):
+    def __init__(self, rig, paths, blocksize, record_s=120.0, step=None, band_hz=None, seed=1):
         ch, ctl = rig.channels, rig.control
-        if ctl.reference != "tonal":
-            raise ControlError(f"{rig.path}: control.reference: {ctl.reference!r}: the controller runs tonal "
-                               "references so far (calibration already fits broadband paths)")
         self.rig = rig
         self.fs_hz = rig.device.samplerate_hz
         self.rate_hz = ctl.rate_hz
@@ -86,13 +105,16 @@ class Controller:
         self.blocksize = int(blocksize)
         n_i, m_o, A = len(ch.inner), len(ch.outer), len(ch.actuators)
         self.counts = (n_i, m_o, A)
-        self.G = dense(calibration.firs["G"])
-        self.H_i = dense(calibration.firs["H_i"])
-        H_p = dense(calibration.firs["H_p"])
-        self.H = compose(self.G, H_p, self.H_i)
+        self.G, self.H_i, self.H = paths["G"], paths["H_i"], paths["H"]
+        if self.G.shape[1:] != (m_o, n_i) or self.H_i.shape[1:] != (m_o, A) or self.H.shape[1:] != (m_o, A):
+            raise ControlError(f"{rig.path}: the paths ({self.G.shape[1:]}, {self.H_i.shape[1:]}) do not match "
+                               f"the rig's {n_i} inner, {m_o} outer mics and {A} actuators")
         K, R = ctl.taps, 1
-        self.W = np.zeros((K, A, R))
+        k_max = self.blocksize // self.factor + 2
+        self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
+                           precision=ctl.precision)
         # the reference: generated with the primary's drive, else read from the reference input
+        self.broadband = ctl.reference == "broadband"
         self.generated = ch.primary is not None
         if not self.generated and ch.reference is None:
             raise ControlError(f"{rig.path}: channels: no primary output and no reference input: the controller "
@@ -101,23 +123,23 @@ class Controller:
         self.in_cols = np.array(cols, np.int64) - 1
         self.act_cols = np.array(ch.actuators, np.int64) - 1
         self.primary_col = -1 if ch.primary is None else ch.primary - 1
-        self.ref_col = -1 if self.generated else n_i + m_o
+        if not self.generated:
+            self.ref_col = n_i + m_o
+        else:
+            self.ref_col = kernels.REF_NOISE if self.broadband else kernels.REF_TONE
         self.primary_level = ctl.primary_level
+        # the broadband drive: white noise through a band-pass at the control rate
+        self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
+        self.noise_h = noise_filter(self.band_hz, self.rate_hz) if self.broadband else np.zeros(1)
+        self.noise_buf = np.zeros(2 * len(self.noise_h))
+        self.rng = np.array([np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] | np.uint64(1), 0],
+                            np.uint64)
         # multirate front-end, with the calibration's own chain: the dsp classes hold the state, the block
-        # kernel calls their kernels on it
+        # kernel calls their kernels on it; the interpolator's last channel carries the broadband drive
         h = control_lowpass(self.fs_hz, self.rate_hz)
         self.decimator = Decimator(h, self.factor, self.in_cols, self.blocksize)
-        self.interpolator = Interpolator(h, self.factor, A, self.blocksize)
-        k_max = self.blocksize // self.factor + 2
-        # FELMS state
-        Jh = self.H.shape[0]
-        self.p_hist = np.zeros((self.G.shape[0], n_i))
-        self.u_hist = np.zeros((self.H_i.shape[0], A))
-        self.x_hist = np.zeros((K + Jh - 1, R))
-        self.e_hist = np.zeros((Jh, m_o))
-        self.pos = np.full(4, -1, np.int64)
-        self.f = np.zeros(A)
-        self.u_blk, self.e_blk, self.x_blk = np.zeros((k_max, A)), np.zeros((k_max, m_o)), np.zeros((k_max, R))
+        self.interpolator = Interpolator(h, self.factor, A + 1, self.blocksize)
+        self.u_blk, self.e_blk, self.x_blk = np.zeros((k_max, A + 1)), np.zeros((k_max, m_o)), np.zeros((k_max, R))
         # steering and safety
         f0 = ctl.frequency_hz
         self.H_f0 = fir_response(self.H, f0, self.rate_hz)
@@ -139,31 +161,55 @@ class Controller:
         self.xruns = 0
         self._warm_up()
 
+    @property
+    def W(self):
+        """The control filters, lag first (K, A, R)."""
+        return self.felms.W
+
     # ------------------------------------------------------------ the step
     def auto_step(self, x_power=None):
-        """A stable, fast step from the calibrated H at f0, normalised by the reference power.
+        """A stable, fast step from the calibrated H, normalised by the reference's power.
 
-        The update is a gradient step on |e|^2 delayed by the FIR length J of H:
-        its fastest mode, of gain alpha P_x K s_max^2 / 2 per sample, is kept at
-        a fraction AUTO_MU of pi / (2 J + 1), where a loop delayed by J samples
-        stops being stable. P_x is the mean square of the reference: 0.5 for the
-        generated tone; measured before control for a reference input (until then,
-        that of a tone at `control.primary_level`).
+        The update is a gradient step on |e|^2 delayed by the FIR length J of H
+        (and by the update block): its fastest mode, of gain alpha lambda per
+        sample, is kept at a fraction AUTO_MU of pi / (2 J + 1), where a loop
+        delayed by J samples stops being stable. lambda = s_max^2 times the
+        largest eigenvalue of the reference's K x K autocorrelation: K P_x / 2
+        for a tone, with s_max the largest singular value of H at f0; for
+        band-limited noise the peak of its spectral density, P_x over the
+        band's fraction of the control band, with s_max the largest over the
+        band. P_x is the mean square of the reference: that of the generated
+        tone or noise; measured before control for a reference input (until
+        then, that of a tone at `control.primary_level`).
         """
-        s_max = np.linalg.svd(self.H_f0, compute_uv=False)[0]
-        J = self.H.shape[0]
-        K = self.W.shape[0]
+        J = self.H.shape[0] + self.rig.control.update - 1
+        K = self.rig.control.taps
         if x_power is None:
-            x_power = 0.5 if self.generated else 0.5 * self.primary_level**2
-        return float(AUTO_MU * (np.pi / (2 * J + 1)) / (0.5 * x_power * K * s_max**2))
+            x_power = self.reference_power()
+        if self.broadband:
+            f = np.linspace(*self.band_hz, 64)
+            s_max = max(np.linalg.svd(fir_response(self.H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
+            lam = s_max**2 * x_power * (self.rate_hz / 2) / (self.band_hz[1] - self.band_hz[0])
+        else:
+            s_max = np.linalg.svd(self.H_f0, compute_uv=False)[0]
+            lam = s_max**2 * 0.5 * K * x_power
+        return float(AUTO_MU * (np.pi / (2 * J + 1)) / lam)
+
+    def reference_power(self):
+        """Mean square of the reference: of the generated tone or noise, else of a tone at the primary level
+        (until :meth:`start_control` measures the reference input)."""
+        if self.generated:
+            return NOISE_RMS**2 if self.broadband else 0.5
+        return 0.5 * self.primary_level**2
 
     # ---------------------------------------------------------- callback
     def _call(self, indata, outdata, xrun):
         row = min(self.block, self.log.shape[0] - 1)
         kernels.process_block(indata, outdata, self.in_cols, self.act_cols, self.primary_col, self.ref_col, xrun,
-                              *self.decimator.kernel_state(), *self.interpolator.kernel_state(), self.G, self.H_i, self.H, self.W, self.p_hist, self.u_hist,
-                              self.x_hist, self.e_hist, self.pos, self.f, self.u_blk, self.e_blk, self.x_blk,
-                              self.fs, self.settings, self.log, row, self.rec, self.rec_pos)
+                              *self.decimator.kernel_state(), *self.interpolator.kernel_state(),
+                              *self.felms.kernel_state(), self.noise_h, self.noise_buf, self.rng,
+                              self.u_blk, self.e_blk, self.x_blk, self.fs, self.settings, self.log, row, self.rec,
+                              self.rec_pos)
 
     def callback(self, indata, outdata, frames, time_info, status):
         """The stream callback: one call into the compiled block kernel."""
@@ -186,8 +232,8 @@ class Controller:
         self.rec_pos[0] = 0
 
     def _state_arrays(self):
-        return (*self.decimator.kernel_state()[2:], *self.interpolator.kernel_state()[1:], self.W,
-                self.p_hist, self.u_hist, self.x_hist, self.e_hist, self.pos, self.fs, self.log, self.rec)
+        return (*self.decimator.kernel_state()[2:], *self.interpolator.kernel_state()[1:],
+                *self.felms.state_arrays(), self.noise_buf, self.rng, self.fs, self.log, self.rec)
 
     # ---------------------------------------------------------- steering
     def start_control(self):

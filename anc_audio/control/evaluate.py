@@ -1,11 +1,16 @@
-"""How much quieter: lock-in measurement of the scattered field at the outer mics, before and after control.
+"""How much quieter: the scattered field at the outer mics, measured before and after control.
 
-Usable on hardware as in the paper: the complex amplitude at f0 of every
-(decimated) outer mic, against the reference; the measured scattered field
-is that total minus the primary's field with the body removed, known from the
-calibration. On the simulator the truth taps give the same without any
-model, and the frequency-domain optimum (:mod:`anc_audio.control.optimum`) of
-the same calibration says what the controller could reach.
+Usable on hardware as in the paper: the response of every (decimated) outer
+mic to the reference, at f0 for a tonal reference (a lock-in) or at each
+calibration frequency in the control band for a broadband one (cross-spectra
+of windowed segments, the H1 estimate); the measured scattered field is that
+response minus the primary's field with the body removed, known from the
+calibration, and its level is the amplitude at f0 or the band's power
+(weighted by the reference's spectrum). Only what is coherent with the
+reference counts: background noise is not scattered noise. On the simulator
+the truth taps give the same without any model, and the frequency-domain
+optimum (:mod:`anc_audio.control.optimum`) of the same calibration says what
+the controller could reach.
 """
 
 import numpy as np
@@ -29,41 +34,121 @@ def reduction_db(before, after):
     return per, float(mean)
 
 
-def primary_incident(calibration, generated, primary_level):
-    """The primary's field at the decimated outer mics with the body removed, per unit reference phasor."""
-    i = calibration.f0_index
+def band_response(signal, x, frequencies, rate_hz, start, stop, segment, lag=0):
+    """H1 estimate of each column of ``signal[start:stop]`` against the reference `x` at `frequencies`.
+
+    Hann-windowed segments of `segment` samples, half overlapping; each
+    signal segment starts `lag` samples after its reference segment (the
+    path's bulk delay: a response that reaches past its segment's end would
+    read low) and the phase is put back. Returns the responses (F x columns)
+    and the reference's power spectrum there (F,).
+    """
+    sig = np.asarray(signal)
+    ref = np.asarray(x)
+    lag = int(max(lag, 0))
+    n = stop - start - lag
+    seg = min(segment, n)
+    w = np.hanning(seg)
+    z = np.exp(-2j * np.pi * np.outer(frequencies, np.arange(seg)) / rate_hz) * w  # F x seg
+    Sxy = np.zeros((len(frequencies), sig.shape[1]), complex)
+    Sxx = np.zeros(len(frequencies))
+    for a in range(start, start + max(n - seg, 0) + 1, max(seg // 2, 1)):
+        X = z @ ref[a:a + seg]
+        Sxy += np.conj(X)[:, None] * (z @ sig[a + lag:a + lag + seg])
+        Sxx += np.abs(X) ** 2
+    shift = np.exp(-2j * np.pi * np.asarray(frequencies) * lag / rate_hz)[:, None]
+    return shift * Sxy / np.maximum(Sxx, 1e-300)[:, None], Sxx
+
+
+def bulk_delay(response, frequencies, rate_hz):
+    """Median group delay (samples at `rate_hz`) of responses (F x columns) over the frequencies."""
+    if len(frequencies) < 2:
+        return 0
+    phase = np.unwrap(np.angle(response), axis=0)
+    slope = -np.diff(phase, axis=0) / (2 * np.pi * np.diff(frequencies))[:, None]
+    return int(round(max(np.median(slope), 0.0) * rate_hz))
+
+
+def band_level(response, Sxx):
+    """Amplitude (square root of the power, summed over the band, weighted by the reference's spectrum) of
+    each column of `response` (F x columns)."""
+    w = Sxx / max(Sxx.sum(), 1e-300)
+    return np.sqrt((np.abs(response) ** 2).T @ w)
+
+
+def evaluation_indices(calibration, ctl):
+    """Indices of the calibration frequencies the evaluation uses: f0, or the control band."""
+    f = calibration.frequencies
+    if not ctl.broadband:
+        return np.array([calibration.f0_index])
+    lo, hi = ctl.band_hz
+    return np.flatnonzero((f >= lo) & (f <= hi))
+
+
+def primary_incident(calibration, ctl, indices=None):
+    """The primary's field at the decimated outer mics with the body removed, per unit reference (F x M_o),
+    at the calibration frequencies `indices` (default: :func:`evaluation_indices`)."""
+    if indices is None:
+        indices = evaluation_indices(calibration, ctl)
     n_i = calibration.G.shape[2]
-    frf = calibration.stages["removed"].frf[i, n_i:, -1]
-    if not generated:  # measured against the reference input, which is decimated like the mics
+    frf = calibration.stages["removed"].frf[indices][:, n_i:, -1]
+    if not ctl.generated:  # measured against the reference input, which is decimated like the mics
         return frf
     key = calibration.rig
     fs = key["device"]["samplerate_hz"]
-    h = control_lowpass(fs, key["control"]["rate_hz"])  # the mics' decimation; the reference is generated
-    return primary_level * response(h, [calibration.frequencies[i]], fs)[0] * frf
+    h = control_lowpass(fs, key["control"]["rate_hz"])  # the mics' decimation
+    chain = response(h, calibration.frequencies[indices], fs)
+    if ctl.broadband:  # the generated noise reaches the primary through the interpolator, the same filter
+        chain = chain**2
+    return ctl.primary_level * chain[:, None] * frf
 
 
-def optimum(calibration, effort=DEFAULT_EFFORT):
+def optimum(calibration, indices, weights=None, effort=DEFAULT_EFFORT):
     """Reduction (dB, mean over the outer mics) that the optimal control of the estimate reaches on the
-    measured scattered field, and on the estimate itself, from the calibration at f0."""
-    i = calibration.f0_index
+    measured scattered field, and on the estimate itself, from the calibration at the frequencies
+    `indices` (each weighted by `weights`, the reference's power there: a band's optimum without the
+    causality a real filter has)."""
     n_i = calibration.G.shape[2]
     A = calibration.H.shape[2]
-    pres, rem = calibration.stages["present"].frf[i], calibration.stages["removed"].frf[i]
-    s = pres[n_i:, -1] - rem[n_i:, -1]
-    e0 = calibration.G[i] @ pres[:n_i, -1]
-    u = optimal_control(calibration.H[i], e0, effort)
-    measured = reduction_db(s, s + pres[n_i:, :A] @ u)[1]
-    estimated = reduction_db(e0, e0 + calibration.H[i] @ u)[1]
-    return measured, estimated
+    w = np.ones(len(indices)) if weights is None else np.asarray(weights, float)
+    s_b, s_a, e_b, e_a = 0.0, 0.0, 0.0, 0.0
+    for i, wi in zip(indices, w):
+        pres, rem = calibration.stages["present"].frf[i], calibration.stages["removed"].frf[i]
+        s = pres[n_i:, -1] - rem[n_i:, -1]
+        e0 = calibration.G[i] @ pres[:n_i, -1]
+        u = optimal_control(calibration.H[i], e0, effort)
+        s_b += wi * np.sum(np.abs(s) ** 2)
+        s_a += wi * np.sum(np.abs(s + pres[n_i:, :A] @ u) ** 2)
+        e_b += wi * np.sum(np.abs(e0) ** 2)
+        e_a += wi * np.sum(np.abs(e0 + calibration.H[i] @ u) ** 2)
+    db = lambda b, a: float(10 * np.log10(b / max(a, 1e-300)))  # noqa: E731
+    return db(s_b, s_a), db(e_b, e_a)
 
 
-def window_phasors(ctl, incident, start, stop):
+class Levels:
     """Estimate e and measured scattered field (outer mics minus the incident primary field, scaled by the
-    reference) at f0 over control samples ``start:stop``: (E, S)."""
-    f0, fc = ctl.rig.control.frequency_hz, ctl.rate_hz
-    outer, e, x = ctl.recorded()
-    S = lock_in(outer, f0, fc, start, stop) - incident * lock_in(x, f0, fc, start, stop)[0]
-    return lock_in(e, f0, fc, start, stop), S
+    reference) of a run's windows, at f0 (complex amplitudes) or over the band (amplitudes)."""
+
+    def __init__(self, ctl, calibration):
+        self.ctl = ctl
+        self.indices = evaluation_indices(calibration, ctl)
+        self.frequencies = calibration.frequencies[self.indices]
+        self.incident = primary_incident(calibration, ctl, self.indices)
+        self.segment = int(ctl.rate_hz)  # 1 s: resolves the calibration grid
+        self.lag = bulk_delay(self.incident, self.frequencies, ctl.rate_hz)
+
+    def window(self, start, stop):
+        """(E, S, Sxx) over control samples ``start:stop``; Sxx is the reference's spectrum (broadband)."""
+        ctl = self.ctl
+        outer, e, x = ctl.recorded()
+        fc = ctl.rate_hz
+        if not ctl.broadband:
+            f0 = self.frequencies[0]
+            S = lock_in(outer, f0, fc, start, stop) - self.incident[0] * lock_in(x, f0, fc, start, stop)[0]
+            return lock_in(e, f0, fc, start, stop), S, None
+        T_e, Sxx = band_response(e, x, self.frequencies, fc, start, stop, self.segment, self.lag)
+        T_o, _ = band_response(outer, x, self.frequencies, fc, start, stop, self.segment, self.lag)
+        return band_level(T_e, Sxx), band_level(T_o - self.incident, Sxx), Sxx
 
 
 def evaluate(ctl, calibration, before, after, truth=None):
@@ -76,22 +161,24 @@ def evaluate(ctl, calibration, before, after, truth=None):
     before, after : (float, float)
         Windows in seconds from the start of the stream: control off, and converged.
     truth : (ndarray, ndarray), optional
-        On the simulator: lock-in phasors of the true residual (scattered + actuators) at the outer
-        mics in the two windows.
+        On the simulator: the true residual (scattered + actuators) at the outer mics in the two windows:
+        lock-in phasors at f0, or amplitudes over the band.
 
     Returns
     -------
     dict
     """
     fc = ctl.rate_hz
-    inc = primary_incident(calibration, ctl.generated, ctl.primary_level)
-    Eb, Sb = window_phasors(ctl, inc, *(int(round(t * fc)) for t in before))
-    Ea, Sa = window_phasors(ctl, inc, *(int(round(t * fc)) for t in after))
+    levels = Levels(ctl, calibration)
+    Eb, Sb, Sxx = levels.window(*(int(round(t * fc)) for t in before))
+    Ea, Sa, _ = levels.window(*(int(round(t * fc)) for t in after))
     per, mean = reduction_db(Sb, Sa)
     _, est = reduction_db(Eb, Ea)
-    opt_measured, opt_estimated = optimum(calibration)
+    opt_measured, opt_estimated = optimum(calibration, levels.indices, Sxx)
     out = {"measured_mean": mean, "measured_min": float(per.min()), "estimated_mean": est,
            "optimum_mean": opt_measured, "optimum_estimated_mean": opt_estimated}
+    if ctl.broadband:
+        out["band_hz"] = [float(levels.frequencies[0]), float(levels.frequencies[-1])]
     per_mic = {"scattered_before": np.abs(Sb), "scattered_after": np.abs(Sa), "reduction_db": per}
     if truth is not None:
         t_per, out["truth_mean"] = reduction_db(*truth)

@@ -1,32 +1,38 @@
 """Compiled kernels of the controller (numba only; DESIGN.md sections 8 and 9).
 
 :func:`felms` is the filtered-error LMS of the paper (section 2.3, eq. 8-10)
-with the scattered-error estimator, one control sample at a time::
+with the scattered-error estimator::
 
     u(n) = sum_k W_k x(n-k)
     e(n) = sum_j G_j p(n-j) + sum_j H_i,j u(n-j)          estimate of the scattered noise
     f(n) = sum_{j=0}^{J-1} H_j^T e(n-J+1+j)                adjoint (time-reversed, transposed) filtering
     W_k <- gamma W_k - alpha f(n) x(n-J+1-k)^T
 
+with W changing once per update block of B control samples (B = 1: the
+per-sample form), so that each product runs over a block's samples at once as
+a matrix product (BLAS).
+
 :func:`process_block` is the whole per-block work that the stream callback
 calls once: decimation of the inputs to the control rate, reference, FELMS,
 safety (ramp, fade, watchdog), interpolation back to the device rate, the
 output limit and the primary's drive. Every array is preallocated by
 :class:`~anc_audio.control.controller.Controller`; nothing here allocates.
-
-Histories are rings: row ``pos`` holds the newest sample, row ``pos - j``
-(modulo the ring's length) the sample j steps older.
+Both compile for float64 and float32 paths and filters.
 """
 
 import numpy as np
-from numba import float32, float64, int64, njit, void
+from numba import float32, float64, int64, njit, uint64, void
 
 from ..dsp import kernels as dsp
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
 
-# indices into the integer state
-POS_P, POS_U, POS_X, POS_E = 0, 1, 2, 3
+# slots of the FELMS's integer state: rows filled, samples since / adapted in the update block, window
+# lengths of [p u], e and x, samples per update block, windows as columns (1) or rows (0)
+FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS = range(8)
+
+# where the reference comes from, when not from an input (ref_col >= 0)
+REF_TONE, REF_NOISE = -1, -2
 
 # controller states (the `mode` slot of the float state)
 OFF, RAMPING, ADAPTING, FROZEN, DIVERGED, STOPPED = 0, 1, 2, 3, 4, 5
@@ -34,114 +40,229 @@ OFF, RAMPING, ADAPTING, FROZEN, DIVERGED, STOPPED = 0, 1, 2, 3, 4, 5
 NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR = 0, 1, 2, 3
 
 
-@njit(void(float64[:, :], float64[:, :], float64[:, :, :], float64[:, :, :], float64[:, :, :], float64[:, :, :],
-           float64[:, :], float64[:, :], float64[:, :], float64[:, :], int64[:], float64, float64, int64,
-           float64[:, :], float64[:, :], float64[:]), **_OPTS)
-def felms(p, x, G, H_i, H, W, p_hist, u_hist, x_hist, e_hist, pos, alpha, gamma, adapt, u_out, e_out, f):
+@njit(**_OPTS)
+def _windows(flat, first, step, width, rows, work, across):
+    """Toeplitz matrix of `rows` windows ``flat[first + i step:][:width]`` (consecutive history rows,
+    flattened), built in `work`: one window per row, or per column when `across`."""
+    if across:  # written row by row: the rows' sources stay in cache
+        T = work[:width * rows].reshape((width, rows))
+        for j in range(width):
+            for i in range(rows):
+                T[j, i] = flat[first + i * step + j]
+    else:
+        T = work[:width * rows].reshape((rows, width))
+        for i in range(rows):
+            s = first + i * step
+            for j in range(width):
+                T[i, j] = flat[s + j]
+    return T
+
+
+@njit(**_OPTS)
+def _product(M, T, out, rows, across):
+    """Path matrix `M` applied to the windows `T`, into `out` (flat): ``M @ T`` (outputs x samples) when
+    `across`, else ``T @ M`` (samples x outputs). Read sample i, output j at ``_at(...)``."""
+    if across:
+        np.dot(M, T, out[:M.shape[0] * rows].reshape((M.shape[0], rows)))
+    else:
+        np.dot(T, M, out[:M.shape[1] * rows].reshape((rows, M.shape[1])))
+
+
+@njit(**_OPTS)
+def _at(i, j, outputs, rows, across):
+    """Flat index of sample i, output j in a product of :func:`_product`."""
+    return j * rows + i if across else i * outputs + j
+
+
+def _felms_signature(t):
+    m, v = t[:, ::1], t[::1]
+    return void(float64[:, :], float64[:, :], m, m, m, m, m, m, m, v, v, v, v, m, int64[::1], float64, float64,
+                int64, float64[:, :], float64[:, :])
+
+
+@njit([_felms_signature(float64), _felms_signature(float32)], **_OPTS)
+def felms(p, x, GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist, alpha, gamma, adapt, u_out, e_out):
     """Run the FELMS over the k control samples of `p` (k x N_i) and `x` (k x R).
 
-    Shapes (lag first): G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A),
-    W (K, A, R); rings p_hist (L_g, N_i), u_hist (L_i, A), x_hist (K + J - 1,
-    R), e_hist (J, M_o); `pos` holds their newest rows. Writes u (k x A) and e
-    (k x M_o); `f` is scratch of length A. With ``adapt == 0`` W stays as it is.
+    W changes every ``ist[UPDATE]`` control samples (counted across calls, so
+    any split of the signals gives the same result): u(n) uses the W of its
+    update block, the gradient of the block's samples is summed and applied
+    at its end (leakage gamma per sample). With an update every sample this
+    is the per-sample FELMS above; longer update blocks turn every product
+    into one matrix product over the block's samples (BLAS), the form that
+    large rigs need. With ``adapt == 0`` W stays as it is.
+
+    Layout (see :class:`~anc_audio.control.felms.Felms`, which builds it):
+    the histories zh = [p | u] (N_i + A columns), eh (M_o) and xh (R) are
+    linear, oldest row first, sharing the fill count ``ist[FILLED]``; a
+    window of L rows flattened is one row (or column, ``ist[ACROSS]``) of a
+    Toeplitz matrix, so that the windows of [p u] times GH are e, those of e
+    times Hm are f and those of x times W are u. GH and Hm are stored
+    transposed when ``ist[ACROSS]``: BLAS runs fastest that way for many
+    samples per product, the other way for few. `work` is scratch for the
+    windows, `uo`, `eo`, `fo` for the products (flat), GtT (A x K R) for the
+    block's gradient. `u_out`, `e_out` get u and e in float64.
     """
-    Lg, Mo, Ni = G.shape
-    Li, _, A = H_i.shape
-    J = H.shape[0]
-    K, _, R = W.shape
-    Lx = x_hist.shape[0]
-    for n in range(p.shape[0]):
-        ip = (pos[POS_P] + 1) % Lg
-        ix = (pos[POS_X] + 1) % Lx
-        iu = (pos[POS_U] + 1) % Li
-        ie = (pos[POS_E] + 1) % J
-        pos[POS_P], pos[POS_X], pos[POS_U], pos[POS_E] = ip, ix, iu, ie
-        for c in range(Ni):
-            p_hist[ip, c] = p[n, c]
-        for r in range(R):
-            x_hist[ix, r] = x[n, r]
-        # u(n) = sum_k W_k x(n - k)
-        for a in range(A):
-            acc = 0.0
-            for k in range(K):
-                row = (ix - k) % Lx
+    n_i = p.shape[1]
+    A = WmT.shape[0]
+    Mo = eh.shape[1]
+    R = xh.shape[1]
+    C = zh.shape[1]
+    L, J, K, B = ist[WIN_Z], ist[WIN_E], ist[TAPS_W], ist[UPDATE]
+    across = ist[ACROSS] != 0
+    cap = uo.shape[0] // A  # the most samples per product
+    depth = zh.shape[0] - cap  # rows of history kept before the newest rows
+    k = p.shape[0]
+    zf, ef, xf = zh.reshape(zh.size), eh.reshape(eh.size), xh.reshape(xh.size)  # flat views of the histories
+    done = 0
+    while done < k:
+        rows = min(k - done, B - ist[SINCE_UPDATE], cap)
+        if ist[FILLED] + rows > zh.shape[0]:  # keep the last `depth` rows, at the top
+            s = ist[FILLED] - depth
+            for i in range(depth):
+                for c in range(C):
+                    zh[i, c] = zh[s + i, c]
+                for m in range(Mo):
+                    eh[i, m] = eh[s + i, m]
                 for r in range(R):
-                    acc += W[k, a, r] * x_hist[row, r]
-            u_hist[iu, a] = acc
-            u_out[n, a] = acc
-        # e(n) = sum_j G_j p(n - j) + sum_j H_i,j u(n - j)
-        for m in range(Mo):
-            acc = 0.0
-            for j in range(Lg):
-                row = (ip - j) % Lg
-                for c in range(Ni):
-                    acc += G[j, m, c] * p_hist[row, c]
-            for j in range(Li):
-                row = (iu - j) % Li
-                for a in range(A):
-                    acc += H_i[j, m, a] * u_hist[row, a]
-            e_hist[ie, m] = acc
-            e_out[n, m] = acc
-        if adapt == 0:
-            continue
-        # f(n) = sum_j H_j^T e(n - J + 1 + j): the oldest e meets H_0
-        for a in range(A):
-            f[a] = 0.0
-        for j in range(J):
-            row = (ie - (J - 1 - j)) % J
-            for m in range(Mo):
-                ev = e_hist[row, m]
-                for a in range(A):
-                    f[a] += H[j, m, a] * ev
-        # W_k <- gamma W_k - alpha f(n) x(n - J + 1 - k)^T
-        for k in range(K):
-            row = (ix - (J - 1) - k) % Lx
+                    xh[i, r] = xh[s + i, r]
+            ist[FILLED] = depth
+        t0 = ist[FILLED]
+        for i in range(rows):
+            for c in range(n_i):
+                zh[t0 + i, c] = p[done + i, c]
+            for r in range(R):
+                xh[t0 + i, r] = x[done + i, r]
+        # u(n) = sum_k W_k x(n - k): the windows x(n-K+1) .. x(n) and W
+        X = _windows(xf, (t0 - K + 1) * R, R, K * R, rows, work, across)
+        if across:
+            _product(WmT, X, uo, rows, True)
+        else:
+            _product(WmT.T, X, uo, rows, False)
+        for i in range(rows):
             for a in range(A):
-                for r in range(R):
-                    W[k, a, r] = gamma * W[k, a, r] - alpha * f[a] * x_hist[row, r]
+                v = uo[_at(i, a, A, rows, across)]
+                zh[t0 + i, n_i + a] = v
+                u_out[done + i, a] = v
+        # e(n) = sum_j G_j p(n - j) + sum_j H_i,j u(n - j): the windows [p u](n-L+1) .. (n) and GH
+        Z = _windows(zf, (t0 - L + 1) * C, C, L * C, rows, work, across)
+        _product(GH, Z, eo, rows, across)
+        for i in range(rows):
+            for m in range(Mo):
+                v = eo[_at(i, m, Mo, rows, across)]
+                eh[t0 + i, m] = v
+                e_out[done + i, m] = v
+        ist[FILLED] = t0 + rows
+        ist[SINCE_UPDATE] += rows
+        if adapt != 0:
+            # f(n) = sum_j H_j^T e(n - J + 1 + j): the windows e(n-J+1) .. e(n) and Hm
+            Ew = _windows(ef, (t0 - J + 1) * Mo, Mo, J * Mo, rows, work, across)
+            _product(Hm, Ew, fo, rows, across)
+            # gradient sum_n f(n) x(n - J + 1 - k)^T: f and the windows x(n-J-K+2) .. x(n-J+1), as rows
+            Xd = _windows(xf, (t0 - J - K + 2) * R, R, K * R, rows, work, False)
+            if across:
+                np.dot(fo[:A * rows].reshape((A, rows)), Xd, GtT)
+            else:
+                np.dot(fo[:rows * A].reshape((rows, A)).T, Xd, GtT)
+            for a in range(A):
+                for q in range(K * R):
+                    GamT[a, q] += GtT[a, q]
+            ist[LEAK] += rows
+        if ist[SINCE_UPDATE] >= B:  # the end of an update block: W <- gamma^n W - alpha sum of gradients
+            if ist[LEAK] > 0:
+                g = gamma ** ist[LEAK]
+                for a in range(A):
+                    for q in range(K * R):
+                        WmT[a, q] = g * WmT[a, q] - alpha * GamT[a, q]
+                        GamT[a, q] = 0.0
+            ist[SINCE_UPDATE] = 0
+            ist[LEAK] = 0
+        done += rows
 
 
-@njit(void(float32[:, :], float32[:, :], int64[:], int64[:], int64, int64, int64,
-           float64[:], int64, float64[:, :], int64[:], float64[:, :],
-           float64[:, ::1], float64[:, ::1], int64[:], float64[:, :], float64[:, ::1], float64[:, ::1],
-           float64[:, :, :], float64[:, :, :], float64[:, :, :], float64[:, :, :],
-           float64[:, :], float64[:, :], float64[:, :], float64[:, :], int64[:], float64[:],
-           float64[:, :], float64[:, :], float64[:, :], float64[:],
-           float64[:], float64[:, :], int64, float64[:, :], int64[:]), **_OPTS)
+@njit(float64(uint64[::1]), **_OPTS)
+def _uniform(rng):
+    """Uniform in [0, 1) from the xorshift64* state ``rng[0]``."""
+    s = rng[0]
+    s ^= s >> np.uint64(12)
+    s ^= s << np.uint64(25)
+    s ^= s >> np.uint64(27)
+    rng[0] = s
+    return ((s * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(float64(uint64[::1]), **_OPTS)
+def gaussian(rng):
+    """A standard normal sample from the xorshift64* generator whose state is ``rng[0]`` (Box-Muller)."""
+    u1 = _uniform(rng)
+    u2 = _uniform(rng)
+    return np.sqrt(-2.0 * np.log(1.0 - u1)) * np.cos(2.0 * np.pi * u2)
+
+
+def _block_signature(t):
+    m, v = t[:, ::1], t[::1]
+    return void(float32[:, :], float32[:, :], int64[:], int64[:], int64, int64, int64,
+                float32[::1], int64, float32[:, ::1], int64[:], float64[:, ::1], float32[::1],
+                float64[:, ::1], float64[:, ::1], int64[:], float64[:, :], float64[:, ::1], float64[:, ::1],
+                m, m, m, m, m, m, m, v, v, v, v, m, int64[::1],
+                float64[::1], float64[::1], uint64[::1],
+                float64[:, :], float64[:, :], float64[:, :], float64[:],
+                float64[:], float64[:, :], int64, float64[:, :], int64[:])
+
+
+@njit([_block_signature(float64), _block_signature(float32)], **_OPTS)
 def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun,
-                  dec_h, factor, dec_buf, dec_state, dec_out,
+                  dec_h, factor, dec_buf, dec_state, dec_out, dec_work,
                   int_poly, int_hist, int_state, int_out, int_work_z, int_work_y,
-                  G, H_i, H, W, p_hist, u_hist, x_hist, e_hist, pos, f,
+                  GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist,
+                  noise_h, noise_buf, rng,
                   u_blk, e_blk, x_blk, fs, settings, log, log_row, rec, rec_pos):
     """One stream block: everything between `indata` and `outdata`, in one call.
 
     `in_cols` lists the device inputs decimated (inner mics, outer mics, then
     the reference if any); `act_cols` the actuator outputs; `primary_col` the
     primary's output (-1: none); `ref_col` the position of the reference in
-    `in_cols` (-1: the reference is generated, a tone at f0). `fs` is the float
-    state (see the controller), `settings` the constants. A row of `log` gets
-    the block's summary.
+    `in_cols`, or REF_TONE (a tone at f0, generated) or REF_NOISE (band-limited
+    noise generated at the control rate: white noise from `rng` through the FIR
+    `noise_h`, whose doubled ring is `noise_buf`; it reaches the primary's
+    output through the interpolator's last channel). The FELMS's arrays come
+    from :class:`~anc_audio.control.felms.Felms`. `fs` is the float state (see
+    the controller), `settings` the constants. A row of `log` gets the block's
+    summary.
     """
     frames = indata.shape[0]
     n_i = int(settings[0])
     m_o = int(settings[1])
     A = act_cols.shape[0]
     # 1. inputs to the control rate (inner, outer, reference)
-    k = dsp.decimate(indata, in_cols, dec_h, factor, dec_buf, dec_state, dec_out)
-    # 2. reference: the primary's electric drive, from the reference input or generated at f0
+    k = dsp.decimate(indata, in_cols, dec_h, factor, dec_buf, dec_state, dec_out, dec_work)
+    # 2. reference: the primary's electric drive, from the reference input or generated
     w0 = 2.0 * np.pi * settings[2] / settings[3]  # rad per control sample
+    M = noise_h.shape[0]
     for n in range(k):
         if ref_col >= 0:
             x_blk[n, 0] = dec_out[n, ref_col]
-        else:
+        elif ref_col == REF_TONE:
             x_blk[n, 0] = np.sin(w0 * fs[8])
+        else:
+            q = int(rng[1]) + 1
+            if q == M:
+                q = 0
+            rng[1] = q
+            v = gaussian(rng)
+            noise_buf[q] = v
+            noise_buf[q + M] = v
+            acc = 0.0
+            for j in range(M):  # newest at q + M
+                acc += noise_h[j] * noise_buf[q + M - j]
+            x_blk[n, 0] = min(1.0, max(-1.0, acc))
         fs[8] += 1.0
     mode = int(fs[0])
     if xrun != 0:
         fs[6] = settings[10]  # control samples of frozen adaptation left
     adapt = 1 if (mode == ADAPTING and fs[6] <= 0.0) else 0
-    felms(dec_out[:k, :n_i], x_blk[:k], G, H_i, H, W, p_hist, u_hist, x_hist, e_hist, pos,
-          fs[1], fs[2], adapt, u_blk[:k], e_blk[:k], f)
+    felms(dec_out[:k, :n_i], x_blk[:k], GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist,
+          fs[1], fs[2], adapt, u_blk[:k, :A], e_blk[:k])
     # 3. safety: watchdog, ramp and fade
     e_pow = 0.0
     for n in range(k):
@@ -149,10 +270,9 @@ def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun
             e_pow += e_blk[n, m] * e_blk[n, m]
     e_pow = e_pow / max(k * m_o, 1)
     w_norm = 0.0
-    for i in range(W.shape[0]):
-        for a in range(W.shape[1]):
-            for r in range(W.shape[2]):
-                w_norm += W[i, a, r] * W[i, a, r]
+    for a in range(A):
+        for q in range(WmT.shape[1]):
+            w_norm += float64(WmT[a, q]) * float64(WmT[a, q])
     bad = not np.isfinite(e_pow) or not np.isfinite(w_norm)
     for n in range(k):
         for a in range(A):
@@ -173,10 +293,11 @@ def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun
             fs[0] = DIVERGED
             fs[7] = reason
             mode = DIVERGED
-            for i in range(W.shape[0]):  # reset W: the safe state
-                for a in range(W.shape[1]):
-                    for r in range(W.shape[2]):
-                        W[i, a, r] = 0.0
+            for a in range(A):  # reset W and its pending gradient: the safe state
+                for q in range(WmT.shape[1]):
+                    WmT[a, q] = 0.0
+                    GamT[a, q] = 0.0
+            ist[LEAK] = 0
     up = 1.0 / (settings[4] * settings[3])  # ramp-in per control sample
     down = 1.0 / (settings[5] * settings[3])  # fade-out per control sample
     for n in range(k):
@@ -191,6 +312,7 @@ def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun
         for a in range(A):
             v = u_blk[n, a] * g
             u_blk[n, a] = v if np.isfinite(v) else 0.0
+        u_blk[n, A] = settings[11] * x_blk[n, 0] if ref_col == REF_NOISE else 0.0  # the primary's drive
     if fs[6] > 0.0:
         fs[6] -= k
     for n in range(k):
@@ -217,11 +339,16 @@ def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun
             outdata[i, act_cols[a]] = v
             if abs(v) > peak:
                 peak = abs(v)
-    # 5. the primary, when anc-audio drives it: a tone at f0, phase-continuous at the device rate
+    # 5. the primary, when anc-audio drives it: a tone at f0, phase-continuous at the device rate, or the
+    # interpolated noise
     if primary_col >= 0:
-        w1 = 2.0 * np.pi * settings[2] / (settings[3] * factor)
-        for i in range(frames):
-            outdata[i, primary_col] = settings[11] * np.sin(w1 * (fs[9] + i))
+        if ref_col == REF_NOISE:
+            for i in range(frames):
+                outdata[i, primary_col] = int_out[i, A]
+        else:
+            w1 = 2.0 * np.pi * settings[2] / (settings[3] * factor)
+            for i in range(frames):
+                outdata[i, primary_col] = settings[11] * np.sin(w1 * (fs[9] + i))
     fs[9] += frames
     # 6. the block's log row: mode, reason, |e|^2, |W|^2, output peak, control samples, xrun
     log[log_row, 0] = fs[0]

@@ -7,53 +7,70 @@ any split of a signal into blocks gives the same output (``tests/naive.py``
 holds the plain NumPy references).
 
 State: ``state[1]`` is the phase, the global high-rate sample index modulo
-the factor, in both. The decimator keeps a 2N x channels "doubled" ring buffer
-(each sample is written at rows ``pos = state[0]`` and ``pos + N``, so that the
-latest N samples are always contiguous); the interpolator a linear history of
-low-rate samples (see :func:`interpolate`).
+the factor, in both. Both keep linear histories (oldest row first, ``state[0]``
+rows filled, moved to the top when full): the decimator of high-rate samples,
+the interpolator of low-rate samples.
 """
 
 import numpy as np
 from numba import float32, float64, int64, njit
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
+DECIMATE_GROUP = 8  # outputs per matrix product in decimate
 
 
-@njit(int64(float32[:, :], int64[:], float64[:], int64, float64[:, :], int64[:], float64[:, :]), **_OPTS)
-def decimate(x, cols, h, factor, buf, state, y):
-    """Filter columns `cols` of `x` (frames x channels) with `h` and keep every `factor`-th sample.
+@njit(int64(float32[:, :], int64[:], float32[::1], int64, float32[:, ::1], int64[:], float64[:, ::1],
+            float32[::1]), **_OPTS)
+def decimate(x, cols, h_rev, factor, buf, state, y, work):
+    """Filter columns `cols` of `x` (frames x channels) with h and keep every `factor`-th sample.
 
     An output is produced at every high-rate index n with n % factor == 0:
     ``y[m, c] = sum_k h[k] x[n - k, cols[c]]``. Writes the outputs to the first
     rows of `y` and returns how many there are.
+
+    `buf` is a linear history (rows: samples, oldest first; the first
+    ``state[0]`` filled, at least N - 1; when a block does not fit, its last
+    N - 1 rows move to the top). Every DECIMATE_GROUP outputs are one matrix
+    product (BLAS): a banded matrix, built in `work` with the time-reversed
+    filter ``h_rev`` in row m where output m's window ends, times the span of
+    rows the group covers. The history and the product are in float32, the
+    precision of the samples (the sums differ from float64 ones by about
+    1e-7 of the signal); the outputs are float64.
     """
-    n_taps = h.shape[0]
-    pos = state[0]
+    n_taps = h_rev.shape[0]
+    frames = x.shape[0]
+    filled = state[0]
     phase = state[1]
-    count = 0
-    for i in range(x.shape[0]):
-        pos += 1
-        if pos == n_taps:
-            pos = 0
-        for c in range(cols.shape[0]):
-            v = float64(x[i, cols[c]])
-            buf[pos, c] = v
-            buf[pos + n_taps, c] = v
-        if phase == 0:
-            # newest sample at row pos + n_taps, oldest at pos + 1
-            top = pos + n_taps
+    if filled + frames > buf.shape[0]:
+        for r in range(n_taps - 1):
             for c in range(cols.shape[0]):
-                y[count, c] = 0.0
-            for k in range(n_taps):
-                hk = h[k]
-                for c in range(cols.shape[0]):
-                    y[count, c] += hk * buf[top - k, c]
-            count += 1
-        phase += 1
-        if phase == factor:
-            phase = 0
-    state[0] = pos
-    state[1] = phase
+                buf[r, c] = buf[filled - n_taps + 1 + r, c]
+        filled = n_taps - 1
+    for i in range(frames):
+        for c in range(cols.shape[0]):
+            buf[filled + i, c] = x[i, cols[c]]
+    first = (factor - phase) % factor  # frame of the block's first output
+    count = 0 if first >= frames else (frames - 1 - first) // factor + 1
+    for m0 in range(0, count, DECIMATE_GROUP):  # a group of outputs per product: the band stays dense
+        m1 = min(m0 + DECIMATE_GROUP, count)
+        last = first + (m1 - 1) * factor  # frame of the group's newest output
+        span = (m1 - 1 - m0) * factor + n_taps
+        top = filled + last  # its buffer row
+        g = m1 - m0
+        T = work[:g * span].reshape((g, span))
+        for m in range(m0, m1):
+            end = first + m * factor - last + span  # output m's window ends before this column
+            for j in range(span):
+                T[m - m0, j] = 0.0
+            for j in range(n_taps):
+                T[m - m0, end - n_taps + j] = h_rev[j]
+        Y = work[g * span:g * span + g * cols.shape[0]].reshape((g, cols.shape[0]))
+        np.dot(T, buf[top + 1 - span:top + 1], Y)
+        for m in range(g):
+            for c in range(cols.shape[0]):
+                y[m0 + m, c] = Y[m, c]
+    state[0] = filled + frames
+    state[1] = (phase + frames) % factor
     return count
 
 

@@ -59,8 +59,11 @@ class Decimator:
         self.factor = int(factor)
         self.columns = np.asarray(columns, np.int64)
         self.max_frames = int(max_frames)
-        self._buf = np.zeros((2 * len(self.h), len(self.columns)))
-        self._state = np.zeros(2, np.int64)
+        self._h_rev = np.ascontiguousarray(self.h[::-1], np.float32)
+        self._buf = np.zeros((len(self.h) - 1 + 4 * self.max_frames, len(self.columns)), np.float32)
+        group = kernels.DECIMATE_GROUP
+        self._work = np.zeros(group * ((group - 1) * self.factor + len(self.h) + len(self.columns)), np.float32)
+        self._state = np.array([len(self.h) - 1, 0], np.int64)  # rows filled (silence before), phase
         self._out = np.zeros((self.max_frames // self.factor + 1, len(self.columns)))
 
     @property
@@ -71,18 +74,19 @@ class Decimator:
     def reset(self):
         """Forget the signal seen so far."""
         self._buf[:] = 0.0
-        self._state[:] = 0
+        self._state[:] = (len(self.h) - 1, 0)
 
     def kernel_state(self):
-        """(h, factor, buffer, state, output) as :func:`kernels.decimate` takes them after its input and
+        """(h reversed, factor, buffer, state, output, scratch) as :func:`kernels.decimate` takes them after its input and
         columns, for a compiled caller that runs the kernel itself."""
-        return self.h, self.factor, self._buf, self._state, self._out
+        return self._h_rev, self.factor, self._buf, self._state, self._out, self._work
 
     def process(self, x):
         """Convert a block (frames x channels, float32); returns a view of the new low-rate samples."""
         if x.shape[0] > self.max_frames:
             raise ValueError(f"block of {x.shape[0]} frames is longer than the {self.max_frames} prepared for")
-        n = kernels.decimate(x, self.columns, self.h, self.factor, self._buf, self._state, self._out)
+        n = kernels.decimate(x, self.columns, self._h_rev, self.factor, self._buf, self._state, self._out,
+                             self._work)
         return self._out[:n]
 
 

@@ -1,0 +1,127 @@
+"""The FELMS's arrays: paths and filters laid out for :func:`anc_audio.control.kernels.felms`, and its state.
+
+The kernel multiplies matrices by windows of consecutive history rows
+(oldest first, flattened, one column per sample), so the lag-first FIRs of
+the paper (G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W (K, A, R))
+are stored as
+
+- GH (L C, M_o), C = N_i + A: row j' C + c holds lag L-1-j' of G (c < N_i)
+  or of H_i (the rest), L = max(L_g, L_i), the shorter one zero-padded;
+- Hm (J M_o, A): row j' M_o + m holds H[j', m] (the oldest e meets H_0);
+- WmT (A, K R): column k' R + r holds W[K-1-k', :, r].
+
+GH and Hm are kept transposed (and the windows are columns) when a product
+spans ACROSS_ROWS samples or more: one-thread OpenBLAS measured here ran
+(16 outputs x 1024) products of 6 samples 1.3-2.3 times faster with the
+windows as rows, and (324 x 11392) products of 32 samples about 2 times
+faster with them as columns.
+
+:class:`Felms` builds that once, preallocates the histories and scratch for
+`max_rows` control samples per call, and hands the kernel its arguments.
+"""
+
+import numpy as np
+
+from . import kernels
+from .kernels import ACROSS, FILLED, LEAK, SINCE_UPDATE, TAPS_W, UPDATE, WIN_E, WIN_Z
+
+PRECISIONS = {"float64": np.float64, "float32": np.float32}
+ACROSS_ROWS = 16  # samples per product from which the windows are columns
+
+
+class Felms:
+    """State of one filtered-error LMS.
+
+    Parameters
+    ----------
+    G, H_i, H : ndarray
+        Lag-first FIRs at the control rate, as above.
+    taps : int
+        K, the control filters' length.
+    references : int
+        R.
+    update : int
+        Control samples per W update (1: the per-sample FELMS).
+    max_rows : int
+        The most control samples one call passes.
+    precision : 'float64' or 'float32'
+        Of the paths, filters, histories and products; float32 halves the
+        memory the products stream and doubles BLAS throughput on large rigs.
+    """
+
+    def __init__(self, G, H_i, H, taps, references=1, update=1, max_rows=16, precision="float64"):
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision {precision!r}: one of {', '.join(PRECISIONS)}")
+        dt = PRECISIONS[precision]
+        Lg, Mo, Ni = G.shape
+        Li, _, A = H_i.shape
+        J = H.shape[0]
+        K, R = int(taps), int(references)
+        L = max(Lg, Li)
+        C = Ni + A
+        self.shape = dict(inner=Ni, outer=Mo, actuators=A, references=R, taps=K, L=L, J=J)
+        GH = np.zeros((L, C, Mo))
+        GH[L - Lg:, :Ni] = G[::-1].transpose(0, 2, 1)
+        GH[L - Li:, Ni:] = H_i[::-1].transpose(0, 2, 1)
+        rows = int(max_rows)
+        self.across = rows >= ACROSS_ROWS
+        GH, Hm = GH.reshape(L * C, Mo), H.reshape(J * Mo, A)
+        self.GH = np.ascontiguousarray(GH.T if self.across else GH, dt)
+        self.Hm = np.ascontiguousarray(Hm.T if self.across else Hm, dt)
+        self.WmT = np.zeros((A, K * R), dt)
+        self.GamT = np.zeros_like(self.WmT)
+        self.GtT = np.zeros_like(self.WmT)
+        depth = max(L - 1, J + K - 2, 1)
+        self.zh = np.zeros((depth + rows, C), dt)
+        self.eh = np.zeros((depth + rows, Mo), dt)
+        self.xh = np.zeros((depth + rows, R), dt)
+        self.work = np.zeros(rows * max(L * C, J * Mo, K * R), dt)
+        self.uo, self.eo, self.fo = np.zeros(rows * A, dt), np.zeros(rows * Mo, dt), np.zeros(rows * A, dt)
+        self.ist = np.zeros(8, np.int64)
+        self.ist[ACROSS] = int(self.across)
+        self.ist[FILLED] = depth
+        self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
+
+    def kernel_state(self):
+        """The arrays :func:`kernels.felms` takes after `p` and `x`, up to its scalars."""
+        return (self.GH, self.Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh, self.work, self.uo, self.eo,
+                self.fo, self.GtT, self.ist)
+
+    def run(self, p, x, alpha, gamma, adapt=True):
+        """Run the kernel over whole signals (any length: in calls of at most `max_rows`); returns u and e."""
+        p, x = np.ascontiguousarray(p, float), np.ascontiguousarray(x, float)
+        u = np.zeros((len(p), self.shape["actuators"]))
+        e = np.zeros((len(p), self.shape["outer"]))
+        step = self.uo.shape[0] // self.shape["actuators"]
+        for i in range(0, len(p), step):
+            kernels.felms(p[i:i + step], x[i:i + step], *self.kernel_state(), float(alpha), float(gamma),
+                          int(adapt), u[i:i + step], e[i:i + step])
+        return u, e
+
+    @property
+    def W(self):
+        """The control filters, lag first: (K, A, R)."""
+        K, R = self.shape["taps"], self.shape["references"]
+        return self.WmT.T.astype(float).reshape(K, R, -1)[::-1].transpose(0, 2, 1)
+
+    @W.setter
+    def W(self, W):
+        K, A, R = W.shape
+        self.WmT[...] = np.asarray(W)[::-1].transpose(0, 2, 1).reshape(K * R, A).T
+
+    def reset(self):
+        """W and the pending gradient to zero (the safe state); the histories go on."""
+        self.WmT[...] = 0.0
+        self.GamT[...] = 0.0
+        self.ist[LEAK] = 0
+
+    def state_arrays(self):
+        """Everything a run changes (for saving and restoring around a warm-up)."""
+        return (self.WmT, self.GamT, self.zh, self.eh, self.xh, self.ist)
+
+    def flops_per_sample(self):
+        """Floating-point operations per control sample while adapting (multiply-adds count two)."""
+        s = self.shape
+        C = s["inner"] + s["actuators"]
+        return 2 * (s["L"] * C * s["outer"] + s["J"] * s["outer"] * s["actuators"]
+                    + 2 * s["taps"] * s["references"] * s["actuators"])
