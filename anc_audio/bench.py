@@ -223,3 +223,50 @@ def simulator_realtime_factor(rig, seconds=5.0, repeats=5, blocksize=None, seed=
     median = float(np.median(runs))
     return {"median": median, "runs": runs, "blocksize": block,
             "us_per_block": block / sim.rate_hz / median * 1e6}
+
+
+def run(rigs, taps=32, update=None, precision=None, blocksize=None, repeats=7, simulator_rig=None,
+        simulator_seconds=5.0, progress=None):
+    """`anc-audio bench`: the controller cases of `rigs` (Rig objects) and the simulator's factor.
+
+    Parameters
+    ----------
+    taps : int or None
+        Of the paths and the control filters (None: each rig's own).
+    update, precision, blocksize : optional
+        Override each rig's ``control.update``, ``control.precision``, ``device.blocksize``.
+    simulator_rig : Rig, optional
+        Whose simulator to time (None: no simulator figure).
+    progress : callable, optional
+        ``progress(text)`` before each case.
+
+    Returns
+    -------
+    dict
+        ``gemm_peak_gflops`` (one thread, in the cases' precision: float32 unless every case is float64),
+        ``gemm_peak_gflops_by_precision``, ``simulator_realtime_factor`` and ``cases`` (see
+        :func:`controller_case`, plus ``gemm_fraction``).
+    """
+    cases = []
+    for r in rigs:
+        ctl, dev = r.control, r.device
+        case = synthetic_rig(r.name, len(r.channels.inner), len(r.channels.outer), len(r.channels.actuators),
+                             taps or ctl.taps, ctl.rate_hz, dev.samplerate_hz, blocksize or dev.blocksize,
+                             update or ctl.update, precision or ctl.precision, path_taps=taps or ctl.path_taps)
+        if progress:
+            progress(f"{r.name}: {case.channels.inner.__len__()} inner, {len(case.channels.outer)} outer, "
+                     f"{len(case.channels.actuators)} actuators")
+        cases.append(controller_case(case, repeats=repeats))
+    peaks = {p: gemm_peak_gflops(p) for p in sorted({c["precision"] for c in cases} | {"float32"})}
+    for c in cases:
+        c["gemm_fraction"] = c["gflops"] / peaks[c["precision"]]
+    main = "float64" if cases and all(c["precision"] == "float64" for c in cases) else "float32"
+    out = {"gemm_peak_gflops": peaks[main], "gemm_peak_precision": main, "gemm_peak_gflops_by_precision": peaks,
+           "simulator_realtime_factor": None, "cases": cases}
+    if simulator_rig is not None:
+        if progress:
+            progress(f"simulator: {simulator_rig.name}")
+        sim = simulator_realtime_factor(simulator_rig, simulator_seconds, repeats=5)
+        out["simulator_realtime_factor"] = sim["median"]
+        out["simulator"] = {"rig": simulator_rig.name, **sim}
+    return out

@@ -222,7 +222,9 @@ def cmd_demo(args):
     from .errors import CalibrationError
     from .report import print_calibration, take_progress
 
-    r = load_rig("paper-config3")
+    r = load_rig(args.rig)
+    if r.scene is None:
+        raise RigError(f"{r.path}: demo runs on the simulator, and this rig has no scene")
     folder = Path("calibrate") / r.name
     args.backend, args.device, args.no_noise = "sim", None, False
     backend = _backend(args, r, paced=not args.fast)
@@ -237,6 +239,21 @@ def cmd_demo(args):
         backend.paced = not args.fast
         print_calibration({**cal.summary(), "folder": str(folder)})
     return _run(args, r, cal, backend)
+
+
+def cmd_bench(args):
+    from . import bench
+    from .report import print_bench
+
+    names = list(args.rig) + [n for n in bench.PAPER_RIGS if n not in args.rig]
+    rigs = [load_rig(n) for n in names]
+    sim_rig = None if args.no_simulator else load_rig(args.simulator)
+    res = bench.run(rigs, taps=None if args.taps == "rig" else int(args.taps), update=args.update,
+                    precision=args.precision, blocksize=args.block, repeats=args.repeats, simulator_rig=sim_rig,
+                    progress=lambda text: print(f"timing {text} ...", flush=True))
+    print_bench(res)
+    write_json(args.json, res)
+    return 0
 
 
 def cmd_devices(args):
@@ -367,9 +384,28 @@ def build_parser():
     _backend_args(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("demo", help="calibrate paper-config3 on the simulator if needed, run it, show the result")
+    p = sub.add_parser("demo", help="calibrate a rig (paper-config3) on the simulator if needed, run it, show the "
+                                    "result")
+    p.add_argument("rig", nargs="?", default="paper-config3",
+                   help="rig file or bundled rig with a scene (default: paper-config3; also paper-config3-broadband)")
     _run_args(p)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("bench", help="how much of one core the controller needs, rig by rig, and the simulator")
+    p.add_argument("rig", nargs="*", default=[],
+                   help="rigs to time besides the paper's three configurations (their channel counts, rates, "
+                        "block size, update block and precision)")
+    p.add_argument("--taps", default="32", metavar="N",
+                   help="taps of the paths and the control filters (default 32; 'rig': each rig's own)")
+    p.add_argument("--update", type=int, metavar="N", help="override control.update (samples per W update)")
+    p.add_argument("--precision", choices=("float64", "float32"), help="override control.precision")
+    p.add_argument("--block", type=int, metavar="FRAMES", help="override device.blocksize")
+    p.add_argument("--repeats", type=int, default=7, help="timed repeats per case (medians; default 7)")
+    p.add_argument("--simulator", default="paper-config3", metavar="RIG",
+                   help="rig whose loopback simulator is timed (default paper-config3)")
+    p.add_argument("--no-simulator", action="store_true", help="skip the simulator")
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("devices", help="list the audio devices PortAudio sees, with channels and rates")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")

@@ -140,7 +140,8 @@ def run_figure(result, path):
     a.plot(t[live], 10 * np.log10(e_pow[live]))
     a.set_xlabel("time (s)")
     a.set_ylabel("estimated error |e|^2 (dB FS)")
-    a.set_title(f"{s['name']} at {s['frequency_hz']:g} Hz: measured {red['measured_mean']:.1f} dB mean, "
+    where = f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz" if s.get("band_hz") else f"{s['frequency_hz']:g} Hz"
+    a.set_title(f"{s['name']} at {where}: measured {red['measured_mean']:.1f} dB mean, "
                 f"{red['measured_min']:.1f} dB min; optimum {red['optimum_mean']:.1f} dB"
                 + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
     a.grid(alpha=0.3)
@@ -149,7 +150,7 @@ def run_figure(result, path):
     b.plot(mics, 20 * np.log10(pm["scattered_before"] + 1e-12), "o-", label="without control")
     b.plot(mics, 20 * np.log10(pm["scattered_after"] + 1e-12), "s-", label="with control")
     b.set_xlabel("outer mic")
-    b.set_ylabel("scattered field at f0 (dB FS)")
+    b.set_ylabel("scattered field in the band (dB FS)" if s.get("band_hz") else "scattered field at f0 (dB FS)")
     b.legend()
     b.grid(alpha=0.3)
     fig.tight_layout()

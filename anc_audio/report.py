@@ -179,6 +179,9 @@ def print_calibration(s):
     t.add_row("round trip", "not measured (no reference)" if not s["round_trip_s"] == s["round_trip_s"]
               else f"{1e3 * s['round_trip_s']:.2f} ms (reference input)")
     t.add_row("FIRs at f0", ", ".join(f"{k} {100 * v:.2g} %" for k, v in s["fir_error_at_f0"].items()))
+    if "fir_error_band_median" in s:
+        t.add_row("FIRs in the band (median)",
+                  ", ".join(f"{k} {100 * v:.2g} %" for k, v in s["fir_error_band_median"].items()))
     t.add_row("audio / wall time", f"{s['measurement_seconds']:.1f} s / {s['wall_seconds']:.1f} s")
     for note in s.get("notes", []):
         t.add_row("note", note)
@@ -207,3 +210,28 @@ def print_run(s):
           f"{cb['block_ms']:.2f} ms; {s['audio_seconds']:.0f} s of audio in {s['wall_seconds']:.1f} s")
     if "figure" in s:
         print(f"log {s['log']}, figure {s['figure']}")
+
+
+def print_bench(res):
+    """Table of `anc-audio bench`."""
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="controller per-block work on one core (front-end + FELMS, synthetic data, medians)")
+    cols = ("case", "inner/outer/act", "taps", "rate Hz", "block", "update", "precision", "us/sample",
+            "core", "GFLOP/s", "of peak", "FELMS us/sample", "NumPy us/sample", "NumPy ratio")
+    for c in cols:
+        t.add_column(c, justify="right")
+    for c in res["cases"]:
+        t.add_row(c["name"], f"{c['inner']}/{c['outer']}/{c['actuators']}", str(c["taps"]),
+                  f"{c['control_rate_hz']:g}", str(c["blocksize"]), str(c["update"]), c["precision"],
+                  f"{c['us_per_sample']:.1f}", f"{c['core_fraction']:.3f}", f"{c['gflops']:.1f}",
+                  f"{100 * c['gemm_fraction']:.0f} %", f"{c['felms_us_per_sample']:.2f}",
+                  f"{c['numpy_us_per_sample']:.0f}", f"{c['numpy_ratio']:.1f}")
+    Console().print(t)
+    peaks = ", ".join(f"{k} {v:.1f}" for k, v in res["gemm_peak_gflops_by_precision"].items())
+    print(f"one-thread GEMM peak (numpy matmul 1024^3): {peaks} GFLOP/s")
+    if res.get("simulator_realtime_factor") is not None:
+        s = res["simulator"]
+        print(f"loopback simulator ({s['rig']}, block {s['blocksize']}): real-time factor {s['median']:.1f} "
+              f"(median of {len(s['runs'])}), {s['us_per_block']:.0f} us per block")

@@ -20,7 +20,8 @@ description: >
 backend: sim
 device:
   samplerate_hz: 48000
-  blocksize: 256
+  blocksize: 1280       # 26.7 ms: one update block (32 control samples) per callback, so that the
+                         # 302 x 324 products run over 32 samples at once (see anc-audio bench)
 channels:
   inner: ["1-54"]
   outer: ["55-378"]
@@ -30,6 +31,9 @@ control:
   frequency_hz: 280
   rate_hz: 1200
   taps: 6
+  update: 32             # W changes every 32 control samples (27 ms): each product runs over many
+                         # samples at once (BLAS); converges like the per-sample form
+  precision: float32     # paths and filters: half the memory, twice the BLAS speed
 scene:
   body: {shape: box, size: [1.56, 0.94, 0.5]}
   inner:

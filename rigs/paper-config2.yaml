@@ -27,6 +27,9 @@ control:
   frequency_hz: 280
   rate_hz: 1200
   taps: 6
+  update: 32             # W changes every 32 control samples (27 ms): each product runs over many
+                         # samples at once (BLAS); converges like the per-sample form
+  precision: float32     # paths and filters: half the memory, twice the BLAS speed
 scene:
   body: {shape: box, size: [1.56, 0.94, 0.5]}
   inner:

@@ -33,6 +33,9 @@ control:
   rate_hz: 1200
   taps: 32
   path_taps: 32
+  update: 32             # W changes every 32 control samples (27 ms): each product runs over many
+                         # samples at once (BLAS); converges like the per-sample form
+  precision: float32     # paths and filters: half the memory, twice the BLAS speed
   step: auto
 safety:
   output_limit: 0.5

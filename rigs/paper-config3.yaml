@@ -36,6 +36,9 @@ control:
   frequency_hz: 280
   rate_hz: 1200          # 48000 / 40; the paper used 1100 Hz
   taps: 6                # the paper's 6-coefficient FIRs
+  update: 32             # W changes every 32 control samples (27 ms): each product runs over many
+                         # samples at once (BLAS); converges like the per-sample form
+  precision: float32     # paths and filters: half the memory, twice the BLAS speed
   step: auto
   leakage: 0.0
 safety:

@@ -172,3 +172,56 @@ def test_paper_config3_whole_pipeline(tmp_path):
     assert abs(red["measured_mean"] - red["optimum_mean"]) <= 2.0
     assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0
     assert (tmp_path / "run" / "run.png").is_file() and (tmp_path / "run" / "log.csv").is_file()
+
+
+def test_broadband_reference_spectrum_and_rms():
+    """The generated broadband reference: band-limited noise of NOISE_RMS, flat in the band, -40 dB outside."""
+    from scipy.signal import welch
+
+    from anc_audio.control.controller import NOISE_RMS, noise_filter
+
+    fc, band = 1200.0, (60.0, 400.0)
+    h = noise_filter(band, fc)
+    rng = np.array([12345, 0], np.uint64)
+    white = np.array([kernels.gaussian(rng) for _ in range(200000)])
+    assert abs(white.mean()) < 0.01 and abs(white.std() - 1) < 0.01
+    x = np.convolve(white, h)[len(h):-len(h)]
+    assert abs(x.std() - NOISE_RMS) < 0.01 * NOISE_RMS
+    f, p = welch(x, fs=fc, nperseg=1024)
+    inband = (f > band[0] + 15) & (f < band[1] - 15)
+    level = 10 * np.log10(p[inband])
+    assert level.max() - level.min() < 2.0
+    fo = np.r_[np.linspace(0, band[0] - 45, 50), np.linspace(band[1] + 45, fc / 2, 50)]  # beyond the transitions
+    H = np.abs(np.exp(-2j * np.pi * np.outer(fo, np.arange(len(h))) / fc) @ h)
+    H_in = np.abs(np.exp(-2j * np.pi * np.outer(f[inband], np.arange(len(h))) / fc) @ h)
+    assert 20 * np.log10(H.max() / H_in.mean()) < -60
+
+
+BROADBAND = {"control__reference": "broadband", "control__taps": 32, "control__path_taps": 32,
+             "control__band_hz": [60, 450]}
+
+
+def test_broadband_control_on_the_sphere(make_rig, scene_cache, tmp_path):
+    rig = make_rig(**FAST, **BROADBAND)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False)
+    res = monitor.run(rig, backend, cal, duration_s=30.0, before_s=4.0, display=False)
+    red = res.summary["reduction_db"]
+    assert res.exit_code == 0 and red["band_hz"] == [60.0, 450.0]
+    assert red["measured_mean"] >= 10.0
+    assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0
+    assert red["measured_mean"] <= red["optimum_mean"] + 0.5  # the non-causal optimum bounds it
+
+
+@pytest.mark.slow
+def test_paper_config3_broadband_whole_pipeline(tmp_path):
+    """Band-limited noise (40-480 Hz) on the primary, 32-tap paths and filters: the band's scattered power."""
+    rig = load_rig("paper-config3-broadband")
+    backend = open_backend(rig)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False)
+    res = monitor.run(rig, backend, cal, duration_s=40.0, before_s=5.0, display=False)
+    red = res.summary["reduction_db"]
+    assert res.exit_code == 0 and res.summary["xruns"] == 0
+    assert red["measured_mean"] >= 10.0 and red["measured_min"] >= 5.0
+    assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0
+    assert red["optimum_mean"] - 2.0 <= red["measured_mean"] <= red["optimum_mean"] + 0.5

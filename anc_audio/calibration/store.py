@@ -139,16 +139,27 @@ class Calibration:
         s = pres[n_i:, -1] - rem[n_i:, -1]
         return s, self.G[i] @ pres[:n_i, -1]
 
-    def fir_errors(self):
-        """||FIR(f0) - target(f0)|| / ||target(f0)|| of G, H_i and H_p at the control rate (Frobenius)."""
-        i = self.f0_index
-        f0 = self.frequencies[i]
+    def fir_errors(self, frequencies=None):
+        """||FIR(f) - target(f)|| / ||target(f)|| of G, H_i and H_p at the control rate (Frobenius), at f0
+        or, given `frequencies` (calibration grid points), their median over them."""
+        idx = [self.f0_index] if frequencies is None else [int(np.argmin(np.abs(self.frequencies - f)))
+                                                           for f in frequencies]
+        f = self.frequencies[idx]
         d = self.rig["device"]["samplerate_hz"], self.rig["control"]["rate_hz"]
-        chain = fit.chain_response(np.array([f0]), *d)[0]
+        chain = fit.chain_response(f, *d)[:, None, None]
         out = {}
-        for k, ref in (("G", self.G[i]), ("H_i", self.H_i[i] * chain), ("H_p", self.H_p[i] * chain)):
-            out[k] = float(np.linalg.norm(self.firs[k].response([f0])[0] - ref) / np.linalg.norm(ref))
+        for k, ref in (("G", self.G[idx]), ("H_i", self.H_i[idx] * chain), ("H_p", self.H_p[idx] * chain)):
+            err = np.linalg.norm(self.firs[k].response(f) - ref, axis=(1, 2)) / np.linalg.norm(ref, axis=(1, 2))
+            out[k] = float(np.median(err))
         return out
+
+    def control_band(self):
+        """Calibration frequencies in the band that broadband control fits (None for tonal control)."""
+        ctl = self.rig["control"]
+        if ctl.get("reference", "tonal") != "broadband":
+            return None
+        lo = self.rig["calibration"]["band_hz"][0]
+        return self.frequencies[(self.frequencies >= lo) & (self.frequencies <= 0.4 * ctl["rate_hz"])]
 
     def summary(self):
         """The JSON summary of `anc-audio calibrate` and `identify`."""
@@ -163,6 +174,8 @@ class Calibration:
                 "measurement_seconds": round(self.measurement_seconds, 3),
                 "wall_seconds": round(self.wall_seconds, 3),
                 "fir_error_at_f0": self.fir_errors(),
+                **({} if self.control_band() is None else
+                   {"fir_error_band_median": self.fir_errors(self.control_band())}),
                 "notes": list(self.notes)}
 
 
