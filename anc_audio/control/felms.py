@@ -1,14 +1,15 @@
 """The FELMS's arrays: paths and filters laid out for :func:`anc_audio.control.kernels.felms`, and its state.
 
-The kernel multiplies matrices by windows of consecutive history rows
-(oldest first, flattened, one column per sample), so the lag-first FIRs of
-the paper (G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W (K, A, R))
-are stored as
+The kernel multiplies matrices by windows of the channel-major histories
+(channels x time): a window of L samples flattened channel by channel
+(oldest sample first) is one row, or column, of a Toeplitz matrix. So the
+lag-first FIRs of the paper (G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o,
+A), W (K, A, R)) are stored as
 
-- GH (L C, M_o), C = N_i + A: row j' C + c holds lag L-1-j' of G (c < N_i)
+- GH (C L, M_o), C = N_i + A: row c L + j' holds lag L-1-j' of G (c < N_i)
   or of H_i (the rest), L = max(L_g, L_i), the shorter one zero-padded;
-- Hm (J M_o, A): row j' M_o + m holds H[j', m] (the oldest e meets H_0);
-- WmT (A, K R): column k' R + r holds W[K-1-k', :, r].
+- Hm (M_o J, A): row m J + j' holds H[j', m] (the oldest e meets H_0);
+- WmT (A, R K): column r K + k' holds W[K-1-k', :, r].
 
 GH and Hm are kept transposed (and the windows are columns) when a product
 spans ACROSS_ROWS samples or more: one-thread OpenBLAS measured here ran
@@ -60,21 +61,21 @@ class Felms:
         L = max(Lg, Li)
         C = Ni + A
         self.shape = dict(inner=Ni, outer=Mo, actuators=A, references=R, taps=K, L=L, J=J)
-        GH = np.zeros((L, C, Mo))
-        GH[L - Lg:, :Ni] = G[::-1].transpose(0, 2, 1)
-        GH[L - Li:, Ni:] = H_i[::-1].transpose(0, 2, 1)
+        GH = np.zeros((C, L, Mo))
+        GH[:Ni, L - Lg:] = G[::-1].transpose(2, 0, 1)
+        GH[Ni:, L - Li:] = H_i[::-1].transpose(2, 0, 1)
         rows = int(max_rows)
         self.across = rows >= ACROSS_ROWS
-        GH, Hm = GH.reshape(L * C, Mo), H.reshape(J * Mo, A)
+        GH, Hm = GH.reshape(C * L, Mo), H.transpose(1, 0, 2).reshape(Mo * J, A)
         self.GH = np.ascontiguousarray(GH.T if self.across else GH, dt)
         self.Hm = np.ascontiguousarray(Hm.T if self.across else Hm, dt)
-        self.WmT = np.zeros((A, K * R), dt)
+        self.WmT = np.zeros((A, R * K), dt)
         self.GamT = np.zeros_like(self.WmT)
         self.GtT = np.zeros_like(self.WmT)
         depth = max(L - 1, J + K - 2, 1)
-        self.zh = np.zeros((depth + rows, C), dt)
-        self.eh = np.zeros((depth + rows, Mo), dt)
-        self.xh = np.zeros((depth + rows, R), dt)
+        self.zh = np.zeros((C, depth + rows), dt)
+        self.eh = np.zeros((Mo, depth + rows), dt)
+        self.xh = np.zeros((R, depth + rows), dt)
         self.work = np.zeros(rows * max(L * C, J * Mo, K * R), dt)
         self.uo, self.eo, self.fo = np.zeros(rows * A, dt), np.zeros(rows * Mo, dt), np.zeros(rows * A, dt)
         self.ist = np.zeros(8, np.int64)
@@ -102,12 +103,12 @@ class Felms:
     def W(self):
         """The control filters, lag first: (K, A, R)."""
         K, R = self.shape["taps"], self.shape["references"]
-        return self.WmT.T.astype(float).reshape(K, R, -1)[::-1].transpose(0, 2, 1)
+        return self.WmT.astype(float).reshape(-1, R, K)[:, :, ::-1].transpose(2, 0, 1)
 
     @W.setter
     def W(self, W):
         K, A, R = W.shape
-        self.WmT[...] = np.asarray(W)[::-1].transpose(0, 2, 1).reshape(K * R, A).T
+        self.WmT[...] = np.asarray(W)[::-1].transpose(1, 2, 0).reshape(A, R * K)
 
     def reset(self):
         """W and the pending gradient to zero (the safe state); the histories go on."""

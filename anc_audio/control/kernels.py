@@ -41,20 +41,24 @@ NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR = 0, 1, 2, 3
 
 
 @njit(**_OPTS)
-def _windows(flat, first, step, width, rows, work, across):
-    """Toeplitz matrix of `rows` windows ``flat[first + i step:][:width]`` (consecutive history rows,
-    flattened), built in `work`: one window per row, or per column when `across`."""
-    if across:  # written row by row: the rows' sources stay in cache
+def _windows(hist, start, length, rows, work, across):
+    """Toeplitz matrix, built in `work`, of the `rows` windows of `length` samples of the channel-major
+    history `hist` (channels x time) that start at columns ``start + i``: window i flattened channel by
+    channel (oldest sample first) is row i, or column i when `across`. Every copy is a contiguous run."""
+    C = hist.shape[0]
+    width = C * length
+    if across:
         T = work[:width * rows].reshape((width, rows))
-        for j in range(width):
-            for i in range(rows):
-                T[j, i] = flat[first + i * step + j]
+        for c in range(C):
+            for j in range(length):
+                for i in range(rows):
+                    T[c * length + j, i] = hist[c, start + j + i]
     else:
         T = work[:width * rows].reshape((rows, width))
         for i in range(rows):
-            s = first + i * step
-            for j in range(width):
-                T[i, j] = flat[s + j]
+            for c in range(C):
+                for j in range(length):
+                    T[i, c * length + j] = hist[c, start + i + j]
     return T
 
 
@@ -93,48 +97,50 @@ def felms(p, x, GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist, alpha
     large rigs need. With ``adapt == 0`` W stays as it is.
 
     Layout (see :class:`~anc_audio.control.felms.Felms`, which builds it):
-    the histories zh = [p | u] (N_i + A columns), eh (M_o) and xh (R) are
-    linear, oldest row first, sharing the fill count ``ist[FILLED]``; a
-    window of L rows flattened is one row (or column, ``ist[ACROSS]``) of a
-    Toeplitz matrix, so that the windows of [p u] times GH are e, those of e
-    times Hm are f and those of x times W are u. GH and Hm are stored
-    transposed when ``ist[ACROSS]``: BLAS runs fastest that way for many
-    samples per product, the other way for few. `work` is scratch for the
-    windows, `uo`, `eo`, `fo` for the products (flat), GtT (A x K R) for the
-    block's gradient. `u_out`, `e_out` get u and e in float64.
+    the histories zh = [p | u] (N_i + A channels), eh (M_o) and xh (R) are
+    channel-major (channels x time, oldest column first), sharing the fill
+    count ``ist[FILLED]``; a window of L samples flattened channel by
+    channel is one row (or column, ``ist[ACROSS]``) of a Toeplitz matrix, so
+    that the windows of [p u] times GH are e, those of e times Hm are f and
+    those of x times W are u. GH and Hm are stored transposed when
+    ``ist[ACROSS]``: BLAS runs fastest that way for many samples per product,
+    the other way for few. `work` is scratch for the windows, `uo`, `eo`,
+    `fo` for the products (flat), GtT (A x K R) for the block's gradient.
+    `u_out`, `e_out` get u and e in float64.
     """
     n_i = p.shape[1]
     A = WmT.shape[0]
-    Mo = eh.shape[1]
-    R = xh.shape[1]
-    C = zh.shape[1]
+    Mo = eh.shape[0]
+    R = xh.shape[0]
+    C = zh.shape[0]
     L, J, K, B = ist[WIN_Z], ist[WIN_E], ist[TAPS_W], ist[UPDATE]
     across = ist[ACROSS] != 0
     cap = uo.shape[0] // A  # the most samples per product
-    depth = zh.shape[0] - cap  # rows of history kept before the newest rows
+    depth = zh.shape[1] - cap  # samples of history kept before the newest ones
     k = p.shape[0]
-    zf, ef, xf = zh.reshape(zh.size), eh.reshape(eh.size), xh.reshape(xh.size)  # flat views of the histories
     done = 0
     while done < k:
         rows = min(k - done, B - ist[SINCE_UPDATE], cap)
-        if ist[FILLED] + rows > zh.shape[0]:  # keep the last `depth` rows, at the top
-            s = ist[FILLED] - depth
-            for i in range(depth):
-                for c in range(C):
-                    zh[i, c] = zh[s + i, c]
-                for m in range(Mo):
-                    eh[i, m] = eh[s + i, m]
-                for r in range(R):
-                    xh[i, r] = xh[s + i, r]
+        if ist[FILLED] + rows > zh.shape[1]:  # keep the last `depth` samples, at the start
+            s = ist[FILLED] - depth  # > 0: the copy runs forward over no sample it still needs
+            for c in range(C):
+                for j in range(depth):
+                    zh[c, j] = zh[c, s + j]
+            for m in range(Mo):
+                for j in range(depth):
+                    eh[m, j] = eh[m, s + j]
+            for r in range(R):
+                for j in range(depth):
+                    xh[r, j] = xh[r, s + j]
             ist[FILLED] = depth
         t0 = ist[FILLED]
         for i in range(rows):
             for c in range(n_i):
-                zh[t0 + i, c] = p[done + i, c]
+                zh[c, t0 + i] = p[done + i, c]
             for r in range(R):
-                xh[t0 + i, r] = x[done + i, r]
+                xh[r, t0 + i] = x[done + i, r]
         # u(n) = sum_k W_k x(n - k): the windows x(n-K+1) .. x(n) and W
-        X = _windows(xf, (t0 - K + 1) * R, R, K * R, rows, work, across)
+        X = _windows(xh, t0 - K + 1, K, rows, work, across)
         if across:
             _product(WmT, X, uo, rows, True)
         else:
@@ -142,24 +148,24 @@ def felms(p, x, GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist, alpha
         for i in range(rows):
             for a in range(A):
                 v = uo[_at(i, a, A, rows, across)]
-                zh[t0 + i, n_i + a] = v
+                zh[n_i + a, t0 + i] = v
                 u_out[done + i, a] = v
         # e(n) = sum_j G_j p(n - j) + sum_j H_i,j u(n - j): the windows [p u](n-L+1) .. (n) and GH
-        Z = _windows(zf, (t0 - L + 1) * C, C, L * C, rows, work, across)
+        Z = _windows(zh, t0 - L + 1, L, rows, work, across)
         _product(GH, Z, eo, rows, across)
         for i in range(rows):
             for m in range(Mo):
                 v = eo[_at(i, m, Mo, rows, across)]
-                eh[t0 + i, m] = v
+                eh[m, t0 + i] = v
                 e_out[done + i, m] = v
         ist[FILLED] = t0 + rows
         ist[SINCE_UPDATE] += rows
         if adapt != 0:
             # f(n) = sum_j H_j^T e(n - J + 1 + j): the windows e(n-J+1) .. e(n) and Hm
-            Ew = _windows(ef, (t0 - J + 1) * Mo, Mo, J * Mo, rows, work, across)
+            Ew = _windows(eh, t0 - J + 1, J, rows, work, across)
             _product(Hm, Ew, fo, rows, across)
             # gradient sum_n f(n) x(n - J + 1 - k)^T: f and the windows x(n-J-K+2) .. x(n-J+1), as rows
-            Xd = _windows(xf, (t0 - J - K + 2) * R, R, K * R, rows, work, False)
+            Xd = _windows(xh, t0 - J - K + 2, K, rows, work, False)
             if across:
                 np.dot(fo[:A * rows].reshape((A, rows)), Xd, GtT)
             else:
@@ -203,7 +209,7 @@ def _block_signature(t):
     m, v = t[:, ::1], t[::1]
     return void(float32[:, :], float32[:, :], int64[:], int64[:], int64, int64, int64,
                 float32[::1], int64, float32[:, ::1], int64[:], float64[:, ::1], float32[::1],
-                float64[:, ::1], float64[:, ::1], int64[:], float64[:, :], float64[:, ::1], float64[:, ::1],
+                float64[:, ::1], float64[:, ::1], int64[:], float64[:, :], float64[::1], float64[::1],
                 m, m, m, m, m, m, m, v, v, v, v, m, int64[::1],
                 float64[::1], float64[::1], uint64[::1],
                 float64[:, :], float64[:, :], float64[:, :], float64[:],

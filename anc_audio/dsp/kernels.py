@@ -16,7 +16,7 @@ import numpy as np
 from numba import float32, float64, int64, njit
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
-DECIMATE_GROUP = 8  # outputs per matrix product in decimate
+DECIMATE_GROUP = 16  # outputs per matrix product in decimate
 
 
 @njit(int64(float32[:, :], int64[:], float32[::1], int64, float32[:, ::1], int64[:], float64[:, ::1],
@@ -74,24 +74,27 @@ def decimate(x, cols, h_rev, factor, buf, state, y, work):
     return count
 
 
-@njit(int64(float64[:, :], float64[:, ::1], int64, float64[:, ::1], int64[:], float64[:, :], int64, float64[:, ::1],
-            float64[:, ::1]), **_OPTS)
-def interpolate(z, poly_t, factor, hist, state, y, frames, work_z, work_y):
+@njit(int64(float64[:, :], float64[:, ::1], int64, float64[:, ::1], int64[:], float64[:, :], int64, float64[::1],
+            float64[::1]), **_OPTS)
+def interpolate(z, poly, factor, hist, state, y, frames, work_z, work_y):
     """Raise `z` (low-rate samples x channels) by `factor` into the first `frames` rows of `y`.
 
-    ``poly_t[j, p] = factor * g[p + j * factor]`` is the polyphase form of the
+    ``poly[p, j] = factor * g[p + j * factor]`` is the polyphase form of the
     interpolation filter g. A low-rate sample is taken from `z` at every
     high-rate index n with n % factor == 0 and used at once:
-    ``y[n] = sum_j poly_t[j, n % factor] z[n // factor - j]``. All the phases of
-    the block come from one matrix product (BLAS), the Hankel rows of the
-    low-rate history times `poly_t`. Returns the number of rows of `z` consumed.
+    ``y[n] = sum_j poly[n % factor, j] z[n // factor - j]``. All the phases of
+    the block come from one matrix product (BLAS), `poly` times the Hankel
+    matrix of the low-rate history (J x (M channels): row j holds the M
+    samples a block touches, each j samples older, channels inner), so that
+    every frame's outputs are one contiguous row of the product. Returns the
+    number of rows of `z` consumed.
 
     State: `hist` is a linear history (rows: low-rate samples, oldest first;
-    the first ``state[0]`` rows are filled, at least J = poly_t.shape[0]);
-    ``state[1]`` is the phase. `work_z` ((M C) x J) and `work_y` ((M C) x
-    factor) are scratch space for the M low-rate samples a block touches.
+    the first ``state[0]`` rows are filled, at least J = poly.shape[1]);
+    ``state[1]`` is the phase. `work_z` (J M C) and `work_y` (factor M C) are
+    flat scratch space for the M low-rate samples a block touches.
     """
-    n_poly = poly_t.shape[0]
+    n_poly = poly.shape[1]
     channels = hist.shape[1]
     filled = state[0]
     phase = state[1]
@@ -107,19 +110,20 @@ def interpolate(z, poly_t, factor, hist, state, y, frames, work_z, work_y):
             hist[filled + r, c] = z[r, c]
     m0 = filled if phase == 0 else filled - 1  # the low-rate sample current at the block's first frame
     m_count = filled + count - m0
-    for m in range(m_count):
-        for c in range(channels):
-            row = m * channels + c
-            for j in range(n_poly):
-                work_z[row, j] = hist[m0 + m - j, c]
-    rows = m_count * channels
-    np.dot(work_z[:rows], poly_t, work_y[:rows])
+    cols = m_count * channels
+    Z = work_z[:n_poly * cols].reshape((n_poly, cols))
+    for j in range(n_poly):
+        for m in range(m_count):
+            for c in range(channels):
+                Z[j, m * channels + c] = hist[m0 + m - j, c]
+    Y = work_y[:factor * cols].reshape((factor, cols))
+    np.dot(poly, Z, Y)
     for i in range(frames):
         q = phase + i
         m = q // factor
         p = q - m * factor
         for c in range(channels):
-            y[i, c] = work_y[m * channels + c, p]
+            y[i, c] = Y[p, m * channels + c]
     state[0] = filled + count
     state[1] = (phase + frames) % factor
     return count

@@ -109,15 +109,15 @@ class Interpolator:
         taps = -(-len(g) // self.factor) * self.factor
         padded = np.zeros(taps)
         padded[: len(g)] = g
-        self._poly_t = np.ascontiguousarray(self.factor * padded.reshape(-1, self.factor))  # J x factor
+        self._poly = np.ascontiguousarray(self.factor * padded.reshape(-1, self.factor).T)  # factor x J
         self.channels = int(channels)
         self.max_frames = int(max_frames)
-        n_poly = self._poly_t.shape[0]
+        n_poly = self._poly.shape[1]
         m_max = self.max_frames // self.factor + 2
         self._hist = np.zeros((2 * n_poly + m_max, self.channels))
         self._state = np.array([n_poly, 0], np.int64)
-        self._work_z = np.zeros((m_max * self.channels, n_poly))
-        self._work_y = np.zeros((m_max * self.channels, self.factor))
+        self._work_z = np.zeros(n_poly * m_max * self.channels)
+        self._work_y = np.zeros(self.factor * m_max * self.channels)
         self._out = np.zeros((self.max_frames, self.channels))
 
     @property
@@ -128,7 +128,7 @@ class Interpolator:
     @property
     def history(self):
         """Low-rate samples the filter remembers."""
-        return self._poly_t.shape[0]
+        return self._poly.shape[1]
 
     @property
     def phase(self):
@@ -153,7 +153,7 @@ class Interpolator:
     def kernel_state(self):
         """(polyphase filter, history, state, output, scratch z, scratch y) as :func:`kernels.interpolate`
         takes them around its factor and frame count, for a compiled caller that runs the kernel itself."""
-        return self._poly_t, self._hist, self._state, self._out, self._work_z, self._work_y
+        return self._poly, self._hist, self._state, self._out, self._work_z, self._work_y
 
     def process(self, z, frames):
         """Next `frames` high-rate samples (a view, frames x channels) from low-rate samples `z`."""
@@ -162,7 +162,7 @@ class Interpolator:
         need = self.needed(frames)
         if z.shape != (need, self.channels):
             raise ValueError(f"{frames} frames need {need} x {self.channels} low-rate samples, got {z.shape}")
-        kernels.interpolate(np.ascontiguousarray(z, float), self._poly_t, self.factor, self._hist, self._state,
+        kernels.interpolate(np.ascontiguousarray(z, float), self._poly, self.factor, self._hist, self._state,
                             self._out, frames, self._work_z, self._work_y)
         return self._out[:frames]
 
