@@ -85,38 +85,42 @@ def synthetic_paths(rig, seed=0):
             "H": scale * rng.standard_normal((L, m_o, A))}
 
 
-def numpy_felms_us(paths, taps, samples):
-    """Microseconds per sample of a plain NumPy per-sample FELMS: tap-delay lines shifted in place, one
-    tensor product per sum of DESIGN.md section 8, W updated every sample (the form of the adaptive
-    filters in Python packages such as pyroomacoustics and padasip)."""
+def numpy_felms(paths, taps, p, x, alpha=1e-9):
+    """A plain NumPy per-sample FELMS: tap-delay lines shifted in place, one tensor product per sum of
+    DESIGN.md section 8, W (K x A) updated every sample (the form of the adaptive filters in Python
+    packages such as pyroomacoustics and padasip). Returns u, e and W."""
     G, H_i, H = paths["G"], paths["H_i"], paths["H"]
     Lg, Mo, Ni = G.shape
     Li, _, A = H_i.shape
     J, K = H.shape[0], taps
-    rng = np.random.default_rng(1)
-    p = rng.standard_normal((samples, Ni))
-    x = rng.standard_normal(samples)
     W = np.zeros((K, A))
     ph, uh, eh, xh = np.zeros((Lg, Ni)), np.zeros((Li, A)), np.zeros((J, Mo)), np.zeros(K + J - 1)
     H_rev = np.ascontiguousarray(H[::-1])  # e(n - J + 1 + j) meets H_j: the newest e meets H_{J-1}
+    u_out, e_out = np.zeros((len(p), A)), np.zeros((len(p), Mo))
+    for n in range(len(p)):
+        xh[1:] = xh[:-1]
+        xh[0] = x[n]
+        ph[1:] = ph[:-1]
+        ph[0] = p[n]
+        u = xh[:K] @ W
+        uh[1:] = uh[:-1]
+        uh[0] = u
+        e = np.tensordot(G, ph, axes=([0, 2], [0, 1])) + np.tensordot(H_i, uh, axes=([0, 2], [0, 1]))
+        eh[1:] = eh[:-1]
+        eh[0] = e
+        f = np.tensordot(H_rev, eh, axes=([0, 1], [0, 1]))
+        W -= alpha * np.outer(xh[J - 1:J - 1 + K], f)
+        u_out[n], e_out[n] = u, e
+    return u_out, e_out, W
 
-    def run():
-        for n in range(samples):
-            xh[1:] = xh[:-1]
-            xh[0] = x[n]
-            ph[1:] = ph[:-1]
-            ph[0] = p[n]
-            u = xh[:K] @ W
-            uh[1:] = uh[:-1]
-            uh[0] = u
-            e = np.tensordot(G, ph, axes=([0, 2], [0, 1])) + np.tensordot(H_i, uh, axes=([0, 2], [0, 1]))
-            eh[1:] = eh[:-1]
-            eh[0] = e
-            f = np.tensordot(H_rev, eh, axes=([0, 1], [0, 1]))
-            W[...] -= 1e-9 * np.outer(xh[J - 1:J - 1 + K], f)
 
+def numpy_felms_us(paths, taps, samples):
+    """Microseconds per sample of :func:`numpy_felms` on one thread."""
+    rng = np.random.default_rng(1)
+    p = rng.standard_normal((samples, paths["G"].shape[2]))
+    x = rng.standard_normal(samples)
     with one_thread():
-        return _median_time(run, 3, min_s=0.5) / samples * 1e6
+        return _median_time(lambda: numpy_felms(paths, taps, p, x), 3, min_s=0.5) / samples * 1e6
 
 
 def controller_case(rig, paths=None, repeats=7, numpy_samples=None):

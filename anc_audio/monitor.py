@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from .backends.stream import CallbackStop, no_stalls
-from .control.controller import LOG_FIELDS, Controller, paths
+from .backends.sim_paths import PRIMARY_DRIVE
+from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, converged_after_s, evaluate, lock_in
 
 EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 3, 130
@@ -112,7 +113,10 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     truth = None
     if sim is not None:
         if sim.primary_internal:
-            sim.set_primary("noise" if ctl.broadband else "tone", rig.control.frequency_hz)
+            if ctl.broadband:  # white noise of the generated drive's RMS (peaks within full scale)
+                sim.set_primary("noise", level=PRIMARY_DRIVE * NOISE_RMS)
+            else:
+                sim.set_primary("tone", rig.control.frequency_hz)
         truth = _Truth(sim, windows, rig.control.frequency_hz, ctl.band_hz if ctl.broadband else None)
     done = threading.Event()
 

@@ -203,6 +203,11 @@ def print_run(s):
     t.add_row(*(f"{red[k]:.1f}" if k in red else "-" for k in
                 ("measured_mean", "measured_min", "estimated_mean", "truth_mean", "optimum_mean")))
     Console().print(t)
+    margin = red.get("causality_margin_ms")
+    if margin is not None and margin < 0:
+        print(f"warning: the reference knows the primary's noise {-margin:.1f} ms later than the loudspeakers "
+              "can act on it (broadband control needs it earlier): drive the primary from anc-audio "
+              "(channels.primary), take the reference closer to the source, or shorten the block")
     cb = s["callback"]
     state = "DIVERGED: " + s["reason"] if s["diverged"] else s["state"]
     print(f"state {state}; converged after {s['converged_after_s']:.1f} s of control; xruns {s['xruns']}; "

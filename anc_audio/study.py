@@ -143,6 +143,10 @@ def run_case(case):
         "reduction_db": {
             "error_sensors_mean": red_mean, "error_sensors_min": red_min,
             "farfield_mean": reds["sphere"][0], "farfield_min": reds["sphere"][1],
+            # the paper's Fig. 8 reading ("the scales are dramatically different"): how far below the
+            # uncontrolled pattern's maximum the controlled field stays, in its loudest direction
+            "farfield_below_peak_min": float(20 * np.log10(np.abs(fields["sphere"][0]).max()
+                                                           / max(np.abs(fields["sphere"][1]).max(), 1e-300))),
             "plane_z0_mean": reds["plane_z0"][0], "plane_z0_min": reds["plane_z0"][1],
             "plane_y0_mean": reds["plane_y0"][0], "plane_y0_min": reds["plane_y0"][1],
             "near_z0_mean": reds["near_z0"][0], "near_z0_min": reds["near_z0"][1],

@@ -211,6 +211,23 @@ def test_broadband_control_on_the_sphere(make_rig, scene_cache, tmp_path):
     assert red["measured_mean"] >= 10.0
     assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0
     assert red["measured_mean"] <= red["optimum_mean"] + 0.5  # the non-causal optimum bounds it
+    assert red["causality_margin_ms"] > 0  # the generated drive leaves the primary before the loudspeakers act
+
+
+def test_broadband_with_a_late_reference_is_reported(make_rig, scene_cache, tmp_path, capsys):
+    """The reference input records the drive as the mics record the field: with the loop's latency (block,
+    converters, resampling) longer than the primary's 12 ms of flight, broadband control cannot be causal."""
+    from anc_audio.report import print_run
+
+    rig = make_rig(**FAST, **BROADBAND, channels__primary=None)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False)
+    res = monitor.run(rig, backend, cal, duration_s=16.0, before_s=4.0, display=False)
+    red = res.summary["reduction_db"]
+    assert red["causality_margin_ms"] < -10.0
+    assert red["estimated_mean"] < 3.0
+    print_run(res.summary)
+    assert "warning: the reference knows the primary's noise" in capsys.readouterr().out
 
 
 @pytest.mark.slow

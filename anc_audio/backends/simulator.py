@@ -28,6 +28,7 @@ import threading
 from dataclasses import replace
 
 import numpy as np
+from scipy.signal import butter, sosfilt
 
 from ..acoustics import scene as scenes
 from ..dsp.multirate import Decimator, Interpolator, lowpass
@@ -140,6 +141,10 @@ class Simulator:
         self._truth_on = False
         self._truth = collections.deque()
         self._primary_signal = ("tone", rig.control.frequency_hz, PRIMARY_DRIVE)
+        # the primary's noise, band-limited to where the paths are modelled (4th-order Butterworth), unit RMS
+        self._noise_sos = butter(4, self.frequencies[-1], fs=self.rate_hz, output="sos")
+        self._noise_zi = np.zeros((self._noise_sos.shape[0], 2))
+        self._noise_gain = 1.0 / np.sqrt(2 * self.frequencies[-1] / self.rate_hz)
         self._paths_design = PathDesign(self._spec, self._transfer, sc, self.internal_rate_hz, self._rest_s,
                                         self.loudspeaker_gain)
         self._present, self._removed = self._paths_design.design(self._transfer.present, self._transfer.removed)
@@ -197,10 +202,11 @@ class Simulator:
         Parameters
         ----------
         kind : {'tone', 'noise', 'off'}
+            'noise': Gaussian noise band-limited to the simulated band (the top of the scene's frequencies).
         frequency_hz : float, optional
             Of the tone (default: the rig's control frequency).
         level : float
-            Peak (tone) or RMS (white noise) of the electric drive, full scale.
+            Peak (tone) or RMS (noise) of the electric drive, full scale.
         """
         if kind not in ("tone", "noise", "off"):
             raise ValueError(f"primary signal {kind!r}: expected 'tone', 'noise' or 'off'")
@@ -333,7 +339,9 @@ class Simulator:
         if kind == "tone":
             return level * np.sin(2 * np.pi * f0 * n / self.rate_hz)
         if kind == "noise":
-            return level * self._rng_primary.standard_normal(frames)
+            white = self._rng_primary.standard_normal(frames)
+            out, self._noise_zi = sosfilt(self._noise_sos, white, zi=self._noise_zi)
+            return level * self._noise_gain * out
         return np.zeros(frames)
 
     def process(self, dac):

@@ -16,6 +16,7 @@ the controller could reach.
 import numpy as np
 
 from ..dsp.multirate import control_lowpass, response
+from .controller import fir_response
 from .optimum import DEFAULT_EFFORT, optimal_control
 
 
@@ -125,6 +126,16 @@ def optimum(calibration, indices, weights=None, effort=DEFAULT_EFFORT):
     return db(s_b, s_a), db(e_b, e_a)
 
 
+def causality_margin_s(ctl, levels):
+    """How much earlier the reference knows the primary's noise than the loudspeakers can act on it: the
+    bulk delay from the reference to the primary's field at the outer mics, less that from the drives to
+    the estimate (H), both at the control rate over the band. Broadband feedforward control needs it
+    positive; a negative margin leaves only what is predictable of the noise."""
+    f = levels.frequencies
+    H = np.stack([fir_response(ctl.H, fi, ctl.rate_hz) for fi in f]).reshape(len(f), -1)
+    return (levels.lag - bulk_delay(H, f, ctl.rate_hz)) / ctl.rate_hz
+
+
 class Levels:
     """Estimate e and measured scattered field (outer mics minus the incident primary field, scaled by the
     reference) of a run's windows, at f0 (complex amplitudes) or over the band (amplitudes)."""
@@ -179,6 +190,7 @@ def evaluate(ctl, calibration, before, after, truth=None):
            "optimum_mean": opt_measured, "optimum_estimated_mean": opt_estimated}
     if ctl.broadband:
         out["band_hz"] = [float(levels.frequencies[0]), float(levels.frequencies[-1])]
+        out["causality_margin_ms"] = causality_margin_s(ctl, levels) * 1e3
     per_mic = {"scattered_before": np.abs(Sb), "scattered_after": np.abs(Sa), "reduction_db": per}
     if truth is not None:
         t_per, out["truth_mean"] = reduction_db(*truth)

@@ -1,0 +1,43 @@
+"""`anc-audio bench`: what it times is the controller's own work, and its figures are consistent."""
+
+import numpy as np
+
+from anc_audio import bench
+from anc_audio.control.felms import Felms
+
+
+def test_flop_count_is_the_products_of_the_felms():
+    """Multiply-adds per adapting sample: e (windows of [p u] x GH), f (windows of e x H), u and the gradient."""
+    Ni, Mo, A, K, L, J = 3, 4, 5, 6, 7, 8
+    fe = Felms(np.zeros((L, Mo, Ni)), np.zeros((L - 2, Mo, A)), np.zeros((J, Mo, A)), K)
+    assert fe.flops_per_sample() == 2 * (L * (Ni + A) * Mo + J * Mo * A + 2 * K * A)
+    assert fe.GH.size == L * (Ni + A) * Mo and fe.Hm.size == J * Mo * A
+
+
+def test_bench_case_figures_are_consistent():
+    rig = bench.synthetic_rig("tiny", 3, 2, 2, 8, update=4, precision="float32")
+    res = bench.run([rig], taps=8, repeats=3)
+    case = res["cases"][0]
+    for key in ("name", "inner", "outer", "actuators", "taps", "control_rate_hz", "us_per_sample",
+                "core_fraction", "gflops", "numpy_ratio"):
+        assert key in case
+    assert (case["inner"], case["outer"], case["actuators"], case["taps"]) == (3, 2, 2, 8)
+    assert case["update"] == 4 and case["precision"] == "float32" and case["blocksize"] == 256
+    # one core's fraction at real time = per-sample time x control samples per second
+    assert np.isclose(case["core_fraction"], case["us_per_sample"] * 1e-6 * case["control_rate_hz"], rtol=1e-9)
+    assert np.isclose(case["numpy_ratio"], case["numpy_us_per_sample"] / case["felms_us_per_sample"])
+    assert np.isclose(case["gemm_fraction"], case["gflops"] / res["gemm_peak_gflops_by_precision"]["float32"])
+    assert res["gemm_peak_gflops"] > 0 and res["simulator_realtime_factor"] is None
+
+
+def test_the_numpy_baseline_is_the_felms():
+    """The NumPy per-sample form the ratio is against computes the same filter as the kernel (one sample)."""
+    from naive import felms as reference
+
+    rng = np.random.default_rng(0)
+    paths = {k: 0.1 * rng.standard_normal((5, 3, 2)) for k in ("G", "H_i", "H")}
+    paths["G"] = 0.1 * rng.standard_normal((5, 3, 4))
+    p, x = rng.standard_normal((40, 4)), rng.standard_normal((40, 1))
+    u_ref, e_ref, W_ref = reference(p, x, paths["G"], paths["H_i"], paths["H"], np.zeros((6, 2, 1)), 1e-9, 1.0)
+    u, e, W = bench.numpy_felms(paths, 6, p, x[:, 0], 1e-9)
+    assert np.abs(e - e_ref).max() < 1e-12 and np.abs(W - W_ref[:, :, 0]).max() < 1e-18
