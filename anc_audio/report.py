@@ -223,17 +223,18 @@ def print_bench(res):
     from rich.table import Table
 
     t = Table(title="controller per-block work on one core (front-end + FELMS, synthetic data, medians)")
-    cols = ("case", "inner/outer/act", "taps", "rate Hz", "block", "update", "precision", "us/sample",
-            "core", "GFLOP/s", "of peak", "FELMS us/sample", "NumPy us/sample", "NumPy ratio")
+    cols = ("case", "in/out/act", "taps", "rate Hz", "block", "update", "prec.", "us/sample", "core", "GFLOP/s",
+            "of peak", "FELMS us/s.", "NumPy us/s.", "ratio")
     for c in cols:
-        t.add_column(c, justify="right")
+        t.add_column(c, justify="right", no_wrap=True)
     for c in res["cases"]:
         t.add_row(c["name"], f"{c['inner']}/{c['outer']}/{c['actuators']}", str(c["taps"]),
-                  f"{c['control_rate_hz']:g}", str(c["blocksize"]), str(c["update"]), c["precision"],
+                  f"{c['control_rate_hz']:g}", str(c["blocksize"]), str(c["update"]), "f" + c["precision"][-2:],
                   f"{c['us_per_sample']:.1f}", f"{c['core_fraction']:.3f}", f"{c['gflops']:.1f}",
                   f"{100 * c['gemm_fraction']:.0f} %", f"{c['felms_us_per_sample']:.2f}",
                   f"{c['numpy_us_per_sample']:.0f}", f"{c['numpy_ratio']:.1f}")
-    Console().print(t)
+    console = Console()
+    Console(width=max(console.width, 160)).print(t)  # a narrow terminal or a pipe would cut the figures
     peaks = ", ".join(f"{k} {v:.1f}" for k, v in res["gemm_peak_gflops_by_precision"].items())
     print(f"one-thread GEMM peak (numpy matmul 1024^3): {peaks} GFLOP/s")
     if res.get("simulator_realtime_factor") is not None:
