@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .backends.stream import CallbackStop, no_stalls
 from .backends.sim_paths import PRIMARY_DRIVE
+from .backends.stream import CallbackStop, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, converged_after_s, evaluate, lock_in
 

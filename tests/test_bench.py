@@ -40,4 +40,5 @@ def test_the_numpy_baseline_is_the_felms():
     p, x = rng.standard_normal((40, 4)), rng.standard_normal((40, 1))
     u_ref, e_ref, W_ref = reference(p, x, paths["G"], paths["H_i"], paths["H"], np.zeros((6, 2, 1)), 1e-9, 1.0)
     u, e, W = bench.numpy_felms(paths, 6, p, x[:, 0], 1e-9)
-    assert np.abs(e - e_ref).max() < 1e-12 and np.abs(W - W_ref[:, :, 0]).max() < 1e-18
+    assert np.abs(u - u_ref).max() < 1e-12 and np.abs(e - e_ref).max() < 1e-12
+    assert np.abs(W - W_ref[:, :, 0]).max() < 1e-18

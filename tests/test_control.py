@@ -9,8 +9,8 @@ from anc_audio.calibration import calibrate
 from anc_audio.cli import load_rig, main
 from anc_audio.control import kernels
 from anc_audio.control.controller import compose, paths
-from anc_audio.control.felms import Felms
 from anc_audio.control.evaluate import lock_in, reduction_db
+from anc_audio.control.felms import Felms
 from anc_audio.control.optimum import optimal_control
 from anc_audio.dsp import kernels as dsp_kernels
 

@@ -60,4 +60,5 @@ def test_felms_in_single_precision_follows_double(case):
     u64, e64, W64 = run_kernel(case, [64] * 156 + [16], 16)
     u32, e32, W32 = run_kernel(case, [64] * 156 + [16], 16, precision="float32")
     assert np.abs(e32 - e64).max() < 1e-4 * np.abs(e64).max()
+    assert np.abs(u32 - u64).max() < 1e-4 * np.abs(u64).max()
     assert np.abs(W32 - W64).max() < 1e-4 * np.abs(W64).max()

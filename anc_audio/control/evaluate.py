@@ -122,8 +122,12 @@ def optimum(calibration, indices, weights=None, effort=DEFAULT_EFFORT):
         s_a += wi * np.sum(np.abs(s + pres[n_i:, :A] @ u) ** 2)
         e_b += wi * np.sum(np.abs(e0) ** 2)
         e_a += wi * np.sum(np.abs(e0 + calibration.H[i] @ u) ** 2)
-    db = lambda b, a: float(10 * np.log10(b / max(a, 1e-300)))  # noqa: E731
-    return db(s_b, s_a), db(e_b, e_a)
+    return _db(s_b, s_a), _db(e_b, e_a)
+
+
+def _db(before, after):
+    """Energy ratio in dB, positive = quieter."""
+    return float(10 * np.log10(before / max(after, 1e-300)))
 
 
 def causality_margin_s(ctl, levels):

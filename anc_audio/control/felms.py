@@ -24,7 +24,7 @@ faster with them as columns.
 import numpy as np
 
 from . import kernels
-from .kernels import ACROSS, FILLED, LEAK, SINCE_UPDATE, TAPS_W, UPDATE, WIN_E, WIN_Z
+from .kernels import ACROSS, FILLED, LEAK, TAPS_W, UPDATE, WIN_E, WIN_Z
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
 ACROSS_ROWS = 16  # samples per product from which the windows are columns

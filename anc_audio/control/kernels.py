@@ -27,7 +27,7 @@ from ..dsp import kernels as dsp
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
 
-# slots of the FELMS's integer state: rows filled, samples since / adapted in the update block, window
+# slots of the FELMS's integer state: history samples filled, samples since / adapted in the update block, window
 # lengths of [p u], e and x, samples per update block, windows as columns (1) or rows (0)
 FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS = range(8)
 

@@ -77,8 +77,8 @@ class Decimator:
         self._state[:] = (len(self.h) - 1, 0)
 
     def kernel_state(self):
-        """(h reversed, factor, buffer, state, output, scratch) as :func:`kernels.decimate` takes them after its input and
-        columns, for a compiled caller that runs the kernel itself."""
+        """(h reversed, factor, buffer, state, output, scratch) as :func:`kernels.decimate` takes them after
+        its input and columns, for a compiled caller that runs the kernel itself."""
         return self._h_rev, self.factor, self._buf, self._state, self._out, self._work
 
     def process(self, x):
