@@ -4,9 +4,13 @@
 # paper's incident plane wave from +x with a 1 Pa peak.
 #
 # Our reconstruction of the positions, from the paper's counts:
-# - 54 inner mics: a 5 x 4 x 3 lattice (corners included) on a box 0.035 m off
-#   the surface, spacings 0.4075 x 0.3367 x 0.2917 m; 54 is the only lattice count
-#   that keeps every spacing under lambda/3 this close to the body;
+# - 54 inner mics 0.035 m off the surface, at the centres of a regular grid of
+#   cells on each face of that offset box (no points on the edges or corners,
+#   where a lattice puts a third of them): 4 x 3 on the two z faces, 5 x 2 on the
+#   two y faces, and 3 + 2 (staggered rows) on the two x faces; spacings at most
+#   0.41 m (lambda/3 at 280 Hz). Against the 5 x 4 x 3 corner lattice we had
+#   first: estimation error 0.7 % instead of 2.7 %, far field 37.3 / 19.9 dB
+#   mean / min instead of 29.1 / 13.4 (`anc-audio study` at 280 Hz);
 # - 302 actuators: a 12 x 8 x 5 lattice 0.40 m off (300 points, spacings
 #   0.215 x 0.249 x 0.325 m) plus the two centres of the x faces, which that
 #   lattice misses (no box lattice has exactly 302 points);
@@ -36,8 +40,61 @@ control:
   precision: float32     # paths and filters: half the memory, twice the BLAS speed
 scene:
   body: {shape: box, size: [1.56, 0.94, 0.5]}
-  inner:
-    lattice: {offset: 0.035, counts: [5, 4, 3]}
+  inner:   # 54 cell centres, 0.035 m off the surface (see the comment at the top)
+    - [-0.6113, -0.3367, -0.2850]
+    - [-0.6113, 0.0000, -0.2850]
+    - [-0.6113, 0.3367, -0.2850]
+    - [-0.2037, -0.3367, -0.2850]
+    - [-0.2037, 0.0000, -0.2850]
+    - [-0.2037, 0.3367, -0.2850]
+    - [0.2037, -0.3367, -0.2850]
+    - [0.2037, 0.0000, -0.2850]
+    - [0.2037, 0.3367, -0.2850]
+    - [0.6112, -0.3367, -0.2850]
+    - [0.6112, 0.0000, -0.2850]
+    - [0.6112, 0.3367, -0.2850]
+    - [-0.6520, -0.5050, -0.1425]
+    - [-0.6520, -0.5050, 0.1425]
+    - [-0.3260, -0.5050, -0.1425]
+    - [-0.3260, -0.5050, 0.1425]
+    - [0.0000, -0.5050, -0.1425]
+    - [0.0000, -0.5050, 0.1425]
+    - [0.3260, -0.5050, -0.1425]
+    - [0.3260, -0.5050, 0.1425]
+    - [0.6520, -0.5050, -0.1425]
+    - [0.6520, -0.5050, 0.1425]
+    - [-0.8150, -0.3367, -0.1425]
+    - [-0.8150, 0.0000, -0.1425]
+    - [-0.8150, 0.3367, -0.1425]
+    - [-0.8150, -0.2525, 0.1425]
+    - [-0.8150, 0.2525, 0.1425]
+    - [-0.6113, -0.3367, 0.2850]
+    - [-0.6113, 0.0000, 0.2850]
+    - [-0.6113, 0.3367, 0.2850]
+    - [-0.2037, -0.3367, 0.2850]
+    - [-0.2037, 0.0000, 0.2850]
+    - [-0.2037, 0.3367, 0.2850]
+    - [0.2037, -0.3367, 0.2850]
+    - [0.2037, 0.0000, 0.2850]
+    - [0.2037, 0.3367, 0.2850]
+    - [0.6112, -0.3367, 0.2850]
+    - [0.6112, 0.0000, 0.2850]
+    - [0.6112, 0.3367, 0.2850]
+    - [-0.6520, 0.5050, -0.1425]
+    - [-0.6520, 0.5050, 0.1425]
+    - [-0.3260, 0.5050, -0.1425]
+    - [-0.3260, 0.5050, 0.1425]
+    - [0.0000, 0.5050, -0.1425]
+    - [0.0000, 0.5050, 0.1425]
+    - [0.3260, 0.5050, -0.1425]
+    - [0.3260, 0.5050, 0.1425]
+    - [0.6520, 0.5050, -0.1425]
+    - [0.6520, 0.5050, 0.1425]
+    - [0.8150, -0.3367, -0.1425]
+    - [0.8150, 0.0000, -0.1425]
+    - [0.8150, 0.3367, -0.1425]
+    - [0.8150, -0.2525, 0.1425]
+    - [0.8150, 0.2525, 0.1425]
   actuators:
     - lattice: {offset: 0.40, counts: [12, 8, 5]}
     - [1.18, 0, 0]
