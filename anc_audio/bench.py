@@ -20,6 +20,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from .control import kernels
 from .control.controller import Controller
 from .control.felms import PRECISIONS
 from .rig import from_dict
@@ -139,7 +140,7 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     block = rig.device.blocksize
     c = Controller(rig, paths, block, record_s=1.0, step=1e-9)
     c.start_control()
-    c.fs[0] = 2  # adapting (ramp skipped): the full per-block work
+    c.fs[0] = kernels.ADAPTING  # ramp skipped: the full per-block work
     rng = np.random.default_rng(2)
     n_blocks = 16
     ins = (1e-3 * rng.standard_normal((n_blocks, block, rig.device.inputs))).astype(np.float32)
@@ -158,7 +159,6 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     p = rng.standard_normal((k, len(ch.inner)))
     x = rng.standard_normal((k, 1))
     u, e = np.zeros((k, len(ch.actuators))), np.zeros((k, len(ch.outer)))
-    from .control import kernels
 
     def felms_only():
         kernels.felms(p, x, *fe.kernel_state(), 1e-12, 1.0, 1, u, e)
@@ -181,13 +181,13 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
             "numpy_ratio": np_us / (s_felms * 1e6)}
 
 
-def case_rig(rig, taps=None):
-    """The synthetic rig with `rig`'s sizes, rates, block, update and precision; `taps` for both the
-    control filters and the paths (default: the rig's own)."""
+def case_rig(rig, taps=None, update=None, precision=None, blocksize=None):
+    """The synthetic rig with `rig`'s sizes and rates, and its block, update and precision unless given;
+    `taps` for both the control filters and the paths (default: the rig's own)."""
     ch, ctl = rig.channels, rig.control
     return synthetic_rig(rig.name, len(ch.inner), len(ch.outer), len(ch.actuators), taps or ctl.taps,
-                         ctl.rate_hz, rig.device.samplerate_hz, rig.device.blocksize, ctl.update, ctl.precision,
-                         path_taps=taps or ctl.path_taps)
+                         ctl.rate_hz, rig.device.samplerate_hz, blocksize or rig.device.blocksize,
+                         update or ctl.update, precision or ctl.precision, path_taps=taps or ctl.path_taps)
 
 
 def simulator_realtime_factor(rig, seconds=5.0, repeats=5, blocksize=None, seed=0):
@@ -253,12 +253,9 @@ def run(rigs, taps=32, update=None, precision=None, blocksize=None, repeats=7, s
     """
     cases = []
     for r in rigs:
-        ctl, dev = r.control, r.device
-        case = synthetic_rig(r.name, len(r.channels.inner), len(r.channels.outer), len(r.channels.actuators),
-                             taps or ctl.taps, ctl.rate_hz, dev.samplerate_hz, blocksize or dev.blocksize,
-                             update or ctl.update, precision or ctl.precision, path_taps=taps or ctl.path_taps)
+        case = case_rig(r, taps, update, precision, blocksize)
         if progress:
-            progress(f"{r.name}: {case.channels.inner.__len__()} inner, {len(case.channels.outer)} outer, "
+            progress(f"{r.name}: {len(case.channels.inner)} inner, {len(case.channels.outer)} outer, "
                      f"{len(case.channels.actuators)} actuators")
         cases.append(controller_case(case, repeats=repeats))
     peaks = {p: gemm_peak_gflops(p) for p in sorted({c["precision"] for c in cases} | {"float32"})}

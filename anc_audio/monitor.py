@@ -18,7 +18,7 @@ import numpy as np
 from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
-from .control.evaluate import Levels, converged_after_s, evaluate, lock_in
+from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
 
 EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 3, 130
 EVAL_S = 5.0  # the converged window: the last seconds of the run
@@ -58,7 +58,7 @@ class _Truth:
                     resid = part[:, mics:2 * mics] + part[:, 2 * mics:]  # scattered + actuators
                     self.parts[w].append((start + lo, resid[:, self.n_i:]))
 
-    def phasors(self):
+    def levels(self):
         out = []
         fs = self.sim.rate_hz
         for w in range(len(self.windows)):
@@ -71,15 +71,6 @@ class _Truth:
             else:
                 out.append(band_amplitude(sig, fs, self.band_hz))
         return tuple(out)
-
-
-def band_amplitude(signal, rate_hz, band_hz):
-    """Square root of each column's power between the band's edges (Welch, 1 Hz resolution)."""
-    from scipy.signal import welch
-
-    f, psd = welch(signal, fs=rate_hz, nperseg=min(int(rate_hz), len(signal)), axis=0)
-    keep = (f >= band_hz[0]) & (f <= band_hz[1])
-    return np.sqrt(psd[keep].sum(axis=0) * (f[1] - f[0]))
 
 
 def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
@@ -159,7 +150,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     elapsed = ctl.block * ctl.block_s
     after = (max(elapsed - EVAL_S, before_s), elapsed) if code == EXIT_INTERRUPTED else windows[1]
     reductions, per_mic = evaluate(ctl, calibration, windows[0], after,
-                                   truth.phasors() if truth and code == EXIT_OK else None)
+                                   truth.levels() if truth and code == EXIT_OK else None)
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,

@@ -19,6 +19,7 @@ import yaml
 
 from . import geometry
 from ._schema import Reader
+from .dsp import PASS_FRACTION
 from .errors import RigError
 from .geometry import Body
 
@@ -240,7 +241,7 @@ def from_dict(data, source="<rig>"):
     calibration = _calibration(r, top.get("calibration"), scene, control, device)
     if control.band_hz is None:  # the broadband drive's default: the calibration band, within the pass band
         control = dataclasses.replace(control, band_hz=(calibration.band_hz[0], min(calibration.band_hz[1],
-                                                                        0.4 * control.rate_hz)))
+                                                                        PASS_FRACTION * control.rate_hz)))
     return Rig(name=r.string(top["name"], "name"), description=r.string(top.get("description", ""), "description"),
                backend=backend, device=device, channels=channels, control=control, safety=safety,
                scene=scene, calibration=calibration, path=source)
@@ -313,9 +314,10 @@ def _control(r, data, device):
     band = None
     if d.get("band_hz") is not None:
         band = tuple(r.vector(d["band_hz"], "control.band_hz", "Hz", length=2))
-        if not 0 < band[0] < band[1] <= 0.4 * rate:
+        top = PASS_FRACTION * rate
+        if not 0 < band[0] < band[1] <= top:
             r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
-                                      f"0.4 x the control rate ({0.4 * rate:g} Hz), the controller's pass band")
+                                      f"{PASS_FRACTION:g} x the control rate ({top:g} Hz), the controller's pass band")
     return Control(frequency_hz=freq, rate_hz=rate, taps=taps,
                    step=step, leakage=r.number(d.get("leakage", 0.0), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(d.get("primary_level", 0.5), "control.primary_level", "full scale",

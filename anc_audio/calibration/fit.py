@@ -13,6 +13,7 @@ group delay there.
 import numpy as np
 
 from ..acoustics.fir import fit_fir
+from ..dsp import PASS_FRACTION
 from ..dsp.multirate import control_lowpass, response
 
 TONAL_HALF_WIDTH = 2  # grid steps on each side of f0 fitted with full weight
@@ -24,6 +25,18 @@ def chain_response(frequencies, device_rate_hz, control_rate_hz):
     """Response of the controller's interpolation then decimation at `frequencies`."""
     h = control_lowpass(device_rate_hz, control_rate_hz)
     return response(h, frequencies, device_rate_hz) ** 2
+
+
+def in_pass_band(frequencies, rate_hz, low_hz=0.0):
+    """Mask of the frequencies from `low_hz` up to the controller's pass band at control rate `rate_hz`."""
+    return (frequencies >= low_hz) & (frequencies <= PASS_FRACTION * rate_hz)
+
+
+def median_group_delay_s(frequencies, resp):
+    """Each path's median group delay (s) over the frequencies, from the unwrapped phase of resp (F x ...)."""
+    phase = np.unwrap(np.angle(resp), axis=0)
+    df = np.diff(frequencies).reshape((-1,) + (1,) * (resp.ndim - 1))
+    return -np.median(np.diff(phase, axis=0) / (2 * np.pi * df), axis=0)
 
 
 def group_delay_s(frequencies, resp, f0):
@@ -42,7 +55,7 @@ def tonal_fir(frequencies, resp, rate_hz, f0, taps, bulk_delay=True):
     delay at f0 (a physical path); without, they start at lag 0 (G, whose
     entries are not paths and whose group delays mean nothing).
     """
-    keep = frequencies <= 0.4 * rate_hz
+    keep = in_pass_band(frequencies, rate_hz)
     f, r = frequencies[keep], resp[keep]
     step = np.median(np.diff(f)) if len(f) > 1 else 1.0
     delay = np.zeros(r.shape[1:])
@@ -57,13 +70,12 @@ def broadband_fir(frequencies, resp, rate_hz, band_lo, taps, bulk_delay=True):
     """Causal FIRs at `rate_hz` fitted by least squares over the band from `band_lo` to 0.4 times the rate
     (the controller's pass band), with `taps` taps after each path's bulk delay (its median group
     delay over the band, less a quarter of the taps; none for G)."""
-    keep = frequencies <= 0.4 * rate_hz
+    keep = in_pass_band(frequencies, rate_hz)
     f, r = frequencies[keep], resp[keep]
     delay = np.zeros(r.shape[1:])
     if bulk_delay:
         inband = f >= band_lo
-        phase = np.unwrap(np.angle(r[inband]), axis=0)
-        slope = -np.median(np.diff(phase, axis=0) / (2 * np.pi * np.diff(f[inband]))[:, None, None], axis=0)
+        slope = median_group_delay_s(f[inband], r[inband])
         delay = np.maximum(np.round(slope * rate_hz - taps / 4), 0) / rate_hz
     return fit_fir(f, r, rate_hz, delay, (band_lo, f[-1]), taps, lead_s=0.0, stop_weight=OUT_WEIGHT,
                    out_weight=OUT_WEIGHT)

@@ -139,11 +139,10 @@ class Calibration:
         s = pres[n_i:, -1] - rem[n_i:, -1]
         return s, self.G[i] @ pres[:n_i, -1]
 
-    def fir_errors(self, frequencies=None):
+    def fir_errors(self, indices=None):
         """||FIR(f) - target(f)|| / ||target(f)|| of G, H_i and H_p at the control rate (Frobenius), at f0
-        or, given `frequencies` (calibration grid points), their median over them."""
-        idx = [self.f0_index] if frequencies is None else [int(np.argmin(np.abs(self.frequencies - f)))
-                                                           for f in frequencies]
+        or the median over the calibration frequencies `indices`."""
+        idx = [self.f0_index] if indices is None else indices
         f = self.frequencies[idx]
         d = self.rig["device"]["samplerate_hz"], self.rig["control"]["rate_hz"]
         chain = fit.chain_response(f, *d)[:, None, None]
@@ -154,12 +153,11 @@ class Calibration:
         return out
 
     def control_band(self):
-        """Calibration frequencies in the band that broadband control fits (None for tonal control)."""
+        """Indices of the calibration frequencies that broadband control fits (None for tonal control)."""
         ctl = self.rig["control"]
         if ctl.get("reference", "tonal") != "broadband":
             return None
-        lo = self.rig["calibration"]["band_hz"][0]
-        return self.frequencies[(self.frequencies >= lo) & (self.frequencies <= 0.4 * ctl["rate_hz"])]
+        return np.flatnonzero(fit.in_pass_band(self.frequencies, ctl["rate_hz"], self.rig["calibration"]["band_hz"][0]))
 
     def summary(self):
         """The JSON summary of `anc-audio calibrate` and `identify`."""

@@ -159,6 +159,12 @@ class Controller:
         self.rec_pos = np.zeros(1, np.int64)
         self.block = 0
         self.xruns = 0
+        # the kernel's arguments around the block's own (indata, outdata, xrun, log row), gathered once
+        self._args = ((self.in_cols, self.act_cols, self.primary_col, self.ref_col),
+                      (*self.decimator.kernel_state(), *self.interpolator.kernel_state(), *self.felms.kernel_state(),
+                       self.noise_h, self.noise_buf, self.rng, self.u_blk, self.e_blk, self.x_blk, self.fs,
+                       self.settings, self.log),
+                      (self.rec, self.rec_pos))
         self._warm_up()
 
     @property
@@ -205,11 +211,8 @@ class Controller:
     # ---------------------------------------------------------- callback
     def _call(self, indata, outdata, xrun):
         row = min(self.block, self.log.shape[0] - 1)
-        kernels.process_block(indata, outdata, self.in_cols, self.act_cols, self.primary_col, self.ref_col, xrun,
-                              *self.decimator.kernel_state(), *self.interpolator.kernel_state(),
-                              *self.felms.kernel_state(), self.noise_h, self.noise_buf, self.rng,
-                              self.u_blk, self.e_blk, self.x_blk, self.fs, self.settings, self.log, row, self.rec,
-                              self.rec_pos)
+        ports, state, record = self._args
+        kernels.process_block(indata, outdata, *ports, xrun, *state, row, *record)
 
     def callback(self, indata, outdata, frames, time_info, status):
         """The stream callback: one call into the compiled block kernel."""

@@ -15,6 +15,7 @@ the controller could reach.
 
 import numpy as np
 
+from ..calibration.fit import chain_response, median_group_delay_s
 from ..dsp.multirate import control_lowpass, response
 from .controller import fir_response
 from .optimum import DEFAULT_EFFORT, optimal_control
@@ -65,9 +66,7 @@ def bulk_delay(response, frequencies, rate_hz):
     """Median group delay (samples at `rate_hz`) of responses (F x columns) over the frequencies."""
     if len(frequencies) < 2:
         return 0
-    phase = np.unwrap(np.angle(response), axis=0)
-    slope = -np.diff(phase, axis=0) / (2 * np.pi * np.diff(frequencies))[:, None]
-    return int(round(max(np.median(slope), 0.0) * rate_hz))
+    return int(round(max(np.median(median_group_delay_s(frequencies, response)), 0.0) * rate_hz))
 
 
 def band_level(response, Sxx):
@@ -75,6 +74,15 @@ def band_level(response, Sxx):
     each column of `response` (F x columns)."""
     w = Sxx / max(Sxx.sum(), 1e-300)
     return np.sqrt((np.abs(response) ** 2).T @ w)
+
+
+def band_amplitude(signal, rate_hz, band_hz):
+    """Square root of each column's power between the band's edges (Welch, 1 Hz resolution)."""
+    from scipy.signal import welch
+
+    f, psd = welch(signal, fs=rate_hz, nperseg=min(int(rate_hz), len(signal)), axis=0)
+    keep = (f >= band_hz[0]) & (f <= band_hz[1])
+    return np.sqrt(psd[keep].sum(axis=0) * (f[1] - f[0]))
 
 
 def evaluation_indices(calibration, ctl):
@@ -96,11 +104,11 @@ def primary_incident(calibration, ctl, indices=None):
     if not ctl.generated:  # measured against the reference input, which is decimated like the mics
         return frf
     key = calibration.rig
-    fs = key["device"]["samplerate_hz"]
-    h = control_lowpass(fs, key["control"]["rate_hz"])  # the mics' decimation
-    chain = response(h, calibration.frequencies[indices], fs)
-    if ctl.broadband:  # the generated noise reaches the primary through the interpolator, the same filter
-        chain = chain**2
+    fs, rate, f = key["device"]["samplerate_hz"], key["control"]["rate_hz"], calibration.frequencies[indices]
+    if ctl.broadband:  # the generated noise reaches the primary through the interpolator, as the drives do
+        chain = chain_response(f, fs, rate)
+    else:  # the tone is generated at the device rate: only the mics' decimation
+        chain = response(control_lowpass(fs, rate), f, fs)
     return ctl.primary_level * chain[:, None] * frf
 
 

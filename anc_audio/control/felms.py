@@ -24,7 +24,7 @@ faster with them as columns.
 import numpy as np
 
 from . import kernels
-from .kernels import ACROSS, FILLED, LEAK, TAPS_W, UPDATE, WIN_E, WIN_Z
+from .kernels import ACROSS, FILLED, TAPS_W, UPDATE, WIN_E, WIN_Z
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
 ACROSS_ROWS = 16  # samples per product from which the windows are columns
@@ -109,12 +109,6 @@ class Felms:
     def W(self, W):
         K, A, R = W.shape
         self.WmT[...] = np.asarray(W)[::-1].transpose(1, 2, 0).reshape(A, R * K)
-
-    def reset(self):
-        """W and the pending gradient to zero (the safe state); the histories go on."""
-        self.WmT[...] = 0.0
-        self.GamT[...] = 0.0
-        self.ist[LEAK] = 0
 
     def state_arrays(self):
         """Everything a run changes (for saving and restoring around a warm-up)."""

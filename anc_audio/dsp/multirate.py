@@ -11,7 +11,7 @@ of a signal into blocks gives the same output.
 import numpy as np
 from scipy import signal
 
-from . import kernels
+from . import PASS_FRACTION, STOP_FRACTION, kernels
 
 
 def lowpass(rate_hz, pass_hz, stop_hz, attenuation_db=60.0):
@@ -170,11 +170,12 @@ class Interpolator:
 def control_lowpass(device_rate_hz, control_rate_hz, attenuation_db=60.0):
     """The controller's decimation and interpolation filter between the device and the control rate.
 
-    Flat to 0.4 times the control rate, stopped from 0.6 times it (where the
-    aliases of that band begin). Calibration fits the paths through the same
-    filter, so the FIRs model what the controller's kernels see.
+    Flat to PASS_FRACTION of the control rate, stopped from STOP_FRACTION of
+    it. Calibration fits the paths through the same filter, so the FIRs model
+    what the controller's kernels see.
     """
-    return lowpass(device_rate_hz, 0.4 * control_rate_hz, 0.6 * control_rate_hz, attenuation_db)
+    return lowpass(device_rate_hz, PASS_FRACTION * control_rate_hz, STOP_FRACTION * control_rate_hz,
+                   attenuation_db)
 
 
 def response(h, frequencies, rate_hz):
