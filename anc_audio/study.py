@@ -26,6 +26,11 @@ from .control.optimum import DEFAULT_EFFORT, optimal_control, residual
 from .geometry import direction
 
 GRID_STEP_DEG = 5.0
+# The far-field minimum is sought between the grid's directions too: patches of
+# REFINE_POINTS x REFINE_POINTS directions spanning one grid step either side of the
+# REFINE_WORST worst grid directions (distinct nulls, at least two steps apart).
+REFINE_WORST = 4
+REFINE_POINTS = 11
 PLANE_STEP_DEG = 2.0
 NEAR_FIELD_RADIUS_M = 3.0
 FAR_FIELD_WAVELENGTHS = 10.0
@@ -53,6 +58,23 @@ def far_field_directions(step_deg=GRID_STEP_DEG):
     az = np.arange(0, 360, step_deg)
     A, E = np.meshgrid(az, el)
     return A, E, np.stack([direction(a, e) for a, e in zip(A.ravel(), E.ravel())])
+
+
+def refined_directions(A, E, dirs, per_point, step_deg=GRID_STEP_DEG, worst=REFINE_WORST, n=REFINE_POINTS):
+    """Unit vectors on fine patches around the `worst` distinct minima of `per_point` on the grid.
+
+    A, E, dirs: the grid of :func:`far_field_directions`; per_point: a value per direction.
+    """
+    az, el = np.ravel(A), np.ravel(E)
+    chosen = []
+    for i in np.argsort(per_point):
+        if all(dirs[i] @ dirs[j] < np.cos(np.radians(2 * step_deg)) for j in chosen):
+            chosen.append(i)
+        if len(chosen) == worst:
+            break
+    offsets = np.linspace(-step_deg, step_deg, n)
+    return np.stack([direction(az[i] + da, np.clip(el[i] + de, -90.0, 90.0))
+                     for i in chosen for de in offsets for da in offsets])
 
 
 def plane_points(plane, radius, step_deg=PLANE_STEP_DEG):
@@ -112,23 +134,27 @@ def run_case(case):
     true_out = s_prim + present[n_in:, :n_act] @ u
     red_mean, red_min, red_mic = _reduction(s_prim, true_out)
 
-    # far field, planes, near field: primary scattered and controlled residual, in one solve
-    A, E, dirs = far_field_directions()
+    def controlled(pts):
+        """Scattered field of the primary, and the residual with control, at `pts` (one solve of both)."""
+        weights = np.zeros((len(src), 2), complex)
+        weights[n_act, 0] = 1.0
+        weights[:n_act, 1] = u
+        sc_w = body.scattered(pts, src, weights)
+        return sc_w[:, 0], sc_w[:, 0] + sc_w[:, 1] + incident(pts, src[:n_act], body.k) @ u
+
+    # far field, planes, near field
+    A, E, dirs = far_field_directions(GRID_STEP_DEG)
     R = FAR_FIELD_WAVELENGTHS * lam_m
     groups = {"sphere": dirs * R, "plane_z0": plane_points("z0", R), "plane_y0": plane_points("y0", R),
               "near_z0": plane_points("z0", NEAR_FIELD_RADIUS_M)}
-    pts = np.concatenate(list(groups.values()))
-    weights = np.zeros((len(src), 2), complex)
-    weights[n_act, 0] = 1.0
-    weights[:n_act, 1] = u
-    sc_w = body.scattered(pts, src, weights)
-    inc_ctrl = incident(pts, src[:n_act], body.k) @ u
-    before, after = sc_w[:, 0], sc_w[:, 0] + sc_w[:, 1] + inc_ctrl
+    before, after = controlled(np.concatenate(list(groups.values())))
     fields, start = {}, 0
     for name, p in groups.items():
         fields[name] = (before[start:start + len(p)], after[start:start + len(p)])
         start += len(p)
     reds = {name: _reduction(*fields[name]) for name in fields}
+    # the minimum between the grid's directions: around its worst ones
+    fine = _reduction(*controlled(refined_directions(A, E, dirs, reds["sphere"][2], GRID_STEP_DEG) * R))[1]
     out = {
         "name": rig.name,
         "frequency_hz": f,
@@ -142,7 +168,8 @@ def run_case(case):
         "control_error": residual(H, e_prim, u),
         "reduction_db": {
             "error_sensors_mean": red_mean, "error_sensors_min": red_min,
-            "farfield_mean": reds["sphere"][0], "farfield_min": reds["sphere"][1],
+            "farfield_mean": reds["sphere"][0], "farfield_min": min(reds["sphere"][1], fine),
+            "farfield_min_grid": reds["sphere"][1],
             # the paper's Fig. 8 reading ("the scales are dramatically different"): how far below the
             # uncontrolled pattern's maximum the controlled field stays, in its loudest direction
             "farfield_below_peak_min": float(20 * np.log10(np.abs(fields["sphere"][0]).max()

@@ -11,7 +11,8 @@
 #   the two x faces; neighbours at most 0.41 m apart (lambda/3 at 280 Hz).
 #   `anc-audio study` at 280 Hz, estimation error and far field mean / min:
 #   5 x 4 x 3 corner lattice 2.7 %, 29.1 / 13.4 dB; unstaggered cells (4 x 3,
-#   5 x 2, 3 + 2) 0.7 %, 37.3 / 19.9 dB; these 0.55 %, 41.8 / 26.1 dB. Over 20
+#   5 x 2, 3 + 2) 0.7 %, 37.3 / 19.9 dB; these 0.55 %, 41.8 / 26.1 dB (minima
+#   on the 5-degree grid; 25.7 dB between its directions). Over 20
 #   plane waves from other directions the estimation error of these is 0.39 %
 #   on average (at most 0.58 %), of the unstaggered cells 0.39 % (0.67 %): the
 #   arrangement is not tuned to the primary's direction;

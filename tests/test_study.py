@@ -28,7 +28,7 @@ def _sphere_rig(solver):
 
 
 def test_far_field_grid_and_subsets():
-    A, E, dirs = study.far_field_directions(5.0)
+    _, _, dirs = study.far_field_directions(5.0)
     assert dirs.shape == (36 * 72, 3) and np.allclose(np.linalg.norm(dirs, axis=1), 1.0)
     pts = np.random.default_rng(0).normal(size=(54, 3))
     sub = study.spread_subset(pts, 28)
@@ -46,6 +46,17 @@ def test_study_of_a_sphere_series_is_consistent():
     assert res["subset"]["ratio_to_full"] > 1.0  # 8 inner mics estimate worse than 26
 
 
+def test_far_field_minimum_is_sought_between_the_grid_directions(monkeypatch):
+    case = study.Case(_sphere_rig("series"), 280.0, lam="gcv")
+    monkeypatch.setattr(study, "GRID_STEP_DEG", 1.0)
+    dense = study.run_case(case)["reduction_db"]["farfield_min_grid"]
+    monkeypatch.setattr(study, "GRID_STEP_DEG", 15.0)
+    coarse = study.run_case(case)["reduction_db"]
+    assert abs(coarse["farfield_min_grid"] - dense) > 0.3  # the coarse grid alone misses the worst direction
+    assert coarse["farfield_min"] <= coarse["farfield_min_grid"]
+    assert coarse["farfield_min"] == pytest.approx(dense, abs=0.1)
+
+
 @pytest.mark.slow
 def test_bem_sphere_study_agrees_with_the_exact_series_end_to_end():
     exact = study.run_case(study.Case(_sphere_rig("series"), 280.0, lam=1e-3))
@@ -58,7 +69,7 @@ def test_bem_sphere_study_agrees_with_the_exact_series_end_to_end():
 
 
 def test_study_command_writes_json_and_figures(tmp_path, capsys):
-    data = yaml.safe_load(open(rig.Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml"))
+    data = yaml.safe_load((rig.Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml").read_text())
     data["scene"]["body"] = {"shape": "sphere", "radius": 0.4}
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(data))
