@@ -214,6 +214,19 @@ def test_broadband_control_on_the_sphere(make_rig, scene_cache, tmp_path):
     assert red["causality_margin_ms"] > 0  # the generated drive leaves the primary before the loudspeakers act
 
 
+def test_tonal_control_measured_against_the_reference_input(make_rig, scene_cache, tmp_path):
+    """No primary output: calibration measures the primary against the reference input (H1), and the
+    run's measured reduction comes from that incident field; it must read the truth."""
+    rig = make_rig(**FAST, channels__primary=None)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False)
+    res = monitor.run(rig, backend, cal, duration_s=30.0, before_s=4.0, display=False)
+    red = res.summary["reduction_db"]
+    assert res.exit_code == 0 and red["truth_mean"] >= 10.0
+    assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0  # 7.9 dB apart before the H1 was aligned
+    assert red["measured_mean"] <= red["optimum_mean"] + 0.5
+
+
 def test_broadband_with_a_late_reference_is_reported(make_rig, scene_cache, tmp_path, capsys):
     """The reference input records the drive as the mics record the field: with the loop's latency (block,
     converters, resampling) longer than the primary's 12 ms of flight, broadband control cannot be causal."""

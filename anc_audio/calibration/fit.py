@@ -15,6 +15,7 @@ import numpy as np
 from ..acoustics.fir import fit_fir
 from ..dsp import PASS_FRACTION
 from ..dsp.multirate import control_lowpass, response
+from ..dsp.spectral import median_group_delay_s
 
 TONAL_HALF_WIDTH = 2  # grid steps on each side of f0 fitted with full weight
 OUT_WEIGHT = 0.03  # weight of the rest of the controller's band
@@ -30,13 +31,6 @@ def chain_response(frequencies, device_rate_hz, control_rate_hz):
 def in_pass_band(frequencies, rate_hz, low_hz=0.0):
     """Mask of the frequencies from `low_hz` up to the controller's pass band at control rate `rate_hz`."""
     return (frequencies >= low_hz) & (frequencies <= PASS_FRACTION * rate_hz)
-
-
-def median_group_delay_s(frequencies, resp):
-    """Each path's median group delay (s) over the frequencies, from the unwrapped phase of resp (F x ...)."""
-    phase = np.unwrap(np.angle(resp), axis=0)
-    df = np.diff(frequencies).reshape((-1,) + (1,) * (resp.ndim - 1))
-    return -np.median(np.diff(phase, axis=0) / (2 * np.pi * df), axis=0)
 
 
 def group_delay_s(frequencies, resp, f0):

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..backends.stream import playrec
+from ..dsp.spectral import aligned_response
 from ..dsp.sweep import deconvolve, exponential_sweep, spectra, spectrum
 from ..errors import CalibrationError
 
@@ -250,16 +251,9 @@ class Measurement:
             self.prompt("Switch the primary source off, then press Enter")
         x = rec[:, self.ref_col].astype(float)
         y = rec[:, self.mic_cols].astype(float)
-        win = np.hanning(seg)
-        bins = np.round(self.frequencies / (self.rate / seg)).astype(int)
-        sxy = np.zeros((len(bins), y.shape[1]), complex)
-        sxx = np.zeros(len(bins))
-        for k in range(0, n - seg + 1, seg // 2):
-            X = np.fft.rfft(win * x[k:k + seg])[bins]
-            Y = np.fft.rfft(win[:, None] * y[k:k + seg], axis=0)[bins]
-            sxy += Y * np.conj(X)[:, None]
-            sxx += np.abs(X) ** 2
-        out.frf[:, :, i] = sxy / np.maximum(sxx, 1e-300)[:, None]
+        # each mic's segments aligned on its path's bulk delay: unaligned, a Hann segment of 0.1 s reads a
+        # path 15 ms late 14 % low, and the scattered field (present minus removed) inherits that error
+        out.frf[:, :, i], _ = aligned_response(y, x, self.frequencies, self.rate, seg)
         out.levels_dbfs[i] = 20 * np.log10(np.sqrt(np.mean(x**2)) + 1e-300)
 
     def _check_mics(self, out):

@@ -15,8 +15,9 @@ the controller could reach.
 
 import numpy as np
 
-from ..calibration.fit import chain_response, median_group_delay_s
+from ..calibration.fit import chain_response
 from ..dsp.multirate import control_lowpass, response
+from ..dsp.spectral import band_response, bulk_delay
 from .controller import fir_response
 from .optimum import DEFAULT_EFFORT, optimal_control
 
@@ -34,39 +35,6 @@ def reduction_db(before, after):
     per = 20 * np.log10(np.abs(before) / np.maximum(np.abs(after), 1e-300))
     mean = 10 * np.log10(np.sum(np.abs(before) ** 2) / max(np.sum(np.abs(after) ** 2), 1e-300))
     return per, float(mean)
-
-
-def band_response(signal, x, frequencies, rate_hz, start, stop, segment, lag=0):
-    """H1 estimate of each column of ``signal[start:stop]`` against the reference `x` at `frequencies`.
-
-    Hann-windowed segments of `segment` samples, half overlapping; each
-    signal segment starts `lag` samples after its reference segment (the
-    path's bulk delay: a response that reaches past its segment's end would
-    read low) and the phase is put back. Returns the responses (F x columns)
-    and the reference's power spectrum there (F,).
-    """
-    sig = np.asarray(signal)
-    ref = np.asarray(x)
-    lag = int(max(lag, 0))
-    n = stop - start - lag
-    seg = min(segment, n)
-    w = np.hanning(seg)
-    z = np.exp(-2j * np.pi * np.outer(frequencies, np.arange(seg)) / rate_hz) * w  # F x seg
-    Sxy = np.zeros((len(frequencies), sig.shape[1]), complex)
-    Sxx = np.zeros(len(frequencies))
-    for a in range(start, start + max(n - seg, 0) + 1, max(seg // 2, 1)):
-        X = z @ ref[a:a + seg]
-        Sxy += np.conj(X)[:, None] * (z @ sig[a + lag:a + lag + seg])
-        Sxx += np.abs(X) ** 2
-    shift = np.exp(-2j * np.pi * np.asarray(frequencies) * lag / rate_hz)[:, None]
-    return shift * Sxy / np.maximum(Sxx, 1e-300)[:, None], Sxx
-
-
-def bulk_delay(response, frequencies, rate_hz):
-    """Median group delay (samples at `rate_hz`) of responses (F x columns) over the frequencies."""
-    if len(frequencies) < 2:
-        return 0
-    return int(round(max(np.median(median_group_delay_s(frequencies, response)), 0.0) * rate_hz))
 
 
 def band_level(response, Sxx):
