@@ -15,11 +15,21 @@ def median_group_delay_s(frequencies, resp):
     return -np.median(np.diff(phase, axis=0) / (2 * np.pi * df), axis=0)
 
 
+def _delays(response, frequencies, rate_hz):
+    """Each column's median group delay in samples at `rate_hz`, at least 0 (a float per column)."""
+    if len(frequencies) < 2:
+        return np.zeros(np.shape(response)[1:])
+    return np.maximum(median_group_delay_s(frequencies, response), 0.0) * rate_hz
+
+
+def path_delays(response, frequencies, rate_hz):
+    """Each column's median group delay over the frequencies, in whole samples at `rate_hz`, at least 0."""
+    return np.round(_delays(response, frequencies, rate_hz)).astype(int)
+
+
 def bulk_delay(response, frequencies, rate_hz):
     """Median group delay (samples at `rate_hz`) of responses (F x columns) over the frequencies."""
-    if len(frequencies) < 2:
-        return 0
-    return int(round(max(np.median(median_group_delay_s(frequencies, response)), 0.0) * rate_hz))
+    return round(float(np.median(_delays(response, frequencies, rate_hz))))
 
 
 def band_response(signal, x, frequencies, rate_hz, start, stop, segment, lag=0):
@@ -69,11 +79,11 @@ def aligned_response(signal, x, frequencies, rate_hz, segment, passes=2):
     sig = np.asarray(signal)
     n = len(x)
     H, Sxx = band_response(sig, x, frequencies, rate_hz, 0, n, segment)
-    if len(frequencies) < 2:
-        return H, Sxx
+    used = np.zeros(sig.shape[1], int)
     for _ in range(passes):
-        lags = np.round(np.maximum(median_group_delay_s(frequencies, H), 0.0) * rate_hz).astype(int)
-        for lag in np.unique(lags):
-            cols = np.flatnonzero(lags == lag)
+        lags = path_delays(H, frequencies, rate_hz)
+        for lag in np.unique(lags[lags != used]):  # only the columns whose alignment changes
+            cols = np.flatnonzero((lags == lag) & (lags != used))
             H[:, cols], _ = band_response(sig[:, cols], x, frequencies, rate_hz, 0, n, segment, lag)
+        used = lags
     return H, Sxx
