@@ -137,8 +137,8 @@ class Levels:
             f0 = self.frequencies[0]
             S = lock_in(outer, f0, fc, start, stop) - self.incident[0] * lock_in(x, f0, fc, start, stop)[0]
             return lock_in(e, f0, fc, start, stop), S, None
-        T_e, Sxx = band_response(e, x, self.frequencies, fc, start, stop, self.segment, self.lag)
-        T_o, _ = band_response(outer, x, self.frequencies, fc, start, stop, self.segment, self.lag)
+        T, Sxx = band_response(np.hstack([e, outer]), x, self.frequencies, fc, start, stop, self.segment, self.lag)
+        T_e, T_o = T[:, :e.shape[1]], T[:, e.shape[1]:]
         return band_level(T_e, Sxx), band_level(T_o - self.incident, Sxx), Sxx
 
 
