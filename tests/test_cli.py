@@ -67,6 +67,7 @@ def test_scene_builds_then_reuses_its_cache(tmp_path):
     data = yaml.safe_load((RIGS / "paper-config3.yaml").read_text())
     data["scene"]["body"] = {"shape": "sphere", "radius": 0.4}
     data["scene"]["band_hz"] = [40, 200]
+    data["scene"]["latency_s"] = 0.008  # the lower internal rate's resampling filters delay 7.3 ms
     data["control"]["frequency_hz"] = 150
     path = tmp_path / "sphere.yaml"
     path.write_text(yaml.safe_dump(data))

@@ -42,6 +42,34 @@ P_REF = 20e-6  # Pa, 0 dB SPL
 FAULTS = ("dead_mic", "clipping", "xrun")
 
 
+def converters(rig, frequencies=None):
+    """The simulated converters of `rig`: (internal decimation factor, resampling filter, latency in samples).
+
+    Checked from the rig alone (``anc-audio check`` calls it): the latency must cover the resampling
+    filters' delay, and an internal rate must exist for the scene's frequency grid.
+
+    Raises
+    ------
+    SceneError
+        ``FILE: scene.KEY: ...`` on one line.
+    """
+    sc = rig.scene
+    if frequencies is None:
+        frequencies = scenes.frequency_grid(sc.band_hz, sc.frequency_step_hz)
+    rate = rig.device.samplerate_hz
+    try:
+        factor = internal_factor(rate, frequencies[-1], frequencies[0])
+    except SceneError as exc:
+        raise SceneError(f"{rig.path}: scene.frequency_step_hz: {exc}") from None
+    h = lowpass(rate, frequencies[-1], rate / factor - frequencies[-1], RESAMPLING_ATTENUATION_DB)
+    latency = int(round(sc.latency_s * rate))
+    chain = len(h) - 1  # two linear-phase filters of len(h) taps
+    if latency < chain:
+        raise SceneError(f"{rig.path}: scene.latency_s: {sc.latency_s * 1e3:g} ms is below the simulator's "
+                         f"resampling delay of {chain / rate * 1e3:.2f} ms")
+    return factor, h, latency
+
+
 class Simulator:
     """A simulated rig: scene physics, loudspeakers, microphones, noise, latency and faults.
 
@@ -73,18 +101,10 @@ class Simulator:
         freqs = scenes.frequency_grid(sc.band_hz, sc.frequency_step_hz)
         self._transfer = transfer or scenes.load_or_compute(self._spec, freqs, self._cache_dir, rig.name)
         self.frequencies = self._transfer.frequencies
-        self.factor = internal_factor(self.rate_hz, self.frequencies[-1], self.frequencies[0])
-        self.internal_rate_hz = self.rate_hz / self.factor
-
         # resampling, and the converter latency around it
-        h = lowpass(self.rate_hz, self.frequencies[-1], self.internal_rate_hz - self.frequencies[-1],
-                    RESAMPLING_ATTENUATION_DB)
-        self.latency_samples = int(round(sc.latency_s * self.rate_hz))
-        chain = len(h) - 1  # two linear-phase filters of len(h) taps
-        if self.latency_samples < chain:
-            raise SceneError(f"{rig.path}: scene.latency_s: {sc.latency_s * 1e3:g} ms is below the simulator's "
-                             f"resampling delay of {chain / self.rate_hz * 1e3:.2f} ms")
-        self._rest_s = (self.latency_samples - chain) / self.rate_hz
+        self.factor, h, self.latency_samples = converters(rig, self.frequencies)
+        self.internal_rate_hz = self.rate_hz / self.factor
+        self._rest_s = (self.latency_samples - (len(h) - 1)) / self.rate_hz
 
         # channels, 0-based: sources are the actuators then the primary; mics the inner then the outer
         self._mic_cols = np.array(ch.inner + ch.outer, np.int64) - 1

@@ -116,9 +116,6 @@ class Controller:
         # the reference: generated with the primary's drive, else read from the reference input
         self.broadband = ctl.reference == "broadband"
         self.generated = ch.primary is not None
-        if not self.generated and ch.reference is None:
-            raise ControlError(f"{rig.path}: channels: no primary output and no reference input: the controller "
-                               "needs the primary's electric drive as its reference")
         cols = list(ch.inner) + list(ch.outer) + ([] if self.generated else [ch.reference])
         self.in_cols = np.array(cols, np.int64) - 1
         self.act_cols = np.array(ch.actuators, np.int64) - 1
@@ -231,7 +228,8 @@ class Controller:
         outdata = np.zeros((self.blocksize, self.rig.device.outputs), np.float32)
         self._call(indata, outdata, 0)
         for a, b in zip(self._state_arrays(), saved):
-            a[...] = b
+            a[...] = b  # also writes every page of the log and the recordings before a stream runs
+        self.callback_s.fill(0)  # (np.zeros maps pages lazily: a first write in a callback is a page fault)
         self.rec_pos[0] = 0
 
     def _state_arrays(self):
