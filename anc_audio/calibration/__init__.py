@@ -9,12 +9,18 @@ and refuses it when the rig no longer matches.
 from pathlib import Path
 
 from ..errors import CalibrationError
+from ..files import MB, check_destination, describe
 from . import store
 from .measure import STAGES, Measurement
 
 
-def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=None, figures=True):
+def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=None, figures=True, say=None):
     """Measure the rig's stages on `backend`, identify, and write the calibration folder `out`.
+
+    Before any take, `out` is checked: a folder anc-audio did not write (or a file) is refused, the
+    leftovers of interrupted writes are removed, and its file system must be writable with room for what
+    the calibration will keep. If writing still fails at the end, what was measured is kept in another
+    folder that :func:`identify_folder` completes, and the error names it.
 
     Parameters
     ----------
@@ -30,6 +36,8 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
         ``prompt(message)``: asks the user (hardware) and waits; default ``input``.
     progress : callable, optional
         ``progress(stage, done, total, take)``.
+    say : callable, optional
+        ``say(line)``: what was done to the folder besides writing it (leftovers removed); default print.
 
     Returns
     -------
@@ -38,8 +46,10 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     """
     key = store.rig_key(rig)
     out = Path(out)
+    say = say or print
     if stage is not None and stage not in STAGES:
         raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(STAGES)}")
+    store.check_out(out)
     have = {}
     if stage is not None and (out / "calibration.yaml").exists():
         meta = store.read_meta(out)
@@ -49,22 +59,61 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
                                    "both stages through the same backend")
         have = store.load_stages(out, [n for n in meta.get("stages", []) if n != stage])
     m = Measurement(rig, backend, prompt or (lambda msg: input(msg + " ")), progress)
+    names = STAGES if stage is None else (stage,)
+    for line in store.clean_leftovers(out):
+        say(line)
+    need = len(names) * m.planned_bytes() + store.planned_bytes(have)
+    check_destination(out, int(1.1 * need) + 16 * MB, "calibration folder", CalibrationError)
     try:
-        measured = {n: m.stage(n) for n in (STAGES if stage is None else (stage,))}
+        measured = {n: m.stage(n) for n in names}
     finally:
         m.restore()
     stages = {**have, **measured}
     cal = None
     if all(n in stages for n in STAGES):
         cal = store.from_stages(key, stages["present"], stages["removed"], lam)
-    store.write(out, key, measured, cal, figures=figures, through=store.measured_with(backend))
+    through = store.measured_with(backend)
+    try:
+        for line in store.write(out, key, measured, cal, figures=figures, through=through):
+            say(line)
+    except OSError as exc:
+        raise CalibrationError(f"{out}: cannot write the calibration ({describe(exc)}); "
+                               f"{_rescue(out, key, stages, through)}") from None
     return cal
 
 
-def identify_folder(folder, lam=None, figures=True):
+def _rescue(out, key, stages, through):
+    """Keep measured stages where they can be finished, after `out` could not be written; says where."""
+    import tempfile
+    import time
+
+    name = f"{out.name}-rescued-{time.strftime('%Y%m%d-%H%M%S')}"
+    places = []
+    for base in (out.parent, Path.cwd(), Path(tempfile.gettempdir()), Path.home()):
+        if base.is_dir() and all(base.resolve() != p.resolve() for p in places):
+            places.append(base)
+    for raw in (True, False):
+        for base in places:
+            target = base / name
+            try:
+                store.write(target, key, stages, None, through=through, raw=raw)
+            except (OSError, CalibrationError):
+                continue
+            what = "the measurement is kept" if raw else "the FRFs are kept (not the raw recordings)"
+            return f"{what} in {target}: anc-audio identify {target} completes it"
+    return f"and no other folder could keep the measurement ({', '.join(map(str, places))})"
+
+
+def identify_folder(folder, lam=None, figures=True, say=None):
     """Identify again from the FRFs stored in `folder` (no measurement) and rewrite it."""
     meta = store.read_meta(folder)
     stages = store.load_stages(folder)
     cal = store.from_stages(meta["rig"], stages["present"], stages["removed"], lam)
-    store.write(folder, meta["rig"], {}, cal, figures=figures)
+    try:
+        said = store.write(folder, meta["rig"], {}, cal, figures=figures)
+    except OSError as exc:
+        raise CalibrationError(f"{folder}: cannot write the identified paths ({describe(exc)}): the folder is "
+                               "as it was") from None
+    for line in said:
+        (say or print)(line)
     return cal

@@ -120,6 +120,19 @@ class Measurement:
         self.tail = int(round(cal.tail_s * self.rate))
         self.simulator = getattr(backend, "simulator", None)
 
+    def planned_bytes(self):
+        """About how many bytes one stage keeps: the recordings of its takes (with ``keep_raw``), its FRFs."""
+        cal = self.rig.calibration
+        n = int(round(cal.sweep_s * self.rate)) + self.tail  # a sweep's take (the noise take too)
+        swept = sum(s.output is not None for s in self.sources)
+        frames = n * (1 + swept)
+        if cal.method == "interleaved" and swept > 1:
+            frames = n + n + (self.window + self.pre) * (swept - 1)
+        if self.sources[-1].output is None and self.ref_col is not None:  # the primary against the reference
+            frames += 4 * int(round(cal.sweep_s * self.rate)) + self.rate
+        frf = len(self.frequencies) * len(self.mic_cols) * len(self.sources) * (16 + 8)
+        return (frames * self.backend.inputs * 4 if cal.keep_raw else 0) + frf
+
     # ------------------------------------------------------------ one stage
     def stage(self, stage):
         """Measure one stage ('present' or 'removed'); returns a :class:`Stage`."""

@@ -12,8 +12,11 @@ old one, so an interrupted write loses nothing)::
 """
 
 import os
+import re
+import secrets
 import shutil
-import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +25,7 @@ import yaml
 
 from ..acoustics.fir import Fir
 from ..errors import CalibrationError
+from ..files import MB, pid_alive
 from ..rig import to_dict
 from . import fit
 from .identify import estimation_error, identify_band, tikhonov
@@ -220,24 +224,52 @@ def from_stages(key, present, removed, lam=None):
 
 
 # ---------------------------------------------------------------- files
-def save_stage(stage):
-    """npz payload of a stage."""
-    rec = {f"recording:{k}": v for k, v in stage.recordings.items()}
+WRITTEN_BY = "anc-audio"  # calibration.yaml's first key: the folder is a calibration that anc-audio wrote
+PARTIAL = ".anc-audio-partial"  # marker file of a folder still being written
+OUR_FILES = {"calibration.yaml", "paths.npz", "lambda.png", "scattered.png", PARTIAL} | {
+    f"stage-{n}.npz" for n in STAGES}
+STAGE_HINT = "anc-audio calibrate --stage {name} measures it again"
+PATHS_HINT = "anc-audio identify {folder} rebuilds it from the stages"
+
+
+def save_stage(stage, raw=True):
+    """npz payload of a stage (`raw`: with every take's recording)."""
+    rec = {f"recording:{k}": v for k, v in stage.recordings.items()} if raw else {}
     return dict(frequencies=stage.frequencies, frf=stage.frf, noise=stage.noise, levels_dbfs=stage.levels_dbfs,
                 round_trip_s=stage.round_trip_s, measurement_seconds=stage.measurement_seconds,
                 wall_seconds=stage.wall_seconds, notes=np.array(stage.notes, dtype=str), **rec)
 
 
+def _open_npz(path, hint):
+    """The arrays of an npz file (no pickled objects), or a CalibrationError naming the file and the fix."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: missing: {hint}") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise CalibrationError(f"{path}: damaged ({type(exc).__name__}: {_short(exc)}): {hint}") from None
+
+
+def _fields(d, path, names, hint):
+    missing = [n for n in names if n not in d]
+    if missing:
+        raise CalibrationError(f"{path}: damaged (no {', '.join(missing)}): {hint}")
+    return [d[n] for n in names]
+
+
 def load_stage(path, name):
     """A :class:`Stage` from its npz file."""
-    try:
-        with np.load(path) as z:
-            recs = {k.split(":", 1)[1]: z[k] for k in z.files if k.startswith("recording:")}
-            return Stage(name, z["frequencies"], z["frf"], z["noise"], z["levels_dbfs"], recs,
-                         float(z["round_trip_s"]), float(z["measurement_seconds"]), float(z["wall_seconds"]),
-                         [str(x) for x in z["notes"]])
-    except (OSError, KeyError, ValueError) as exc:
-        raise CalibrationError(f"{path}: not a readable calibration stage ({exc})") from None
+    hint = STAGE_HINT.format(name=name)
+    z = _open_npz(path, hint)
+    f, frf, noise, levels, rt, ms, ws, notes = _fields(z, path, (
+        "frequencies", "frf", "noise", "levels_dbfs", "round_trip_s", "measurement_seconds", "wall_seconds",
+        "notes"), hint)
+    if frf.ndim != 3 or frf.shape != noise.shape or frf.shape[0] != f.shape[0]:
+        raise CalibrationError(f"{path}: damaged (FRFs of shape {frf.shape}, noise {noise.shape}, "
+                               f"{f.shape[0]} frequencies): {hint}")
+    recs = {k.split(":", 1)[1]: v for k, v in z.items() if k.startswith("recording:")}
+    return Stage(name, f, frf, noise, levels, recs, float(rt), float(ms), float(ws), [str(x) for x in notes])
 
 
 def _write_npz(path, payload, compress=True):
@@ -249,25 +281,115 @@ def measured_with(backend):
     return {"backend": type(backend).__name__, "device": str(getattr(backend, "name", ""))}
 
 
-def write(out, rig_key_, stages, calibration=None, figures=True, through=None):
+def is_ours(folder):
+    """True when `folder` is a calibration folder that anc-audio wrote (its calibration.yaml says so)."""
+    path = Path(folder) / "calibration.yaml"
+    try:
+        meta = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    # before the marker key, the format's version and the rig's hash told a calibration apart
+    return isinstance(meta, dict) and (meta.get("written_by") == WRITTEN_BY or
+                                       ("version" in meta and "rig_hash" in meta and "rig" in meta))
+
+
+def check_out(out):
+    """Refuse a destination that anc-audio may not replace: a file, or a folder it did not write.
+
+    An empty folder is taken (nothing of the user's is lost).
+    """
+    out = Path(out)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise CalibrationError(f"{out}: not a calibration folder (a {'link' if out.is_symlink() else 'file'}): "
+                               "give another --out")
+    if out.is_dir() and any(out.iterdir()) and not is_ours(out):
+        raise CalibrationError(f"{out}: a folder that anc-audio did not write (no calibration.yaml of its own): "
+                               "nothing in it is replaced; give an empty or new folder, or a calibration's")
+
+
+def _leftover_name(out, kind):
+    return out.with_name(f".{out.name}.{kind}-{os.getpid()}-{secrets.token_hex(3)}")
+
+
+def _leftovers(out):
+    """Folders beside `out` that interrupted writes of it left: (path, kind 'tmp' or 'old')."""
+    found = []
+    prefix = f".{out.name}."
+    try:
+        entries = list(out.parent.iterdir())
+    except OSError:
+        return found
+    for p in entries:
+        rest = p.name[len(prefix):]
+        if not p.name.startswith(prefix) or not p.is_dir() or p.is_symlink():
+            continue
+        m = re.fullmatch(r"(tmp|old)-(\d+)-[0-9a-f]+", rest) or re.fullmatch(r"(old)(\d+)", rest)
+        if m:
+            kind, pid = m.group(1), int(m.group(2))
+            if pid_alive(pid) and pid != os.getpid():
+                continue  # another anc-audio is writing this calibration now
+        elif re.fullmatch(r"[a-z0-9_]{8}", rest):
+            kind = "tmp"  # tempfile.mkdtemp's names, from versions before the pid was in the name
+        else:
+            continue
+        try:
+            names = {x.name for x in p.iterdir()}
+        except OSError:
+            continue
+        if names <= OUR_FILES:  # only files anc-audio writes: nothing of the user's
+            found.append((p, kind))
+    return found
+
+
+def clean_leftovers(out):
+    """Remove what interrupted writes of calibration `out` left beside it; returns one line per folder.
+
+    A write moves the old calibration aside, then the new one in: killed between the two, the old one is
+    the only calibration left, and it is put back instead of removed.
+    """
+    out = Path(out)
+    said = []
+    for p, kind in sorted(_leftovers(out), key=lambda x: x[1] != "old"):
+        if kind == "old" and not out.exists() and is_ours(p):
+            os.replace(p, out)
+            said.append(f"{out}: put back the calibration that an interrupted write had moved to {p.name}")
+            continue
+        size = sum(f.stat().st_size for f in p.iterdir() if f.is_file())
+        shutil.rmtree(p, ignore_errors=True)
+        said.append(f"{out}: removed {p.name} ({size / (1 << 20):.0f} MB), left by an interrupted write")
+    return said
+
+
+def write(out, rig_key_, stages, calibration=None, figures=True, through=None, raw=True):
     """Write the calibration folder `out` atomically (a temporary folder replaces it).
 
     `stages` are the stages to (re)write; a stage already in `out` and not
     given is carried over. With `calibration` the identified paths, the YAML
-    and the figures are written too.
+    and the figures are written too. Refuses an `out` that anc-audio did not
+    write (:func:`check_out`). New folders get the user's umask.
+
+    Returns
+    -------
+    list of str
+        What was cleaned up first (:func:`clean_leftovers`).
     """
     out = Path(out)
+    check_out(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    said = clean_leftovers(out)
+    tmp = _leftover_name(out, "tmp")
+    os.mkdir(tmp)  # not mkdtemp: that makes it 0700, whatever the user's umask
     try:
+        (tmp / PARTIAL).write_text(f"being written by anc-audio, process {os.getpid()}\n")
         for name in STAGES:
             target = tmp / f"stage-{name}.npz"
             if name in stages:
-                _write_npz(target, save_stage(stages[name]), compress=False)  # recordings hardly compress
+                _write_npz(target, save_stage(stages[name], raw), compress=False)  # recordings hardly compress
             elif (out / target.name).exists():
                 shutil.copy2(out / target.name, target)
-        meta = {"version": VERSION, "rig_hash": _key_hash(rig_key_), "rig": _plain(rig_key_), "stages": sorted(
-            n for n in STAGES if (tmp / f"stage-{n}.npz").exists())}
+        meta = {"written_by": WRITTEN_BY, "version": VERSION, "rig_hash": _key_hash(rig_key_),
+                "rig": _plain(rig_key_),
+                "stages": sorted(n for n in STAGES if (tmp / f"stage-{n}.npz").exists())}
         if through is None and (out / "calibration.yaml").exists():
             through = read_meta(out).get("measured_with")
         meta["measured_with"] = through
@@ -280,9 +402,10 @@ def write(out, rig_key_, stages, calibration=None, figures=True, through=None):
 
                 calibration_figures(calibration, tmp)
         (tmp / "calibration.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+        (tmp / PARTIAL).unlink()
         old = None
         if out.exists():
-            old = out.with_name(f".{out.name}.old{os.getpid()}")
+            old = _leftover_name(out, "old")
             os.replace(out, old)
         os.replace(tmp, out)
         if old is not None:
@@ -290,7 +413,17 @@ def write(out, rig_key_, stages, calibration=None, figures=True, through=None):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out
+    return said
+
+
+def planned_bytes(stages, calibration=True, raw=True):
+    """About how many bytes :func:`write` puts on disk for these stages (and the paths and figures)."""
+    total = 4 * MB if calibration else MB
+    for st in stages.values():
+        total += st.frf.nbytes + st.noise.nbytes
+        if raw:
+            total += sum(r.nbytes for r in st.recordings.values())
+    return total
 
 
 def _paths_payload(cal):
@@ -302,19 +435,35 @@ def _paths_payload(cal):
     return d
 
 
+META_KEYS = ("version", "rig_hash", "rig", "stages")
+COMPLETE_KEYS = ("estimation_error", "estimation_error_unregularized", "snr_db_min", "lambda")
+RIG_KEYS = ("name", "backend", "device", "channels", "control", "calibration")
+
+
 def read_meta(folder):
     """The calibration's YAML (and the folder), or a CalibrationError saying what is missing."""
     folder = Path(folder)
     path = folder / "calibration.yaml"
     if not path.is_file():
         raise CalibrationError(f"{folder}: no calibration here (no calibration.yaml): run anc-audio calibrate")
+    redo = f"run anc-audio calibrate again (or anc-audio identify {folder}, if its stages are whole)"
     try:
-        meta = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise CalibrationError(f"{path}: not valid YAML: {exc}") from None
+        meta = yaml.safe_load(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise CalibrationError(f"{path}: damaged ({type(exc).__name__}: {_short(exc)}): {redo}") from None
     if not isinstance(meta, dict) or meta.get("version") != VERSION:
         raise CalibrationError(f"{path}: calibration format {meta.get('version') if isinstance(meta, dict) else '?'}"
                                f", this anc-audio reads {VERSION}: run anc-audio calibrate again")
+    missing = [k for k in META_KEYS if k not in meta]
+    rig = meta.get("rig")
+    if not missing and isinstance(rig, dict):
+        missing = [f"rig.{k}" for k in RIG_KEYS if k not in rig]
+    elif not missing:
+        missing = ["rig"]
+    if not missing and "estimation_error" in meta:
+        missing = [k for k in COMPLETE_KEYS if k not in meta]
+    if missing:
+        raise CalibrationError(f"{path}: damaged (no {', '.join(missing)}): {redo}")
     return meta
 
 
@@ -343,13 +492,18 @@ def load(folder, rig, backend=None):
     if "estimation_error" not in meta:
         raise CalibrationError(f"{folder}: only stages {meta.get('stages')} were measured: calibration incomplete")
     stages = load_stages(folder)
-    with np.load(Path(folder) / "paths.npz") as z:
-        firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
-                for k in ("G", "H_i", "H_p")}
-        return Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
-                           frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
-                           lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,
-                           estimation_error=meta["estimation_error"],
-                           estimation_error_unregularized=meta["estimation_error_unregularized"],
-                           lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
-                           notes=meta.get("notes", []))
+    path = Path(folder) / "paths.npz"
+    hint = PATHS_HINT.format(folder=folder)
+    z = _open_npz(path, hint)
+    names = ["frequencies", "G", "H_i", "H_p", "H", "lam", "lam_relative", "condition", "lambda_curve"]
+    names += [f"{k}:{f}" for k in ("G", "H_i", "H_p") for f in ("rate_hz", "delay", "taps", "error")]
+    _fields(z, path, names, hint)
+    firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
+            for k in ("G", "H_i", "H_p")}
+    return Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
+                       frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
+                       lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,
+                       estimation_error=meta["estimation_error"],
+                       estimation_error_unregularized=meta["estimation_error_unregularized"],
+                       lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
+                       notes=meta.get("notes", []))

@@ -1,0 +1,100 @@
+"""What anc-audio writes to disk, and the checks before it does.
+
+Every result file is written whole or not at all (:func:`write_text_atomic`); a
+destination is checked before minutes of measurement are spent on it
+(:func:`check_destination`: writable, enough free space); and every message is
+one line naming the path.
+"""
+
+import os
+import secrets
+import shutil
+from pathlib import Path
+
+from .errors import AncError
+
+MB = 1 << 20
+
+
+def describe(exc):
+    """An OSError in a few words: 'No space left on device', 'Read-only file system' ..."""
+    return exc.strerror or str(exc) if isinstance(exc, OSError) else str(exc)
+
+
+def existing_ancestor(path):
+    """The nearest folder at or above `path` that exists (where a new folder would be made)."""
+    p = Path(os.path.abspath(path))
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_destination(path, need_bytes=0, what="folder", error=AncError, file=False):
+    """Refuse, before any work, a destination that cannot take what will be written there.
+
+    Parameters
+    ----------
+    path : path
+        A folder that will be made (with its parents) or replaced, or a file that will be written.
+    need_bytes : int
+        Estimated size of what will be written; refused when the file system has less free.
+    what : str
+        Names the destination in messages ('calibration folder', '--json file' ...).
+    error : type
+        The AncError subclass to raise.
+    file : bool
+        `path` is a file, written into a folder that must exist; else a folder, made with its parents.
+    """
+    path = Path(path)
+    if file:
+        base = path.parent if str(path.parent) else Path(".")
+        if path.is_dir():
+            raise error(f"{path}: a folder, not a {what}")
+        if not base.is_dir():
+            raise error(f"{base}: no such folder for the {what} {path}")
+    else:
+        base = existing_ancestor(path)
+        if not base.is_dir():
+            raise error(f"{base}: a file, not a folder: the {what} {path} cannot be made there")
+    probe = base / f".anc-audio-probe-{os.getpid()}-{secrets.token_hex(3)}"
+    try:
+        probe.write_bytes(b"")
+    except OSError as exc:
+        raise error(f"{base}: cannot write the {what} there: {describe(exc)}") from None
+    finally:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
+    if need_bytes:
+        free = shutil.disk_usage(base).free
+        if free < need_bytes:
+            raise error(f"{base}: {free / MB:.0f} MB free, the {what} {path} needs about {need_bytes / MB:.0f} MB: "
+                        "free some space or choose another place")
+
+
+def write_text_atomic(path, text):
+    """Write `text` to `path` whole or not at all (a temporary file beside it is renamed over it)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(3)}")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+
+
+def pid_alive(pid):
+    """True when a process `pid` runs on this machine (a write it started may still be going on)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return pid > 0
+
