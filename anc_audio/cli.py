@@ -32,19 +32,27 @@ def resolve_rig(name):
 
 
 def load_rig(name):
+    """Load and validate a rig, and check what its simulator would refuse (``check`` refuses it all)."""
     from . import rig
 
-    return rig.load(resolve_rig(name))
+    r = rig.load(resolve_rig(name))
+    if r.scene is not None:
+        from .backends.simulator import converters
+
+        converters(r)
+    return r
 
 
 def write_json(path, data):
     """Write a JSON summary atomically."""
     if not path:
         return
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2, default=_plain) + "\n")
-    os.replace(tmp, path)
+    from .files import describe, write_text_atomic
+
+    try:
+        write_text_atomic(path, json.dumps(data, indent=2, default=_plain) + "\n")
+    except OSError as exc:
+        raise AncError(f"{path}: cannot write the --json file: {describe(exc)}") from None
 
 
 def _plain(v):
@@ -195,15 +203,26 @@ def _run_folder(args, r):
 
 def _run(args, r, cal, backend):
     from . import monitor
+    from .errors import ControlError
+    from .files import check_destination
     from .report import print_run
 
+    out = _run_folder(args, r)
+    check_destination(out, 8 << 20, "run folder", ControlError)  # before the run, not after it
     result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, step=args.step,
-                         display=not args.no_display, out_dir=_run_folder(args, r))
+                         display=not args.no_display, out_dir=out)
     print_run(result.summary)
     write_json(args.json, result.summary)
     if result.exit_code == monitor.EXIT_DIVERGED:
         print(f"anc-audio: the controller diverged ({result.summary['reason']}): output faded, W reset",
               file=sys.stderr)
+    stopped = result.summary.get("stopped_by")
+    if stopped:
+        print(f"anc-audio: {stopped['signal']} at {stopped['at_s']:.1f} s: the loudspeakers faded out, then the "
+              "stream closed", file=sys.stderr)
+    if result.records_error:
+        raise ControlError(f"{result.records_error} (the summary above{' and --json' if args.json else ''} "
+                           "are complete)")
     return result.exit_code
 
 
@@ -325,11 +344,23 @@ def _backend_args(p):
     p.add_argument("--no-noise", action="store_true", help="simulator: no background or microphone noise")
 
 
+def _with_debug(add_parser):
+    """Every subcommand takes --debug too, so that it works before or after the subcommand's name."""
+
+    def add(*args, **kwargs):
+        p = add_parser(*args, **kwargs)
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+        return p
+
+    return add
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="anc-audio", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub.add_parser = _with_debug(sub.add_parser)
 
     p = sub.add_parser("check", help="validate a rig file and print a summary")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
@@ -421,17 +452,44 @@ def build_parser():
     return parser
 
 
+def _check_outputs(args):
+    """Refuse, before any work, a --json file that could not be written at the end."""
+    from .files import check_destination
+
+    if getattr(args, "json", None):
+        check_destination(args.json, what="--json file", file=True)
+
+
 def main(argv=None):
+    """The command line; `argv` defaults to the process's (then a hung audio device cannot hang the exit)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    code, message = 0, None
     try:
-        return args.func(args)
+        _check_outputs(args)
+        code = args.func(args)
     except AncError as exc:
         if args.debug:
             raise
-        parser.exit(1, f"anc-audio: error: {exc}\n")
+        code, message = 1, f"anc-audio: error: {exc}\n"
     except KeyboardInterrupt:
-        parser.exit(130, "Interrupted by user\n")
+        code, message = 130, "Interrupted by user\n"
+    if message:
+        sys.stderr.write(message)
+    if argv is None:
+        _exit_if_stuck(code)
+    if message:
+        sys.exit(code)
+    return code
+
+
+def _exit_if_stuck(code):
+    """Exit at once when PortAudio was left hanging on a dead device: its clean-up at exit would hang too."""
+    sd_backend = sys.modules.get("anc_audio.backends.soundcard")
+    if sd_backend is not None and sd_backend.stuck():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

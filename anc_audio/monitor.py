@@ -16,11 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from .backends.sim_paths import PRIMARY_DRIVE
-from .backends.stream import CallbackStop, no_stalls
+from .backends.stream import CallbackStop, Interrupts, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
+from .files import describe
 
-EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 3, 130
+EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 3, 130, 143  # 128 + SIGINT, SIGTERM
+SIGNAL_NAMES = {2: "SIGINT", 15: "SIGTERM"}
+QUIET_BLOCKS = 3  # silent blocks kept running (and logged) after the fade-out on Ctrl+C, before closing
 EVAL_S = 5.0  # the converged window: the last seconds of the run
 SETTLE_S = 1.0  # skipped at the start (filters filling)
 
@@ -32,6 +35,7 @@ class RunResult:
     controller: object
     exit_code: int
     timeline: dict = field(default_factory=dict)
+    records_error: str = None  # why the log folder could not be written
 
 
 class _Truth:
@@ -110,6 +114,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                 sim.set_primary("tone", rig.control.frequency_hz)
         truth = _Truth(sim, windows, rig.control.frequency_hz, ctl.band_hz if ctl.broadband else None)
     done = threading.Event()
+    stopping = {"asked": False, "quiet": 0}
 
     def callback(indata, outdata, frames, time_info, status):
         if on_block is not None:
@@ -117,28 +122,34 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         ctl.callback(indata, outdata, frames, time_info, status)
         if ctl.block == start_block:
             ctl.start_control()
+        if stopping["asked"] and ctl.faded:  # a few silent blocks after the fade, logged as "stopped"
+            stopping["quiet"] += 1
+            if stopping["quiet"] > QUIET_BLOCKS:
+                raise CallbackStop
         if ctl.block >= end_block:
             raise CallbackStop
 
     code = EXIT_OK
     live = _Live(ctl, calibration, windows) if display else None
     t0 = time.perf_counter()
+    stop_s = None
     stream = backend.stream(callback, finished_callback=done.set)
     try:
-        with no_stalls(), stream:
+        with Interrupts() as interrupts, no_stalls(), stream:
+            watchdog = Watchdog(stream)
             if live:
                 live.start()
-            while not done.wait(0.1):
+            while not watchdog.wait(done):
+                if interrupts.requested and not stopping["asked"]:
+                    # Ctrl+C or SIGTERM: fade the loudspeakers out while the stream still runs, then close
+                    stop_s = ctl.block * ctl.block_s
+                    ctl.stop()
+                    stopping["asked"] = True
+                    code = 128 + interrupts.signum
                 if truth:
                     truth.pull()
                 if live:
                     live.update()
-    except KeyboardInterrupt:
-        ctl.stop()
-        deadline = time.perf_counter() + 1.0
-        while not ctl.faded and time.perf_counter() < deadline and not done.is_set():
-            time.sleep(0.01)
-        code = EXIT_INTERRUPTED
     finally:
         if live:
             live.close()
@@ -148,9 +159,13 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if ctl.diverged:
         code = EXIT_DIVERGED
     elapsed = ctl.block * ctl.block_s
-    after = (max(elapsed - EVAL_S, before_s), elapsed) if code == EXIT_INTERRUPTED else windows[1]
-    reductions, per_mic = evaluate(ctl, calibration, windows[0], after,
-                                   truth.levels() if truth and code == EXIT_OK else None)
+    end_s = elapsed if stop_s is None else stop_s
+    after = (max(end_s - EVAL_S, before_s), end_s) if stop_s is not None else windows[1]
+    if after[1] - after[0] >= 0.5:
+        reductions, per_mic = evaluate(ctl, calibration, windows[0], after,
+                                       truth.levels() if truth and code == EXIT_OK else None)
+    else:  # stopped before control ran long enough to say anything
+        reductions, per_mic = {}, {}
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
@@ -165,10 +180,16 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode,
         "step": float(ctl.fs[1]), "audio_seconds": elapsed, "wall_seconds": wall,
         "backend": getattr(backend, "name", type(backend).__name__),
+        "stopped_by": None if stop_s is None else {"signal": SIGNAL_NAMES.get(code - 128, str(code - 128)),
+                                                   "at_s": stop_s},
     }
     result = RunResult(summary, per_mic, ctl, code)
     if out_dir is not None:
-        write_records(result, Path(out_dir))
+        try:
+            write_records(result, Path(out_dir))
+        except OSError as exc:  # the summary and --json still get written by the caller
+            result.summary["log"] = result.summary["figure"] = None
+            result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
     return result
 
 

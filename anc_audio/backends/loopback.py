@@ -72,6 +72,12 @@ class LoopbackStream:
         self.latency = (backend.blocksize / self.samplerate, backend.simulator.latency_samples / self.samplerate)
         self.blocks = 0
         self.xruns = 0
+        self.stalled = False
+
+    @property
+    def callbacks(self):
+        """Callbacks run so far."""
+        return self._guard.calls
 
     @property
     def active(self):

@@ -131,8 +131,37 @@ class SoundcardBackend:
         return SoundcardStream(stream, guard)
 
 
+CLOSE_S = 3.0  # PortAudio gets this long to stop or close a stream before it is left behind
+_stuck = []  # PortAudio calls that did not return: the process must exit without PortAudio's clean-up
+
+
+def stuck():
+    """True when a PortAudio call was left hanging (a dead JACK server): exit with os._exit, as
+    PortAudio's own clean-up at exit would hang too."""
+    return bool(_stuck)
+
+
+def _bounded(call, what):
+    """Run a PortAudio call in a thread of its own and wait at most CLOSE_S for it (Ctrl+C still works)."""
+    import threading
+
+    t = threading.Thread(target=call, name=f"anc-audio {what}", daemon=True)
+    _stuck.append(what)  # until it returns: a Ctrl+C during the wait leaves it counted
+    t.start()
+    t.join(CLOSE_S)
+    if t.is_alive():
+        return False
+    _stuck.remove(what)
+    return True
+
+
 class SoundcardStream:
-    """A sounddevice stream that raises the callback's errors again in the main thread."""
+    """A sounddevice stream that raises the callback's errors again in the main thread.
+
+    Stopping and closing never hang the caller: a device that stopped answering (a JACK server that
+    died) can leave PortAudio's close waiting for ever; after CLOSE_S the stream is left behind and
+    :func:`stuck` tells the command line to exit without PortAudio's clean-up.
+    """
 
     def __init__(self, stream, guard):
         self._stream = stream
@@ -141,6 +170,8 @@ class SoundcardStream:
         self.blocksize = stream.blocksize
         self.channels = stream.channels
         self.latency = stream.latency
+        self.stalled = False
+        self._closed = False
 
     @property
     def active(self):
@@ -150,21 +181,42 @@ class SoundcardStream:
     def cpu_load(self):
         return self._stream.cpu_load
 
+    @property
+    def callbacks(self):
+        """Callbacks run so far."""
+        return self._guard.calls
+
     def start(self):
         self._stream.start()
 
+    def _end(self, method):
+        if self._closed:
+            return
+        if self.stalled:  # the device does not answer: abort, never wait for the buffers to drain
+            method = "close"
+        calls = {"stop": lambda: self._stream.stop(ignore_errors=True),
+                 "abort": lambda: self._stream.abort(ignore_errors=True),
+                 "close": lambda: (self._stream.abort(ignore_errors=True), self._stream.close(ignore_errors=True))}
+        if method == "close" or self.stalled:
+            self._closed = True
+        if not _bounded(calls[method], f"stream {method}"):
+            self._closed = True
+            if self._guard.exception is None:
+                self._guard.exception = DeviceError(f"the device stopped answering: PortAudio did not {method} "
+                                                    f"the stream within {CLOSE_S:g} s")
+
     def stop(self, ignore_errors=False):
-        self._stream.stop(ignore_errors=True)
+        self._end("stop")
         if not ignore_errors:
             self._guard.reraise()
 
     def abort(self, ignore_errors=False):
-        self._stream.abort(ignore_errors=True)
+        self._end("abort")
         if not ignore_errors:
             self._guard.reraise()
 
     def close(self, ignore_errors=False):
-        self._stream.close(ignore_errors=True)
+        self._end("close")
         if not ignore_errors:
             self._guard.reraise()
 
