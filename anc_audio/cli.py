@@ -290,6 +290,7 @@ def cmd_sim_jack(args):
 
     from .backends.jack_sim import COMMANDS, JackSimulator, command
     from .backends.simulator import Simulator
+    from .errors import DeviceError
 
     from .backends.stream import no_stalls
 
@@ -317,10 +318,12 @@ def cmd_sim_jack(args):
 
         threading.Thread(target=commands, daemon=True).start()
         try:
-            while not stop.wait(0.2):
+            while not stop.wait(0.2) and js.lost is None:
                 pass
         except KeyboardInterrupt:
             pass
+        if js.lost is not None:
+            raise DeviceError(f"the JACK server let {js.name!r} go after {js.periods} periods: {js.lost}")
         if js.error is not None:
             raise js.error
         print(f"{js.periods} periods simulated, {js.xruns} JACK xruns", flush=True)
@@ -484,9 +487,10 @@ def main(argv=None):
 
 
 def _exit_if_stuck(code):
-    """Exit at once when PortAudio was left hanging on a dead device: its clean-up at exit would hang too."""
+    """Exit at once, without PortAudio's clean-up at exit, when a sound-card command failed or PortAudio was
+    left hanging: on a dead JACK server that clean-up hangs, or aborts the process on an assertion."""
     sd_backend = sys.modules.get("anc_audio.backends.soundcard")
-    if sd_backend is not None and sd_backend.stuck():
+    if sd_backend is not None and "sounddevice" in sys.modules and (code != 0 or sd_backend.stuck()):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

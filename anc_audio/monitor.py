@@ -122,7 +122,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         ctl.callback(indata, outdata, frames, time_info, status)
         if ctl.block == start_block:
             ctl.start_control()
-        if stopping["asked"] and ctl.faded:  # a few silent blocks after the fade, logged as "stopped"
+        if stopping["asked"] and ctl.silent:  # a few silent blocks after the fade, logged as "stopped"
             stopping["quiet"] += 1
             if stopping["quiet"] > QUIET_BLOCKS:
                 raise CallbackStop

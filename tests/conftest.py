@@ -1,7 +1,16 @@
 """Shared fixtures: small scenes that the exact sphere series computes in milliseconds."""
 
+import os
+
 import numpy as np
 import pytest
+
+# The JACK tests run their own server under this name and never touch the default one: on a lab machine
+# that one drives the real interface (the tests would play into its loudspeakers) and has its own
+# settings. Set before anything starts PortAudio or libjack in this process, and inherited by every
+# process the tests start (sim-jack, calibrate), it is the only server they see.
+JACK_SERVER = f"anc-audio-test-{os.getpid()}"
+os.environ["JACK_DEFAULT_SERVER"] = JACK_SERVER
 
 from anc_audio.acoustics.scene import SceneSpec
 from anc_audio.acoustics.sources import Source
@@ -70,62 +79,64 @@ def make_rig(tmp_path):
     return build
 
 
-def _jack_client(name="anc-audio-probe"):
+def _jack_client(name="anc-audio-probe", server=None):
     try:
         import jack
 
-        return jack.Client(name, no_start_server=True)
+        return jack.Client(name, no_start_server=True, servername=server or JACK_SERVER)
     except Exception:  # noqa: BLE001 - no library or no server
         return None
 
 
-@pytest.fixture(scope="session")
-def jack_server():
-    """A JACK server with the dummy driver at 48 kHz, 256 frames: the one running (CI starts it), or our own.
+def start_jackd(name, rate=48000, period=256):
+    """Start ``jackd -n NAME -d dummy`` (real-time scheduling where the machine allows it); returns the process.
 
     Skips where JACK is not installed, except under CI (``CI`` set), where that is a failure.
     """
-    import os
     import shutil
     import subprocess
     import time
 
-    client = _jack_client()
-    proc = None
-    if client is None:
-        if shutil.which("jackd") is None:
-            if os.environ.get("CI"):
-                pytest.fail("jackd is not installed (apt install jackd2)")
-            pytest.skip("jackd is not installed")
-        for mode in (["-R", "-P", "70"], ["--no-realtime"]):  # real-time where the machine allows it
-            proc = subprocess.Popen(["jackd", *mode, "-d", "dummy", "-r", "48000", "-p", "256"],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            for _ in range(30):
-                time.sleep(0.1)
-                client = _jack_client()
-                if client is not None or proc.poll() is not None:
-                    break
+    if shutil.which("jackd") is None:
+        if os.environ.get("CI"):
+            pytest.fail("jackd is not installed (apt install jackd2)")
+        pytest.skip("jackd is not installed")
+    for mode in (["-R", "-P", "70"], ["--no-realtime"]):  # real-time where the machine allows it
+        proc = subprocess.Popen(["jackd", "-n", name, *mode, "-d", "dummy", "-r", str(rate), "-p", str(period)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for _ in range(50):
+            time.sleep(0.1)
+            client = _jack_client(server=name)
             if client is not None:
+                client.close()
+                return proc
+            if proc.poll() is not None:
                 break
-            proc.terminate()
-        else:
-            pytest.fail("jackd -d dummy did not start")
-    rate, block = client.samplerate, client.blocksize
-    client.close()
-    import sys
-
-    if proc is not None and "sounddevice" in sys.modules:  # PortAudio started before the server: re-read
-        sys.modules["sounddevice"]._terminate()
-        sys.modules["sounddevice"]._initialize()
-    if (rate, block) != (48000, 256):
-        pytest.fail(f"the running JACK server has {rate} Hz, {block} frames; the tests need 48000 Hz, 256")
-    yield
-    if proc is not None:
-        import sys
-
-        sd = sys.modules.get("sounddevice")
-        if sd is not None:  # PortAudio aborts the process at exit if its JACK server went first
-            while sd._initialized:
-                sd._terminate()
         proc.terminate()
         proc.wait()
+    pytest.fail(f"jackd -n {name} -d dummy did not start")
+
+
+def _reread_portaudio():
+    import sys
+
+    sd = sys.modules.get("sounddevice")
+    if sd is not None:  # PortAudio started before the server: re-read its devices
+        sd._terminate()
+        sd._initialize()
+
+
+@pytest.fixture(scope="session")
+def jack_server():
+    """Our own JACK server (``JACK_SERVER``, dummy driver, 48 kHz, 256 frames) for the whole session."""
+    proc = start_jackd(JACK_SERVER)
+    _reread_portaudio()
+    yield JACK_SERVER
+    import sys
+
+    sd = sys.modules.get("sounddevice")
+    if sd is not None:  # PortAudio aborts the process at exit if its JACK server went first
+        while sd._initialized:
+            sd._terminate()
+    proc.terminate()
+    proc.wait()

@@ -101,3 +101,56 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
     assert jack_run.summary["callback"]["p99_ms"] < 0.5 * jack_run.summary["callback"]["block_ms"]
     a, b = jack_run.summary["reduction_db"]["measured_mean"], loop_run.summary["reduction_db"]["measured_mean"]
     assert b >= 10.0 and abs(a - b) <= 1.0, (a, b)
+
+
+def test_the_tests_run_their_own_jack_server(jack_server, sim_jack):
+    """Never the default server (on a lab machine it drives the real interface): sim-jack, started by the
+    tests, registered its ports on the tests' private server."""
+    import os
+
+    import jack
+
+    assert jack_server.startswith("anc-audio-test-") and os.environ["JACK_DEFAULT_SERVER"] == jack_server
+    client = jack.Client("anc-audio-lsp", no_start_server=True, servername=jack_server)
+    try:
+        assert len(client.get_ports(f"{sim_jack}:capture_")) == 35
+    finally:
+        client.close()
+
+
+def test_a_jack_server_that_dies_during_calibration_ends_it_in_one_line(tmp_path):
+    """jackd killed during a take of `calibrate` through the sound-card backend: the device is reported
+    within 2 s of silence, the process exits (no hang in PortAudio, no abort at exit), nothing is written."""
+    import os
+    import signal
+    import time
+
+    from conftest import start_jackd
+
+    name = f"anc-audio-test-dies-{os.getpid()}"
+    server = start_jackd(name)
+    env = {**os.environ, "JACK_DEFAULT_SERVER": name}
+    sim = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", "paper-config3", "--no-noise", "--name",
+                            "anc-sim-dies"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        assert "ready" in sim.stdout.readline()
+        cal = subprocess.Popen([sys.executable, "-m", "anc_audio", "calibrate", "paper-config3", "--backend",
+                                "soundcard", "--device", "anc-sim-dies", "--yes", "--out", str(tmp_path / "cal")],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        time.sleep(6.0)  # inside the first takes
+        server.send_signal(signal.SIGKILL)
+        t0 = time.monotonic()
+        out, err = cal.communicate(timeout=30)
+        took = time.monotonic() - t0
+        assert cal.returncode == 1, (out[-500:], err)
+        assert err.startswith("anc-audio: error: ") and err.count("\n") == 1, err
+        assert "the device stopped answering" in err or "cannot open the stream" in err, err
+        assert took < 10.0  # 2 s to notice, at most 3 s for PortAudio to let go
+        assert not (tmp_path / "cal").exists()
+        assert sim.wait(10) == 1  # sim-jack noticed too, and said so
+        assert "the JACK server let 'anc-sim-dies' go" in sim.stdout.read()
+    finally:
+        for p in (sim, server):
+            if p.poll() is None:
+                p.kill()
+                p.wait()

@@ -15,7 +15,7 @@ def soundcard_rig(tmp_path, **device):
     d = {"name": "card", "backend": "soundcard", "control": {"rate_hz": rate / 40, "frequency_hz": 280},
          "device": {"name": "system", "inputs": 2, "outputs": 2, "samplerate_hz": 48000, "blocksize": 256,
                     **device},
-         "channels": {"inner": [1], "outer": [2], "actuators": [1, 2]}}
+         "channels": {"inner": [1], "outer": [2], "actuators": [1], "primary": 2}}
     return rig.from_dict(d, str(tmp_path / "card.yaml"))
 
 

@@ -13,7 +13,7 @@ from anc_audio.cli import main
 def _sphere_rig(solver):
     data = {
         "name": f"sphere-{solver}", "backend": "sim",
-        "channels": {"inner": ["1-26"], "outer": ["27-52"], "actuators": ["1-26"]},
+        "channels": {"inner": ["1-26"], "outer": ["27-52"], "reference": 53, "actuators": ["1-26"]},
         "control": {"frequency_hz": 280},
         "scene": {
             "body": {"shape": "sphere", "radius": 0.3},

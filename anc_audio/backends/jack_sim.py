@@ -56,8 +56,10 @@ class JackSimulator:
                           for i in range(simulator.outputs)]
         self._dac = np.zeros((max(self.client.blocksize, 1) * 8, simulator.outputs), np.float32)
         self._lock = threading.Lock()
+        self.lost = None  # why the JACK server let the client go (it stopped, or threw the client out)
         self.client.set_process_callback(self._process)
         self.client.set_xrun_callback(self._xrun)
+        self.client.set_shutdown_callback(self._shutdown)
         self.client.activate()
 
     def _process(self, frames):
@@ -78,10 +80,14 @@ class JackSimulator:
     def _xrun(self, delay_usecs):
         self.xruns += 1
 
+    def _shutdown(self, status, reason):
+        self.lost = reason or "the server stopped"
+
     def close(self):
-        """Leave the JACK graph."""
-        self.client.deactivate()
-        self.client.close()
+        """Leave the JACK graph (nothing to leave once the server is gone)."""
+        if self.lost is None:
+            self.client.deactivate()
+            self.client.close()
 
     def __enter__(self):
         return self

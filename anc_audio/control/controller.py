@@ -268,6 +268,12 @@ class Controller:
         return self.fs[3] <= 0.0
 
     @property
+    def silent(self):
+        """True once the gain is zero and the last block played nothing (the interpolation filter's tail out)."""
+        row = min(self.block, self.log.shape[0]) - 1
+        return self.faded and row >= 0 and self.log[row, LOG_FIELDS.index("peak")] == 0.0
+
+    @property
     def diverged(self):
         return int(self.fs[0]) == DIVERGED
 
