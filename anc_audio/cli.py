@@ -318,7 +318,7 @@ def cmd_sim_jack(args):
 
         threading.Thread(target=commands, daemon=True).start()
         try:
-            while not stop.wait(0.2) and js.lost is None:
+            while not stop.wait(0.2) and js.lost is None and js.error is None:
                 pass
         except KeyboardInterrupt:
             pass
@@ -326,7 +326,8 @@ def cmd_sim_jack(args):
             raise DeviceError(f"the JACK server let {js.name!r} go after {js.periods} periods: {js.lost}")
         if js.error is not None:
             raise js.error
-        print(f"{js.periods} periods simulated, {js.xruns} JACK xruns", flush=True)
+        print(f"{js.periods} periods simulated, {js.xruns} JACK xruns, {js.late} periods late (recorded as NaN)",
+              flush=True)
     return 0
 
 

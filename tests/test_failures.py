@@ -258,6 +258,26 @@ def test_a_run_checks_its_folder_first_and_keeps_its_summary_when_the_log_fails(
     assert s["log"] is None and s["reduction_db"]["measured_mean"] > 3
 
 
+def test_a_take_with_nan_or_inf_is_retaken_like_one_with_an_xrun(make_rig, scene_cache, tmp_path):
+    """No interface records a NaN; a simulated one marks a period it could not compute so (sim-jack)."""
+    rig = make_rig(**FAST)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    sim = backend.simulator
+    real, calls = sim.process, {"n": 0}
+
+    def glitch(dac):
+        out = real(dac)
+        calls["n"] += 1
+        if calls["n"] == 40:  # inside the first sweep's take
+            out[:, 0] = np.nan
+        return out
+
+    sim.process = glitch
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False, say=print)
+    assert any(n.endswith("256 frames of NaN or Inf, retaken") for n in cal.notes), cal.notes
+    assert np.all(np.isfinite(cal.G))
+
+
 def test_a_json_file_that_cannot_be_written_is_refused_first(tmp_path):
     res = _cli("check", "paper-config3", "--json", tmp_path / "no" / "such" / "x.json")
     assert res.returncode == 1

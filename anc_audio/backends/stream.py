@@ -237,6 +237,9 @@ class Take:
     samplerate_hz : int
     xruns : int
         Blocks whose status reported an overflow or underflow.
+    invalid_frames : int
+        Frames with a NaN or Inf on some input (no interface records one; a simulated interface marks
+        a period it could not simulate in time so), as bad as an xrun.
     status : CallbackFlags
         Every flag seen during the take.
     """
@@ -245,6 +248,12 @@ class Take:
     samplerate_hz: int
     xruns: int
     status: CallbackFlags
+    invalid_frames: int = 0
+
+    @property
+    def clean(self):
+        """True when nothing was lost or invented: no xrun, no invalid sample."""
+        return self.xruns == 0 and self.invalid_frames == 0
 
 
 def playrec(backend, signal, extra_frames=0, timeout_s=None):
@@ -297,7 +306,8 @@ def playrec(backend, signal, extra_frames=0, timeout_s=None):
         watchdog = Watchdog(stream, limit)
         while not watchdog.wait(done):
             pass
-    return Take(recording, backend.samplerate_hz, state["xruns"], flags)
+    invalid = int(np.count_nonzero(~np.isfinite(recording).all(axis=1)))
+    return Take(recording, backend.samplerate_hz, state["xruns"], flags, invalid)
 
 
 def prefault(*arrays):

@@ -221,11 +221,12 @@ class Measurement:
         for attempt in range(cal.retakes + 1):
             take = playrec(self.backend, signal)
             out.measurement_seconds += len(signal) / self.rate
-            if take.xruns == 0:
+            if take.clean:
                 if cal.keep_raw:
                     out.recordings[name] = take.recording
                 return take.recording
-            out.notes.append(f"{out.stage}/{name}: {take.xruns} xrun(s), retaken")
+            what = f"{take.xruns} xrun(s)" if take.xruns else f"{take.invalid_frames} frames of NaN or Inf"
+            out.notes.append(f"{out.stage}/{name}: {what}, retaken")
         raise CalibrationError(f"take {name!r}: xruns in all {cal.retakes + 1} attempts: raise device.blocksize or "
                                "close other audio programs")
 
