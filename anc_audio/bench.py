@@ -23,6 +23,7 @@ import numpy as np
 from .control import kernels
 from .control.controller import Controller
 from .control.felms import PRECISIONS
+from .errors import ControlError
 from .rig import from_dict
 
 PAPER_RIGS = ("paper-config1", "paper-config2", "paper-config3")
@@ -124,6 +125,9 @@ def numpy_felms_us(paths, taps, samples):
         return _median_time(lambda: numpy_felms(paths, taps, p, x), 3, min_s=0.5) / samples * 1e6
 
 
+WARM_UP_S = 1.5  # without control before the timing, as a run's --before (at least 1.5 s)
+
+
 def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     """Time the controller's per-block work and its FELMS for `rig` (a sound-card or simulated rig).
 
@@ -139,8 +143,6 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     paths = paths or synthetic_paths(rig)
     block = rig.device.blocksize
     c = Controller(rig, paths, block, record_s=1.0, step=1e-9)
-    c.start_control()
-    c.fs[0] = kernels.ADAPTING  # ramp skipped: the full per-block work
     rng = np.random.default_rng(2)
     n_blocks = 16
     ins = (1e-3 * rng.standard_normal((n_blocks, block, rig.device.inputs))).astype(np.float32)
@@ -152,6 +154,14 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
         c.log[:] = 0.0
         c.rec_pos[0] = 0
         i[0] += 1
+
+    # as a run does: the error's level measured without control first (the watchdog's baseline), then
+    # control started; the ramp is skipped, so that every timed block does the full work of adapting
+    for _ in range(int(np.ceil(WARM_UP_S * rig.device.samplerate_hz / block))):  # the paths' histories filled,
+        one_block()  # the smoothed level settled (its time constant is 0.2 s)
+    c.start_control()
+    c.fs[3], c.fs[0] = 1.0, kernels.ADAPTING
+    w_before = c.W.copy()
 
     per_sample_rows = block / c.factor
     fe = c.felms
@@ -166,6 +176,7 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     with one_thread():
         s_block = _median_time(one_block, repeats)
         s_felms = _median_time(felms_only, repeats) / k
+    check_adapting(c, w_before, rig.name)
     frontend = 2 * (len(c.decimator.h) * len(c.in_cols) * per_sample_rows
                     + c.interpolator.history * (len(ch.actuators) + 1) * block)
     flops = fe.flops_per_sample() * per_sample_rows + frontend
@@ -178,7 +189,18 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
             "precision": ctl.precision, "us_per_sample": s_block / per_sample_rows * 1e6,
             "core_fraction": s_block / (block / rig.device.samplerate_hz), "gflops": flops / s_block / 1e9,
             "felms_us_per_sample": s_felms * 1e6, "numpy_us_per_sample": np_us,
-            "numpy_ratio": np_us / (s_felms * 1e6)}
+            "numpy_ratio": np_us / (s_felms * 1e6), "state_after": c.mode}
+
+
+def check_adapting(controller, w_before, name):
+    """Fail loudly unless every timed block adapted: the state is still "adapting" (diverged, stopped and
+    frozen are sticky or counted) and the control filters moved."""
+    if controller.mode != "adapting" or np.array_equal(controller.W, w_before):
+        why = f" ({controller.reason})" if controller.reason else ""
+        raise ControlError(f"bench {name}: the controller was {controller.mode!r}{why} after the timed blocks, "
+                           "with its filters " + ("unchanged" if np.array_equal(controller.W, w_before) else
+                                                  "moved") + ": the figures would not be those of a controller "
+                           "that adapts")
 
 
 def case_rig(rig, taps=None, update=None, precision=None, blocksize=None):

@@ -476,8 +476,8 @@ def main(argv=None):
         if args.debug:
             raise
         code, message = 1, f"anc-audio: error: {exc}\n"
-    except KeyboardInterrupt:
-        code, message = 130, "Interrupted by user\n"
+    except KeyboardInterrupt as exc:  # a take's Interrupted says which signal, after its fade-out
+        code, message = 128 + getattr(exc, "signum", 2), "Interrupted by user\n"
     if message:
         sys.stderr.write(message)
     if argv is None:

@@ -8,6 +8,7 @@ rows and recorded control-rate signals), reads the simulator's truth taps,
 and on Ctrl+C fades out before closing.
 """
 
+import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,8 +22,7 @@ from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
 from .files import describe
 
-EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 3, 130, 143  # 128 + SIGINT, SIGTERM
-SIGNAL_NAMES = {2: "SIGINT", 15: "SIGTERM"}
+EXIT_OK, EXIT_DIVERGED = 0, 3  # after SIGINT or SIGTERM: 128 + the signal's number (130, 143)
 QUIET_BLOCKS = 3  # silent blocks kept running (and logged) after the fade-out on Ctrl+C, before closing
 EVAL_S = 5.0  # the converged window: the last seconds of the run
 SETTLE_S = 1.0  # skipped at the start (filters filling)
@@ -132,7 +132,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     code = EXIT_OK
     live = _Live(ctl, calibration, windows) if display else None
     t0 = time.perf_counter()
-    stop_s = None
+    stop_s, stopped_by = None, None
     stream = backend.stream(callback, finished_callback=done.set)
     try:
         with Interrupts() as interrupts, no_stalls(), stream:
@@ -146,6 +146,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                     ctl.stop()
                     stopping["asked"] = True
                     code = 128 + interrupts.signum
+                    stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
                 if truth:
                     truth.pull()
                 if live:
@@ -180,8 +181,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode,
         "step": float(ctl.fs[1]), "audio_seconds": elapsed, "wall_seconds": wall,
         "backend": getattr(backend, "name", type(backend).__name__),
-        "stopped_by": None if stop_s is None else {"signal": SIGNAL_NAMES.get(code - 128, str(code - 128)),
-                                                   "at_s": stop_s},
+        "stopped_by": stopped_by,
     }
     result = RunResult(summary, per_mic, ctl, code)
     if out_dir is not None:

@@ -101,6 +101,9 @@ def main():
             while time.monotonic() - t0 < 60 * args.minutes and not done.is_set():
                 time.sleep(0.5)
         wall = time.monotonic() - t0
+        import sounddevice
+
+        sounddevice._terminate()  # before the server goes: PortAudio asserts at exit on a server gone first
         sim.stdin.write("quit\n")
         sim.stdin.flush()
         tail = sim.stdout.read().strip().splitlines()[-1]

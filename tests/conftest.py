@@ -101,10 +101,14 @@ def start_jackd(name, rate=48000, period=256):
         if os.environ.get("CI"):
             pytest.fail("jackd is not installed (apt install jackd2)")
         pytest.skip("jackd is not installed")
+    import tempfile
+
+    log = tempfile.TemporaryFile("w+")
     for mode in (["-R", "-P", "70"], ["--no-realtime"]):  # real-time where the machine allows it
         proc = subprocess.Popen(["jackd", "-n", name, *mode, "-d", "dummy", "-r", str(rate), "-p", str(period)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        for _ in range(50):
+                                stdout=log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline:
             time.sleep(0.1)
             client = _jack_client(server=name)
             if client is not None:
@@ -114,7 +118,8 @@ def start_jackd(name, rate=48000, period=256):
                 break
         proc.terminate()
         proc.wait()
-    pytest.fail(f"jackd -n {name} -d dummy did not start")
+    log.seek(0)
+    pytest.fail(f"jackd -n {name} -d dummy did not start: {log.read()[-600:]}")
 
 
 def _reread_portaudio():

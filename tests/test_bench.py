@@ -42,3 +42,26 @@ def test_the_numpy_baseline_is_the_felms():
     u, e, W = bench.numpy_felms(paths, 6, p, x[:, 0], 1e-9)
     assert np.abs(u - u_ref).max() < 1e-12 and np.abs(e - e_ref).max() < 1e-12
     assert np.abs(W - W_ref[:, :, 0]).max() < 1e-18
+
+
+def test_every_timed_block_adapts_or_the_bench_fails_loudly(monkeypatch):
+    """The bench times a controller as a run leaves it: adapting, its filters moving. A controller that
+    diverged, stopped or froze during the timing (as when its baseline level was 1e-30) is an error."""
+    import pytest
+
+    from anc_audio.control.controller import Controller
+    from anc_audio.errors import ControlError
+
+    rig = bench.synthetic_rig("tiny", 3, 2, 2, 8, update=4, precision="float32")
+    case = bench.controller_case(rig, repeats=3)
+    assert case["state_after"] == "adapting"
+    real = Controller.start_control
+
+    def no_baseline(self):  # the bench before: control started before any block measured the level
+        real(self)
+        self.fs[4] = 1e-30
+
+    monkeypatch.setattr(Controller, "start_control", no_baseline)
+    with pytest.raises(ControlError, match=r"^bench tiny: the controller was 'diverged' \(estimated error rose far "
+                                           r"above its level before control\) after the timed blocks"):
+        bench.controller_case(rig, repeats=3)

@@ -437,6 +437,43 @@ def test_a_signal_fades_the_loudspeakers_out_then_closes(calibrated, sphere_file
     assert s["reduction_db"]["measured_mean"] > 3  # evaluated on the last seconds before the signal
 
 
+def test_ctrl_c_during_a_take_fades_the_sweep_out_then_ends_the_take(make_rig, scene_cache):
+    """A calibration take interrupted mid-sweep: the loudspeakers go to zero over the 50 ms fade while the
+    stream still runs (a sweep cut mid-cycle is a click), then the take ends with Interrupted."""
+    import threading
+
+    from anc_audio.backends import playrec
+    from anc_audio.backends.stream import Interrupted
+    from anc_audio.dsp import FADE_S
+
+    rig = make_rig(**FAST)
+    backend = open_backend(rig, cache_dir=scene_cache, paced=True)
+    sim = backend.simulator
+    real, played = sim.process, []
+
+    def watch(dac):
+        played.append(dac[:, 0].copy())
+        return real(dac)
+
+    sim.process = watch
+    t = np.arange(4 * 48000) / 48000
+    drive = np.zeros((len(t), backend.outputs), np.float32)
+    drive[:, 0] = 0.5 * np.sin(2 * np.pi * 280 * t)
+    threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT)).start()
+    with pytest.raises(Interrupted) as info:
+        playrec(backend, drive)
+    assert info.value.signum == signal.SIGINT
+    out = np.concatenate(played)
+    assert 0.8 * 48000 < len(out) < 1.5 * 48000  # it stopped soon after the signal, not at the end of 4 s
+    blocks = [b for b in range(len(out) // 256)
+              if not np.allclose(out[b * 256:(b + 1) * 256], drive[b * 256:(b + 1) * 256, 0], atol=1e-6)]
+    start = 256 * blocks[0]  # the fade begins with a block
+    end = start + int(FADE_S * 48000)
+    assert np.all(out[end:] == 0.0) and len(out) - end >= 256  # silent, and a silent block was played
+    ramp = np.linspace(1, 0, end - start, endpoint=False)
+    assert np.allclose(out[start:end], drive[start:end, 0] * ramp, atol=1e-6)
+
+
 class _FakeStream:
     def __init__(self):
         self.callbacks = 0

@@ -197,10 +197,9 @@ class SoundcardStream:
         calls = {"stop": lambda: self._stream.stop(ignore_errors=True),
                  "abort": lambda: self._stream.abort(ignore_errors=True),
                  "close": lambda: (self._stream.abort(ignore_errors=True), self._stream.close(ignore_errors=True))}
-        if method == "close" or self.stalled:
-            self._closed = True
+        self._closed = method == "close"
         if not _bounded(calls[method], f"stream {method}"):
-            self._closed = True
+            self._closed = True  # left behind: never touched again
             if self._guard.exception is None:
                 self._guard.exception = DeviceError(f"the device stopped answering: PortAudio did not {method} "
                                                     f"the stream within {CLOSE_S:g} s")

@@ -24,6 +24,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from ..dsp import FADE_S
 from ..errors import DeviceError
 
 
@@ -104,7 +105,16 @@ class Guard:
             raise exc
 
 
+MAX_FRAMES = 16384  # the longest block a callback is given (device.blocksize's bound)
 STALL_S = 2.0  # a stream whose callbacks stop this long is reported (a JACK server killed, a device pulled)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl+C or SIGTERM ended a take after its fade-out; `signum` says which."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
 
 
 class Interrupts:
@@ -281,8 +291,11 @@ def playrec(backend, signal, extra_frames=0, timeout_s=None):
     total = signal.shape[0] + int(extra_frames)
     recording = np.zeros((total, backend.inputs), np.float32)
     flags = CallbackFlags()
-    state = {"pos": 0, "xruns": 0}
+    state = {"pos": 0, "xruns": 0, "fade_at": None}
     done = threading.Event()
+    fade = int(round(FADE_S * backend.samplerate_hz))
+    ramp = np.zeros(fade + MAX_FRAMES, np.float32)  # on Ctrl+C: from full gain to silence in FADE_S
+    ramp[:fade] = np.linspace(1.0, 0.0, fade, endpoint=False)
 
     def callback(indata, outdata, frames, time, status):
         pos = state["pos"]
@@ -296,16 +309,24 @@ def playrec(backend, signal, extra_frames=0, timeout_s=None):
         m = max(0, min(frames, signal.shape[0] - pos))
         outdata[:m] = signal[pos:pos + m]
         state["pos"] = pos + n
+        if state["fade_at"] is not None:
+            k = min(pos - state["fade_at"], fade)
+            np.multiply(outdata[:m], ramp[k:k + m, None], out=outdata[:m])
+            if k >= fade:
+                raise CallbackStop  # a silent block played: close
         if state["pos"] >= total:
             raise CallbackStop
 
     stream = backend.stream(callback, finished_callback=done.set)
     limit = timeout_s if timeout_s is not None else 2 * total / backend.samplerate_hz + 10.0
     prefault(recording)
-    with no_stalls(), stream:
+    with Interrupts() as interrupts, no_stalls(), stream:
         watchdog = Watchdog(stream, limit)
         while not watchdog.wait(done):
-            pass
+            if interrupts.requested and state["fade_at"] is None:
+                state["fade_at"] = state["pos"]  # fade the outputs out while the stream runs, then stop
+    if interrupts.requested:
+        raise Interrupted(interrupts.signum)
     invalid = int(np.count_nonzero(~np.isfinite(recording).all(axis=1)))
     return Take(recording, backend.samplerate_hz, state["xruns"], flags, invalid)
 

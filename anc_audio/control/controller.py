@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from ..dsp import FADE_S  # noqa: F401 - the fade-out on divergence or stop
 from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from . import kernels
@@ -24,7 +25,6 @@ MODES = {OFF: "off", RAMPING: "ramping", ADAPTING: "adapting", FROZEN: "frozen",
 REASONS = {kernels.NO_REASON: "", kernels.REASON_NAN: "NaN or Inf in the signals or the filters",
            kernels.REASON_NORM: "control filter norm beyond its bound",
            kernels.REASON_ERROR: "estimated error rose far above its level before control"}
-FADE_S = 0.05  # fade-out on divergence or stop
 ERROR_RISE = 4.0  # diverged when the smoothed |e|^2 exceeds this many times its level before control
 XRUN_FREEZE_S = 0.1  # adaptation frozen this long after an xrun
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2

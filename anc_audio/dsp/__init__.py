@@ -5,3 +5,7 @@
 # the kernels, so that the rig's validation can use them without loading numba.
 PASS_FRACTION = 0.4
 STOP_FRACTION = 0.6
+
+# The loudspeakers' fade-out on a stop, a divergence or Ctrl+C (the controller's and a calibration take's):
+# short enough to cut a diverging drive at once, long enough not to click.
+FADE_S = 0.05
