@@ -89,7 +89,7 @@ def synthetic_paths(rig, seed=0):
 
 def numpy_felms(paths, taps, p, x, alpha=1e-9):
     """A plain NumPy per-sample FELMS: tap-delay lines shifted in place, one tensor product per sum of
-    DESIGN.md section 8, W (K x A) updated every sample (the form of the adaptive filters in Python
+    docs/design.md section 6, W (K x A) updated every sample (the form of the adaptive filters in Python
     packages such as pyroomacoustics and padasip). Returns u, e and W."""
     G, H_i, H = paths["G"], paths["H_i"], paths["H"]
     Lg, Mo, Ni = G.shape

@@ -290,9 +290,8 @@ def cmd_sim_jack(args):
 
     from .backends.jack_sim import COMMANDS, JackSimulator, command
     from .backends.simulator import Simulator
-    from .errors import DeviceError
-
     from .backends.stream import no_stalls
+    from .errors import DeviceError
 
     r = load_rig(args.rig)
     sim = Simulator(r, noise=not args.no_noise)

@@ -9,6 +9,7 @@ and on Ctrl+C fades out before closing.
 """
 
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -137,6 +138,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     try:
         with Interrupts() as interrupts, no_stalls(), stream:
             watchdog = Watchdog(stream)
+            print(f"{rig.name}: running {duration_s:g} s, control from {before_s:g} s; Ctrl+C fades the "
+                  "loudspeakers out and stops", file=sys.stderr, flush=True)
             if live:
                 live.start()
             while not watchdog.wait(done):

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/jack_xruns.py [--minutes 10] [--period 256] [--json FILE]
 
-Starts its own JACK server (``jackd -n anc-audio-bench-PID -R -d dummy``, never the default one), runs
+Starts its own JACK server (``jackd -n anc-audio-bench -R -d dummy``, never the default one), runs
 ``anc-audio sim-jack paper-config3`` on it and, in this process, a sounddevice stream on that device
 (every input recorded into a ring, noise on every output, as calibration and run do), for `--minutes`.
 Then it reports the xruns JACK counted, whose they were by jackd's own log (its dummy driver's timer
@@ -61,7 +61,7 @@ def main():
     args = ap.parse_args()
 
     lat = wakeup_lateness(args.probe_s)
-    server = f"anc-audio-bench-{os.getpid()}"
+    server = "anc-audio-bench"  # fixed: a server that dies unregistered is reclaimed by the next of its name
     env = {**os.environ, "JACK_DEFAULT_SERVER": server}
     os.environ["JACK_DEFAULT_SERVER"] = server  # before PortAudio starts in this process
     log = tempfile.NamedTemporaryFile("w+", suffix=".log", prefix="jackd-", delete=False)

@@ -5,18 +5,21 @@ import os
 import numpy as np
 import pytest
 
-# The JACK tests run their own server under this name and never touch the default one: on a lab machine
-# that one drives the real interface (the tests would play into its loudspeakers) and has its own
-# settings. Set before anything starts PortAudio or libjack in this process, and inherited by every
-# process the tests start (sim-jack, calibrate), it is the only server they see.
-JACK_SERVER = f"anc-audio-test-{os.getpid()}"
-os.environ["JACK_DEFAULT_SERVER"] = JACK_SERVER
-
 from anc_audio.acoustics.scene import SceneSpec
 from anc_audio.acoustics.sources import Source
 from anc_audio.geometry import Body
 
 C = 343.2
+
+# The JACK tests run their own server under this name and never touch the default one: on a lab machine
+# that one drives the real interface (the tests would play into its loudspeakers) and has its own
+# settings. Set before anything starts PortAudio or libjack in this process (nothing imported above
+# does), and inherited by every process the tests start (sim-jack, calibrate), it is the only server
+# they see.
+# A fixed name, not one per run: a server that dies without unregistering (SIGKILL) leaves its entry in
+# libjack's registry of at most 8 servers, and only a later server of the same name reclaims it.
+JACK_SERVER = "anc-audio-test"
+os.environ["JACK_DEFAULT_SERVER"] = JACK_SERVER
 
 
 @pytest.fixture
@@ -103,6 +106,10 @@ def start_jackd(name, rate=48000, period=256):
         pytest.skip("jackd is not installed")
     import tempfile
 
+    other = _jack_client(server=name)
+    if other is not None:
+        other.close()
+        pytest.fail(f"a JACK server named {name!r} is already running (another test run?): stop it first")
     log = tempfile.TemporaryFile("w+")
     for mode in (["-R", "-P", "70"], ["--no-realtime"]):  # real-time where the machine allows it
         proc = subprocess.Popen(["jackd", "-n", name, *mode, "-d", "dummy", "-r", str(rate), "-p", str(period)],
@@ -113,7 +120,8 @@ def start_jackd(name, rate=48000, period=256):
             client = _jack_client(server=name)
             if client is not None:
                 client.close()
-                return proc
+                if proc.poll() is None:
+                    return proc
             if proc.poll() is not None:
                 break
         proc.terminate()

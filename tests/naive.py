@@ -17,7 +17,7 @@ def interpolate(z, g, factor):
 
 
 def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1):
-    """The FELMS of DESIGN.md section 8, sample by sample, on whole signals (zero initial state).
+    """The FELMS of docs/design.md section 6, sample by sample, on whole signals (zero initial state).
 
     p (N x N_i), x (N x R), G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W0 (K, A, R).
     With `update` > 1, W changes at the end of every `update` samples: leakage gamma per sample and the

@@ -13,8 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import SPHERE_RIG
 
-from anc_audio import cli, rig as rigs
+from anc_audio import cli
+from anc_audio import rig as rigs
 from anc_audio.backends import open_backend
 from anc_audio.backends.stream import Watchdog
 from anc_audio.calibration import calibrate, identify_folder, measure, store
@@ -22,8 +24,6 @@ from anc_audio.control import kernels
 from anc_audio.control.controller import FADE_S
 from anc_audio.dsp.multirate import control_lowpass
 from anc_audio.errors import CalibrationError, DeviceError, RigError
-
-from conftest import SPHERE_RIG
 
 FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
 RIGS = Path(__file__).resolve().parent.parent / "rigs"
@@ -195,12 +195,10 @@ def test_too_little_free_space_is_refused_before_measuring(make_rig, scene_cache
     frames = (1 + 4) * (48000 + int(0.3 * 48000))  # the noise take, 3 actuators and the primary
     assert m.planned_bytes() == frames * 8 * 4 + len(m.frequencies) * 7 * 4 * 24
     no_takes(monkeypatch)
-    import shutil as sh
-
-    usage = sh.disk_usage(tmp_path)
+    usage = shutil.disk_usage(tmp_path)
     monkeypatch.setattr(shutil, "disk_usage", lambda p: usage._replace(free=5 << 20))
-    with pytest.raises(CalibrationError, match=r": 5 MB free, the calibration folder .*cal needs about \d+ MB: free some "
-                                               "space or choose another place$"):
+    with pytest.raises(CalibrationError, match=r": 5 MB free, the calibration folder .*cal needs about \d+ MB: "
+                                               "free some space or choose another place$"):
         calibrate(rig, backend, tmp_path / "cal")
 
 
@@ -416,9 +414,11 @@ def test_a_signal_fades_the_loudspeakers_out_then_closes(calibrated, sphere_file
                              str(tmp_path / "cal"), "--duration", "60", "--before", "2", "--no-display", "--out",
                              str(tmp_path / "runs"), "--json", str(tmp_path / "run.json")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(9.0)  # start-up, then 2 s without control, then adaptation
+    first = proc.stderr.readline()  # the stream runs
+    assert "Ctrl+C fades the loudspeakers out and stops" in first, first + proc.stderr.read()
+    time.sleep(7.0)  # 2 s without control, then adaptation
     proc.send_signal(getattr(signal, signame))
-    out, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=30)
     assert proc.returncode == code, err
     assert f"anc-audio: {signame} at " in err and "Traceback" not in err
     s = json.loads((tmp_path / "run.json").read_text())

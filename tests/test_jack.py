@@ -123,7 +123,7 @@ def test_the_tests_run_their_own_jack_server(jack_server, sim_jack):
 
     import jack
 
-    assert jack_server.startswith("anc-audio-test-") and os.environ["JACK_DEFAULT_SERVER"] == jack_server
+    assert jack_server == "anc-audio-test" and os.environ["JACK_DEFAULT_SERVER"] == jack_server
     client = jack.Client("anc-audio-lsp", no_start_server=True, servername=jack_server)
     try:
         assert len(client.get_ports(f"{sim_jack}:capture_")) == 35
@@ -140,7 +140,7 @@ def test_a_jack_server_that_dies_during_calibration_ends_it_in_one_line(tmp_path
 
     from conftest import start_jackd
 
-    name = f"anc-audio-test-dies-{os.getpid()}"
+    name = "anc-audio-test-dies"  # fixed: the next run's server reclaims the registry entry this kill leaves
     server = start_jackd(name)
     env = {**os.environ, "JACK_DEFAULT_SERVER": name}
     sim = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", "paper-config3", "--no-noise", "--name",

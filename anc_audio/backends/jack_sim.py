@@ -112,7 +112,7 @@ class JackSimulator:
         m = self._mem
         self._head = m[:8 * jk.HEADER].view(np.int64)
         self._head[[jk.FRAMES, jk.SLOTS, jk.DEPTH, jk.INPUTS, jk.OUTPUTS]] = frames, SLOTS, depth, n_in, n_out
-        self._head[[jk.PORTS, jk.DAC, jk.ADC, jk.SEM]] = offsets["ports"], offsets["dac"], offsets["adc"], offsets["sem"]
+        self._head[[jk.PORTS, jk.DAC, jk.ADC, jk.SEM]] = [offsets[k] for k in ("ports", "dac", "adc", "sem")]
         ports = m[offsets["ports"]:offsets["ports"] + sizes["ports"]].view(np.int64)
         ports[:] = [int(jack._ffi.cast("uintptr_t", p._ptr)) for p in self._capture + self._playback]
         self._dac = m[offsets["dac"]:offsets["dac"] + sizes["dac"]].view(np.float32).reshape(SLOTS, frames, n_out)

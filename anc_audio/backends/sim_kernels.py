@@ -1,4 +1,4 @@
-"""Compiled kernels of the loopback simulator (numba, explicit signatures; see DESIGN.md section 9)."""
+"""Compiled kernels of the loopback simulator (numba, explicit signatures; see docs/design.md section 7)."""
 
 from numba import float32, float64, int64, njit, void
 

@@ -6,7 +6,7 @@ input channels), through the scene's transfer matrices as causal FIRs. It
 knows nothing of streams or callbacks: :mod:`anc_audio.backends.loopback` runs
 it as a sound card, :mod:`anc_audio.backends.jack_sim` as a JACK client.
 
-Signal chain of every acoustic path (DESIGN.md section 10)::
+Signal chain of every acoustic path (docs/design.md section 9)::
 
     drive --decimate--> internal rate --loudspeaker gain, band-pass--> acoustics (FIR)
           --+ background noise--> interpolate --+ mic self-noise--> mic gain --clip--> recorded

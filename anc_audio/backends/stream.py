@@ -1,4 +1,4 @@
-"""The stream contract shared by every backend (DESIGN.md section 6).
+"""The stream contract shared by every backend (docs/design.md section 4).
 
 A backend is opened from a rig and runs a block callback with
 python-sounddevice's signature and meaning::

@@ -1,4 +1,4 @@
-"""Calibration: measure with and without the body, identify G, H_i and H_p, keep them (DESIGN.md section 7).
+"""Calibration: measure with and without the body, identify G, H_i and H_p, keep them (docs/design.md section 5).
 
 :func:`calibrate` runs the stages on a backend and writes ``calibrate/NAME/``;
 :func:`identify_folder` recomputes the identification from the stored FRFs;

@@ -1,4 +1,4 @@
-"""Identification of the scattering filters G (paper section 2.2, DESIGN.md section 7).
+"""Identification of the scattering filters G (paper section 2.2, docs/design.md section 5).
 
 At each frequency, with the calibration sources as columns,
 

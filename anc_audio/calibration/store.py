@@ -182,7 +182,7 @@ class Calibration:
 
 
 def from_stages(key, present, removed, lam=None):
-    """Identify G, H_i, H_p from the two stages (DESIGN.md section 7).
+    """Identify G, H_i, H_p from the two stages (docs/design.md section 5).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""The real-time controller: built from a calibration, run in the stream callback (DESIGN.md sections 8, 9).
+"""The real-time controller: built from a calibration, run in the stream callback (docs/design.md sections 6, 7).
 
 :class:`Controller` turns the calibration's FIRs into the dense, lag-first
 arrays of :mod:`anc_audio.control.kernels`, preallocates every buffer,

@@ -1,4 +1,4 @@
-"""Compiled kernels of the controller (numba only; DESIGN.md sections 8 and 9).
+"""Compiled kernels of the controller (numba only; docs/design.md sections 6 and 7).
 
 :func:`felms` is the filtered-error LMS of the paper (section 2.3, eq. 8-10)
 with the scattered-error estimator::
