@@ -167,3 +167,7 @@ def test_a_jack_server_that_dies_during_calibration_ends_it_in_one_line(tmp_path
             if p.poll() is None:
                 p.kill()
                 p.wait()
+        from pathlib import Path
+
+        for f in Path("/dev/shm").glob(f"jack*_{name}_*"):  # what the killed server left of its own
+            f.unlink(missing_ok=True)
