@@ -201,6 +201,17 @@ def _run_folder(args, r):
     return Path(args.out) / f"{r.name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def _events(args, r):
+    """The --events file's changes, read and checked once (before any calibration or stream)."""
+    if not args.events:
+        return []
+    if not hasattr(args, "loaded_events"):
+        from .backends.events import load
+
+        args.loaded_events = load(args.events, r)
+    return args.loaded_events
+
+
 def _run(args, r, cal, backend):
     from . import monitor
     from .errors import ControlError
@@ -210,7 +221,7 @@ def _run(args, r, cal, backend):
     out = _run_folder(args, r)
     check_destination(out, 8 << 20, "run folder", ControlError)  # before the run, not after it
     result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, step=args.step,
-                         display=not args.no_display, out_dir=out)
+                         display=not args.no_display, out_dir=out, events=_events(args, r))
     print_run(result.summary)
     write_json(args.json, result.summary)
     if result.exit_code == monitor.EXIT_DIVERGED:
@@ -230,6 +241,7 @@ def cmd_run(args):
     from .calibration import store
 
     r = load_rig(args.rig)
+    _events(args, r)
     folder = Path(args.calibration) if args.calibration else Path("calibrate") / r.name
     store.load(folder, r)  # refuse a mismatched calibration before opening any device
     backend = _backend(args, r, paced=not args.fast)
@@ -244,6 +256,7 @@ def cmd_demo(args):
     r = load_rig(args.rig)
     if r.scene is None:
         raise RigError(f"{r.path}: demo runs on the simulator, and this rig has no scene")
+    _events(args, r)
     folder = Path("calibrate") / r.name
     args.backend, args.device, args.no_noise = "sim", None, False
     backend = _backend(args, r, paced=not args.fast)
@@ -288,7 +301,8 @@ def cmd_devices(args):
 def cmd_sim_jack(args):
     import threading
 
-    from .backends.jack_sim import COMMANDS, JackSimulator, command
+    from .backends.events import COMMANDS
+    from .backends.jack_sim import JackSimulator, command
     from .backends.simulator import Simulator
     from .backends.stream import no_stalls
     from .errors import DeviceError
@@ -338,6 +352,8 @@ def _run_args(p):
     p.add_argument("--fast", action="store_true", help="simulator: as fast as the CPU allows, not paced")
     p.add_argument("--no-display", action="store_true", help="no live table")
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the log and the figure (default runs)")
+    p.add_argument("--events", metavar="FILE", help="simulator: a YAML list of changes during the run, e.g. "
+                   "[{at_s: 35, event: dead_mic, channel: 9}, {at_s: 40, event: remove_body}]")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
 
 

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .backends import events as apply_event
+from .backends.loopback import LoopbackBackend
 from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Interrupts, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
@@ -79,11 +81,15 @@ class _Truth:
 
 
 def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
-        on_block=None):
+        on_block=None, events=()):
     """Run the controller for `duration_s` seconds on `backend`; evaluate; write the log and figure.
 
     Parameters
     ----------
+    events : sequence of Event, optional
+        Changes to the simulated rig (:mod:`anc_audio.backends.events`), loopback simulator only: each is
+        applied by this thread at the first block boundary at or after its time, the simulated stream
+        held at that boundary meanwhile (its time does not run), so that the change lands on the sample.
     on_block : callable, optional
         ``on_block(controller, indata)`` called in the callback before the kernel, for tests that
         break things (a NaN in the inputs, a step change).
@@ -114,10 +120,14 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             else:
                 sim.set_primary("tone", rig.control.frequency_hz)
         truth = _Truth(sim, windows, rig.control.frequency_hz, ctl.band_hz if ctl.broadband else None)
+    if events and (sim is None or not isinstance(backend, LoopbackBackend)):
+        raise ControlError("--events: scripted changes need the loopback simulator (backend sim)")
+    script = _Script(events, sim, fs, backend.blocksize)
     done = threading.Event()
     stopping = {"asked": False, "quiet": 0}
 
     def callback(indata, outdata, frames, time_info, status):
+        script.hold_if_due(ctl.block)
         if on_block is not None:
             on_block(ctl, indata)
         ctl.callback(indata, outdata, frames, time_info, status)
@@ -142,18 +152,23 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                   "loudspeakers out and stops", file=sys.stderr, flush=True)
             if live:
                 live.start()
-            while not watchdog.wait(done):
-                if interrupts.requested and not stopping["asked"]:
-                    # Ctrl+C or SIGTERM: fade the loudspeakers out while the stream still runs, then close
-                    stop_s = ctl.block * ctl.block_s
-                    ctl.stop()
-                    stopping["asked"] = True
-                    code = 128 + interrupts.signum
-                    stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
-                if truth:
-                    truth.pull()
-                if live:
-                    live.update()
+            try:
+                while not watchdog.wait(done, 0.01 if script.pending else 0.1):
+                    if script.apply_due(ctl.block * ctl.block_s):
+                        watchdog.touch()
+                    if interrupts.requested and not stopping["asked"]:
+                        # Ctrl+C or SIGTERM: fade the loudspeakers out while the stream still runs, then close
+                        stop_s = ctl.block * ctl.block_s
+                        ctl.stop()
+                        stopping["asked"] = True
+                        code = 128 + interrupts.signum
+                        stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
+                    if truth:
+                        truth.pull()
+                    if live:
+                        live.update()
+            finally:
+                script.release()
     finally:
         if live:
             live.close()
@@ -185,6 +200,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "step": float(ctl.fs[1]), "audio_seconds": elapsed, "wall_seconds": wall,
         "backend": getattr(backend, "name", type(backend).__name__),
         "stopped_by": stopped_by,
+        "events": script.applied,
     }
     result = RunResult(summary, per_mic, ctl, code)
     if out_dir is not None:
@@ -194,6 +210,52 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             result.summary["log"] = result.summary["figure"] = None
             result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
     return result
+
+
+class _Script:
+    """Scripted changes to a simulated rig, applied by the main thread at the block they are due.
+
+    The stream's thread holds at the start of that block (:meth:`hold_if_due`) until the main thread
+    has applied them (:meth:`apply_due`): the simulation's time does not run meanwhile, so each change
+    lands on its block's first sample, however fast the simulation runs.
+    """
+
+    def __init__(self, events, sim, fs, blocksize):
+        self.pending = sorted(events, key=lambda e: e.at_s)
+        self.sim, self.fs, self.blocksize = sim, fs, blocksize
+        self.applied = []
+        if self.pending:
+            apply_event.prepare(self.pending, sim)  # a moved body's scene now, not while the stream runs
+        self._block = self._next_block()
+        self._held, self._go = threading.Event(), threading.Event()
+
+    def _next_block(self):
+        return int(np.ceil(self.pending[0].at_s * self.fs / self.blocksize - 1e-9)) if self.pending else None
+
+    def hold_if_due(self, block):
+        """In the stream's thread, before block `block`: wait while the events due are applied."""
+        if self._block is not None and block >= self._block:
+            self._held.set()
+            self._go.wait()
+            self._go.clear()
+
+    def apply_due(self, now_s):
+        """In the main thread: apply what is due if the stream holds for it; True when it did."""
+        if not self._held.is_set():
+            return False
+        while self.pending and self.pending[0].at_s <= now_s + 1e-9:
+            event = self.pending.pop(0)
+            apply_event.apply(self.sim, event)
+            self.applied.append({**event.summary(), "applied_at_s": now_s})
+        self._block = self._next_block()
+        self._held.clear()
+        self._go.set()
+        return True
+
+    def release(self):
+        """Never leave the stream held (closing a held stream would wait for it for ever)."""
+        self._block = None
+        self._go.set()
 
 
 def write_records(result, folder):

@@ -185,28 +185,15 @@ class JackSimulator:
         self.close()
 
 
-COMMANDS = "remove | insert [DX DY DZ] | temperature C | fault dead_mic|clipping|xrun [CHANNEL] | clear | quit"
-
-
 def command(sim, line):
     """Apply one `sim-jack` command line to a simulator (what a person in the room would do); returns the reply."""
-    words = line.split()
-    if not words:
-        return ""
-    cmd, rest = words[0], words[1:]
+    from .events import COMMANDS, apply, parse_command
+
     try:
-        if cmd == "remove":
-            sim.remove_body()
-        elif cmd == "insert":
-            sim.insert_body(tuple(float(v) for v in rest) if rest else None)
-        elif cmd == "temperature":
-            sim.set_temperature(float(rest[0]))
-        elif cmd == "fault":
-            sim.inject_fault(rest[0], channel=int(rest[1]) if len(rest) > 1 else None)
-        elif cmd == "clear":
-            sim.clear_faults()
-        else:
-            return f"error: unknown command {cmd!r} (commands: {COMMANDS})"
-    except (ValueError, IndexError, AncError) as exc:
-        return f"error: {line.strip()}: {exc}"
+        event = parse_command(line, sim.rig)
+        if event is None:
+            return ""
+        apply(sim, event)
+    except AncError as exc:
+        return f"error: {line.strip()}: {exc} (commands: {COMMANDS})"
     return f"ok {line.strip()}"

@@ -201,10 +201,7 @@ class Simulator:
 
         ratio = self._spec.speed_of_sound / speed_of_sound(temperature_c)
         if np.any(offset != 0):
-            body = self._spec.body
-            moved = replace(body, center=tuple(np.asarray(body.center) + offset))
-            spec = replace(self._spec, body=moved)
-            tr = scenes.load_or_compute(spec, self.frequencies, self._cache_dir, self.rig.name)
+            tr = self.moved_transfer(offset)
             present, removed = tr.present, tr.removed
             if ratio != 1.0:
                 raise SceneError("a moved body and a temperature change cannot be simulated together yet")
@@ -215,6 +212,14 @@ class Simulator:
         self._present, self._removed = self._paths_design.design(present, removed, ratio)
         self.body_offset_m = offset
         self.temperature_c = temperature_c
+
+    def moved_transfer(self, offset):
+        """The scene's transfer matrices with the body moved by `offset` (m): from the cache, else computed
+        and cached (a full BEM run for a box: call it before a stream starts)."""
+        body = self._spec.body
+        moved = replace(body, center=tuple(np.asarray(body.center) + np.asarray(offset, float)))
+        return scenes.load_or_compute(replace(self._spec, body=moved), self.frequencies, self._cache_dir,
+                                      self.rig.name)
 
     def set_primary(self, kind="tone", frequency_hz=None, level=PRIMARY_DRIVE):
         """What drives the primary source when the rig gives it no output channel.

@@ -178,6 +178,12 @@ class Watchdog:
         self.start = self.since = time.monotonic()
         self.calls = -1
 
+    def touch(self):
+        """The caller held the stream on purpose (a simulated one): restart the count of silence."""
+        import time
+
+        self.since = time.monotonic()
+
     def wait(self, done, poll_s=0.1):
         """True when `done` is set; False after `poll_s` (the caller updates its display, then calls again).
 

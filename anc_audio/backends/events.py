@@ -1,0 +1,176 @@
+"""Changes to a simulated rig while it runs, as a person in the room would make them, or scripted.
+
+One event is a mapping ``{at_s: SECONDS, event: KIND, ...}``:
+
+==============  ==========================  ==================================================
+event           keys                        what the simulator does
+==============  ==========================  ==================================================
+dead_mic        channel                     the mic on that input reads a flat zero
+clipping        channel (all mics), gain_db  the preamp gains gain_db (30): the input clips
+remove_body                                 the body is taken out of the field
+insert_body     offset_m ([0, 0, 0])        the body is put back, moved by offset_m
+temperature     celsius                     the air's temperature (every path's speed of sound)
+xrun            (none)                      the next block is lost, as after a late callback
+clear_faults                                every mic works again
+==============  ==========================  ==================================================
+
+``channel`` is the 1-based input channel of a mic. :func:`load` reads a YAML list of them
+(``anc-audio run --events FILE``), :func:`parse_command` one line of ``sim-jack``'s standard input;
+:func:`apply` makes the change. A moved box body needs a BEM scene: :func:`prepare` computes (and
+caches) it before a stream starts.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import AncError, RigError
+
+KINDS = {  # event: (required keys, optional keys)
+    "dead_mic": (("channel",), ()),
+    "clipping": ((), ("channel", "gain_db")),
+    "remove_body": ((), ()),
+    "insert_body": ((), ("offset_m",)),
+    "temperature": (("celsius",), ()),
+    "xrun": ((), ()),
+    "clear_faults": ((), ()),
+}
+
+
+@dataclass(frozen=True)
+class Event:
+    """One change to a simulated rig, at `at_s` seconds of audio from the start of the stream."""
+
+    at_s: float
+    kind: str
+    channel: int = None
+    gain_db: float = 30.0
+    offset_m: tuple = None
+    celsius: float = None
+
+    def summary(self):
+        """Plain data for a JSON summary (only the keys the event has)."""
+        out = {"at_s": self.at_s, "event": self.kind}
+        for k in ("channel", "offset_m", "celsius"):
+            if getattr(self, k) is not None:
+                out[k] = list(getattr(self, k)) if k == "offset_m" else getattr(self, k)
+        if self.kind == "clipping":
+            out["gain_db"] = self.gain_db
+        return out
+
+
+ALL_KEYS = ("at_s", "event", "channel", "gain_db", "offset_m", "celsius")
+
+
+def _event(r, item, key, mics):
+    """One event from plain data, checked by the Reader `r` (messages name `key`, e.g. ``[3]``)."""
+    def sub(k):
+        return f"{key}.{k}" if key else k
+
+    d = r.mapping(item, key, required=("at_s", "event"), optional=ALL_KEYS[2:])
+    kind = r.choice(d["event"], sub("event"), tuple(KINDS))
+    required, optional = KINDS[kind]
+    for k in d:
+        if k not in ("at_s", "event") + required + optional:
+            r.fail(sub(k), f"event {kind} takes no {k} (it takes: {', '.join(required + optional) or 'nothing'})")
+    for k in required:
+        if d.get(k) is None:
+            r.fail(sub(k), f"missing: event {kind} needs {k}")
+    channel = None
+    if d.get("channel") is not None:
+        channel = r.channel(d["channel"], sub("channel"))
+        if channel not in mics:
+            r.fail(sub("channel"), f"input {channel} is not a mic of the rig (mics: inputs {_ranges(mics)})")
+    offset = None
+    if d.get("offset_m") is not None:
+        offset = tuple(r.vector(d["offset_m"], sub("offset_m"), "m", length=3))
+    celsius = None if d.get("celsius") is None else r.number(d["celsius"], sub("celsius"), "degC", low=-50.0,
+                                                              high=60.0)
+    return Event(at_s=r.number(d["at_s"], sub("at_s"), "s", low=0.0), kind=kind, channel=channel,
+                 gain_db=r.number(d.get("gain_db", 30.0), sub("gain_db"), "dB", low=0.0, high=120.0),
+                 offset_m=offset, celsius=celsius)
+
+
+def _ranges(numbers):
+    return ", ".join(str(n) for n in sorted(numbers))
+
+
+def load(path, rig):
+    """The events of a YAML file (a list of mappings), checked against `rig`, in time order.
+
+    Raises
+    ------
+    RigError
+        ``FILE: [i].KEY: what is wrong`` on one line.
+    """
+    from .._schema import Reader
+    from ..rig import read_yaml
+
+    data = read_yaml(path, "events file")
+    r = Reader(str(path))
+    if not isinstance(data, list):
+        r.fail("", "expected a list of events such as [{at_s: 35, event: dead_mic, channel: 9}]")
+    mics = set(rig.channels.inner) | set(rig.channels.outer)
+    events = [_event(r, item, f"[{i}]", mics) for i, item in enumerate(data)]
+    return sorted(events, key=lambda e: e.at_s)
+
+
+def parse_command(line, rig):
+    """An event (at time 0) from one command line: ``remove``, ``insert [DX DY DZ]``, ``temperature C``,
+    ``fault dead_mic|clipping|xrun [CHANNEL]``, ``clear``; None for an empty line.
+
+    Raises
+    ------
+    RigError
+        The line's own words are wrong.
+    """
+    words = line.split()
+    if not words:
+        return None
+    cmd, rest = words[0], words[1:]
+    try:
+        if cmd == "remove":
+            item = {"event": "remove_body"}
+        elif cmd == "insert":
+            item = {"event": "insert_body", **({"offset_m": [float(v) for v in rest]} if rest else {})}
+        elif cmd == "temperature":
+            item = {"event": "temperature", "celsius": float(rest[0])}
+        elif cmd == "fault":
+            item = {"event": rest[0], **({"channel": int(rest[1])} if len(rest) > 1 else {})}
+            if rest[0] not in ("dead_mic", "clipping", "xrun"):
+                raise RigError(f"fault {rest[0]!r}: expected dead_mic, clipping or xrun")
+        elif cmd == "clear":
+            item = {"event": "clear_faults"}
+        else:
+            raise RigError(f"unknown command {cmd!r}")
+    except (ValueError, IndexError):
+        raise RigError(f"{line.strip()}: expected {COMMANDS}") from None
+    from .._schema import Reader
+
+    return _event(Reader(line.strip()), {"at_s": 0.0, **item}, "", set(rig.channels.inner) | set(rig.channels.outer))
+
+
+COMMANDS = "remove | insert [DX DY DZ] | temperature C | fault dead_mic|clipping|xrun [CHANNEL] | clear | quit"
+
+
+def prepare(events, simulator):
+    """Compute, before a stream starts, what an event would compute while it runs (a moved body's scene)."""
+    for e in events:
+        if e.kind == "insert_body" and e.offset_m is not None and np.any(np.asarray(e.offset_m) != 0):
+            simulator.moved_transfer(np.asarray(e.offset_m, float))
+
+
+def apply(simulator, event):
+    """Make the change `event` describes to `simulator`."""
+    if event.kind in ("dead_mic", "clipping", "xrun"):
+        simulator.inject_fault(event.kind, channel=event.channel, gain_db=event.gain_db)
+    elif event.kind == "remove_body":
+        simulator.remove_body()
+    elif event.kind == "insert_body":
+        simulator.insert_body(event.offset_m)
+    elif event.kind == "temperature":
+        simulator.set_temperature(event.celsius)
+    elif event.kind == "clear_faults":
+        simulator.clear_faults()
+    else:  # pragma: no cover - load and parse_command accept only KINDS
+        raise AncError(f"unknown event {event.kind!r}")
