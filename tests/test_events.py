@@ -81,7 +81,7 @@ def test_each_event_lands_on_the_first_sample_of_its_block(calibrated, tmp_path)
     ({"at_s": 1, "event": "dead_mike", "channel": 2}, "[0].event: 'dead_mike' is not one of: dead_mic, clipping"),
     ({"at_s": 1, "event": "dead_mic"}, "[0].channel: missing: event dead_mic needs channel"),
     ({"at_s": 1, "event": "dead_mic", "channel": 8}, "[0].channel: input 8 is not a mic of the rig (mics: inputs "
-                                                     "1, 2, 3, 4, 5, 6, 7)"),
+                                                     "1-7)"),
     ({"at_s": 1, "event": "remove_body", "channel": 2}, "[0].channel: event remove_body takes no channel (it takes: "
                                                         "nothing)"),
     ({"at_s": -1, "event": "xrun"}, "[0].at_s: -1 s must be at least 0 s"),

@@ -92,7 +92,16 @@ def _event(r, item, key, mics):
 
 
 def _ranges(numbers):
-    return ", ".join(str(n) for n in sorted(numbers))
+    """1, 2, 3, 5, 7, 8 as '1-3, 5, 7-8' (channel lists as a rig writes them)."""
+    runs, out = [], []
+    for n in sorted(numbers):
+        if runs and n == runs[-1][1] + 1:
+            runs[-1][1] = n
+        else:
+            runs.append([n, n])
+    for a, b in runs:
+        out.append(str(a) if a == b else f"{a}-{b}")
+    return ", ".join(out)
 
 
 def load(path, rig):
