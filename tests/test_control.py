@@ -137,9 +137,20 @@ def test_an_xrun_freezes_adaptation_and_the_run_goes_on(calibrated):
         if ctl.block == int(7.0 / ctl.block_s):
             backend.simulator.inject_fault("xrun")
 
-    res = monitor.run(rig, backend, cal, duration_s=14.0, before_s=2.0, display=False, on_block=xrun_at_7s)
+    states = []
+    res = monitor.run(rig, backend, cal, duration_s=14.0, before_s=2.0, display=False,
+                      on_block=lambda ctl, indata: (xrun_at_7s(ctl, indata), states.append((ctl.mode, ctl.reason))))
     assert res.summary["xruns"] == 1 and res.exit_code == 0
     assert res.summary["reduction_db"]["measured_mean"] > 3.0
+    # the state reads "frozen" for the 0.1 s after the xrun, in the log and live, then adapting again
+    ctl = res.controller
+    mode = ctl.log[:ctl.block, monitor.LOG_FIELDS.index("mode")]
+    frozen = np.flatnonzero(mode == kernels.FROZEN)
+    lost = int(np.flatnonzero(ctl.log[:ctl.block, monitor.LOG_FIELDS.index("xrun")])[0])
+    assert frozen[0] == lost and np.all(np.diff(frozen) == 1)
+    assert abs(len(frozen) * ctl.block_s - 0.1) <= ctl.block_s
+    assert np.all(mode[frozen[-1] + 1:] == kernels.ADAPTING) and res.summary["state"] == "adapting"
+    assert ("frozen", "adaptation held 0.1 s after an xrun") in states
 
 
 def test_run_exits_3_when_it_diverges(calibrated, tmp_path, monkeypatch):

@@ -260,6 +260,9 @@ class Controller:
 
     @property
     def mode(self):
+        """off, ramping, adapting, frozen (adaptation held after an xrun), diverged or stopped."""
+        if int(self.fs[0]) == ADAPTING and self.fs[6] > 0.0:
+            return "frozen"
         return MODES[int(self.fs[0])]
 
     @property
@@ -279,6 +282,9 @@ class Controller:
 
     @property
     def reason(self):
+        """Why it diverged, or why adaptation is frozen; empty otherwise."""
+        if self.mode == "frozen":
+            return f"adaptation held {XRUN_FREEZE_S:g} s after an xrun"
         return REASONS[int(self.fs[7])]
 
     @property

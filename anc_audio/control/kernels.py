@@ -356,8 +356,9 @@ def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun
             for i in range(frames):
                 outdata[i, primary_col] = settings[11] * np.sin(w1 * (fs[9] + i))
     fs[9] += frames
-    # 6. the block's log row: mode, reason, |e|^2, |W|^2, output peak, control samples, xrun
-    log[log_row, 0] = fs[0]
+    # 6. the block's log row: mode (adapting with adaptation held after an xrun reads frozen), reason, |e|^2,
+    # |W|^2, output peak, control samples, xrun
+    log[log_row, 0] = FROZEN if (fs[0] == ADAPTING and fs[6] > 0.0) else fs[0]
     log[log_row, 1] = fs[7]
     log[log_row, 2] = e_pow
     log[log_row, 3] = w_norm
