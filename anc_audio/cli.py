@@ -363,6 +363,24 @@ def _backend_args(p):
     p.add_argument("--no-noise", action="store_true", help="simulator: no background or microphone noise")
 
 
+HELP = """Active control of the noise scattered by a rigid body, with loudspeakers and microphones.
+
+Inner mics near the body measure the total pressure; filters G, identified by `calibrate`, estimate
+the scattered noise at the outer mics; `run` drives the loudspeakers so that the estimate goes to zero.
+A rig file (YAML) describes the interface's channels, or a simulated rig that replaces it."""
+
+EPILOG = """typical session:
+  anc-audio demo                      calibrate and run the bundled simulated rig (paper-config3)
+  anc-audio check RIG                 validate a rig file (anything a later command would refuse)
+  anc-audio calibrate RIG             sweeps with the body in place and removed -> calibrate/NAME/
+  anc-audio run RIG                   the controller, live levels; Ctrl+C fades out and stops
+  anc-audio study RIG                 what the arrangement can achieve, from the physics alone
+
+RIG is a YAML file or the name of a bundled rig (paper-config1, -2, -3, soundcard-template).
+Errors are one line and exit status 1 (--debug: the traceback). Every command's keys and figures are
+in README.md."""
+
+
 def _with_debug(add_parser):
     """Every subcommand takes --debug too, so that it works before or after the subcommand's name."""
 
@@ -375,7 +393,8 @@ def _with_debug(add_parser):
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog="anc-audio", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="anc-audio", description=HELP, epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

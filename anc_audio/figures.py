@@ -1,4 +1,5 @@
-"""PNG figures in the spirit of the paper's (matplotlib, no screen needed)."""
+"""PNG figures in the spirit of the paper's (matplotlib's object API: no screen needed, and no pyplot, so
+that drawing them never switches the backend of a notebook or an application that imports anc-audio)."""
 
 from pathlib import Path
 
@@ -17,12 +18,11 @@ def study_figure(result, path):
 
     Returns the path written.
     """
-    import matplotlib
+    import mpl_toolkits.mplot3d  # noqa: F401 - registers the 3d projection
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = plt.figure(figsize=(16, 9))
+    fig = Figure(figsize=(16, 9))
     name, f = result["name"], result["frequency_hz"]
     fig.suptitle(f"{name} at {f:g} Hz: estimation error {100 * result['estimation_error']:.1f}%, "
                  f"control error {100 * result['control_error']:.2g}%, "
@@ -62,7 +62,7 @@ def study_figure(result, path):
         ax = fig.add_subplot(2, 3, pos, projection="3d")
         r = data / max(data.max(), 1e-300)
         x, y, z = r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)
-        ax.plot_surface(x, y, z, facecolors=plt.cm.viridis(np.clip(r, 0, 1)), linewidth=0, antialiased=False)
+        ax.plot_surface(x, y, z, facecolors=colormaps["viridis"](np.clip(r, 0, 1)), linewidth=0, antialiased=False)
         ax.set_box_aspect((1, 1, 1))
         lim = max(1e-3, float(np.max(np.abs(np.concatenate([x.ravel(), y.ravel(), z.ravel()])))))
         ax.set_xlim(-lim, lim)
@@ -73,22 +73,19 @@ def study_figure(result, path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
-    plt.close(fig)
     return path
 
 
 def calibration_figures(cal, folder):
     """``lambda.png`` (estimation error against lambda at f0) and ``scattered.png`` (the paper's Figs 10
     and 11: magnitude and phase of the measured and estimated scattered field at every outer mic)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     folder = Path(folder)
     i = cal.f0_index
     f0 = cal.frequencies[i]
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.subplots()
     ax.loglog(cal.lambda_curve[:, 0], 100 * cal.lambda_curve[:, 1], "-o", ms=3, label="estimation error")
     ax.axvline(cal.lam_relative[i], color="C1", ls="--", label=f"chosen ({cal.lam_method})")
     ax.set_xlabel("lambda / largest singular value of T_in")
@@ -99,11 +96,11 @@ def calibration_figures(cal, folder):
     ax.legend()
     fig.tight_layout()
     fig.savefig(folder / "lambda.png", dpi=110)
-    plt.close(fig)
 
     s, est = cal.scattered_primary()
     mics = np.arange(1, len(s) + 1)
-    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    a, b = fig.subplots(2, 1, sharex=True)
     a.plot(mics, 20 * np.log10(np.abs(s) + 1e-12), "o-", label="measured")
     a.plot(mics, 20 * np.log10(np.abs(est) + 1e-12), "s--", label="estimated, G p")
     a.set_ylabel("magnitude (dB FS)")
@@ -118,43 +115,43 @@ def calibration_figures(cal, folder):
     b.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(folder / "scattered.png", dpi=110)
-    plt.close(fig)
 
 
 def run_figure(result, path):
     """End of a run, in the spirit of the paper's Figs 12 and 13: the estimated error over time, and the
     scattered level at every outer mic before and after control."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     ctl = result.controller
     n = min(ctl.block, ctl.log.shape[0])
     t = np.arange(n) * ctl.block_s
     s = result.summary
     red = s["reduction_db"]
-    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 7))
+    fig = Figure(figsize=(9, 7))
+    a, b = fig.subplots(2, 1)
     e_pow = ctl.log[:n, 2]
     live = e_pow > 0  # the first blocks have no estimate yet
     a.plot(t[live], 10 * np.log10(e_pow[live]))
     a.set_xlabel("time (s)")
     a.set_ylabel("estimated error |e|^2 (dB FS)")
     where = f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz" if s.get("band_hz") else f"{s['frequency_hz']:g} Hz"
-    a.set_title(f"{s['name']} at {where}: measured {red['measured_mean']:.1f} dB mean, "
-                f"{red['measured_min']:.1f} dB min; optimum {red['optimum_mean']:.1f} dB"
-                + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
+    if red:
+        a.set_title(f"{s['name']} at {where}: measured {red['measured_mean']:.1f} dB mean, "
+                    f"{red['measured_min']:.1f} dB min; optimum {red['optimum_mean']:.1f} dB"
+                    + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
+    else:
+        a.set_title(f"{s['name']} at {where}: stopped before control ran long enough to evaluate", fontsize=9)
     a.grid(alpha=0.3)
     pm = result.per_mic
-    mics = np.arange(1, len(pm["scattered_before"]) + 1)
-    b.plot(mics, 20 * np.log10(pm["scattered_before"] + 1e-12), "o-", label="without control")
-    b.plot(mics, 20 * np.log10(pm["scattered_after"] + 1e-12), "s-", label="with control")
+    if pm:
+        mics = np.arange(1, len(pm["scattered_before"]) + 1)
+        b.plot(mics, 20 * np.log10(pm["scattered_before"] + 1e-12), "o-", label="without control")
+        b.plot(mics, 20 * np.log10(pm["scattered_after"] + 1e-12), "s-", label="with control")
+        b.legend()
     b.set_xlabel("outer mic")
     b.set_ylabel("scattered field in the band (dB FS)" if s.get("band_hz") else "scattered field at f0 (dB FS)")
-    b.legend()
     b.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

@@ -474,6 +474,39 @@ def test_ctrl_c_during_a_take_fades_the_sweep_out_then_ends_the_take(make_rig, s
     assert np.allclose(out[start:end], drive[start:end, 0] * ramp, atol=1e-6)
 
 
+def test_ctrl_c_before_control_still_writes_the_log_and_the_figure(make_rig, scene_cache, tmp_path):
+    """Interrupted before control ran long enough to evaluate: nothing to reduce, but the records hold."""
+    import threading
+
+    from anc_audio import monitor
+
+    rig = make_rig(**FAST)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False, say=lambda line: None)
+    backend.paced = True
+    threading.Timer(1.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+    res = monitor.run(rig, backend, cal, duration_s=20.0, before_s=3.0, display=False, out_dir=tmp_path / "run")
+    assert res.exit_code == 130 and res.summary["reduction_db"] == {} and res.summary["state"] == "stopped"
+    assert Path(res.summary["log"]).is_file() and Path(res.summary["figure"]).is_file()
+
+
+def test_figures_do_not_switch_the_matplotlib_backend(calibrated, tmp_path):
+    """Drawn with the object API: a notebook's or an application's backend stays what it was."""
+    import matplotlib
+
+    from anc_audio.figures import calibration_figures
+
+    rig, backend, cal = calibrated
+    before = matplotlib.get_backend()
+    matplotlib.use("svg", force=True)
+    try:
+        calibration_figures(cal, tmp_path)
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(before, force=True)
+    assert (tmp_path / "lambda.png").read_bytes()[:4] == b"\x89PNG"
+
+
 class _FakeStream:
     def __init__(self):
         self.callbacks = 0
