@@ -13,76 +13,16 @@ import hashlib
 import json
 import re
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 
 from . import geometry
-from ._schema import Reader
+from ._schema import Reader, read_yaml
 from .dsp import PASS_FRACTION
-from .errors import RigError
 from .geometry import Body
 
 BACKENDS = ("sim", "soundcard")
 NAME_PATTERN = re.compile(r"[A-Za-z0-9._-]+")  # a rig's name is a folder name: calibrate/NAME, runs/NAME-...
-
-
-class StrictLoader(yaml.SafeLoader):
-    """YAML for configuration files: a key given twice is an error, and ``1.2e3`` or ``1e-3`` are numbers.
-
-    PyYAML follows YAML 1.1, where a float needs a dot (``1e3`` is a string) and the last of two equal
-    keys silently wins; a user's ``control:`` block written twice would lose half its settings.
-    """
-
-    def construct_mapping(self, node, deep=False):
-        seen = {}
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
-            try:
-                first = seen.get(key)
-            except TypeError:
-                continue  # an unhashable key: the base class reports it
-            if first is not None:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"key {key!r} given twice (first at line {first + 1})", key_node.start_mark)
-            seen[key] = key_node.start_mark.line
-        return super().construct_mapping(node, deep)
-
-
-StrictLoader.add_implicit_resolver(  # YAML 1.2's floats: exponent without a dot, sign optional
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
-
-
-def read_yaml(path, what):
-    """Parse a UTF-8 YAML file with :class:`StrictLoader`.
-
-    Raises
-    ------
-    RigError
-        ``FILE: ...`` on one line: unreadable, not UTF-8 text, not valid YAML (with the line).
-    """
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise RigError(f"{path}: cannot read {what}: {exc.strerror}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw[:exc.start].count(b"\n") + 1
-        raise RigError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at line {line}): save the {what} "
-                       "as UTF-8") from None
-    if "\x00" in text:
-        raise RigError(f"{path}: a binary file, not a {what} (YAML text)")
-    try:
-        return yaml.load(text, Loader=StrictLoader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise RigError(f"{path}: not valid YAML{where}: {getattr(exc, 'problem', exc)}") from None
 
 
 @dataclass(frozen=True)

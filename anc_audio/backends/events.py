@@ -112,8 +112,7 @@ def load(path, rig):
     RigError
         ``FILE: [i].KEY: what is wrong`` on one line.
     """
-    from .._schema import Reader
-    from ..rig import read_yaml
+    from .._schema import Reader, read_yaml
 
     data = read_yaml(path, "events file")
     r = Reader(str(path))
