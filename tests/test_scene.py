@@ -3,6 +3,7 @@
 import dataclasses
 import pickle
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -83,7 +84,7 @@ def test_a_corrupt_cache_file_is_recomputed(sphere_spec, tmp_path):
 
 @pytest.fixture
 def sphere_rig(tmp_path):
-    data = yaml.safe_load(open(rig.Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml"))
+    data = yaml.safe_load(open(Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml"))
     data["scene"]["body"] = {"shape": "sphere", "radius": 0.4}
     path = tmp_path / "sphere.yaml"
     path.write_text(yaml.safe_dump(data))

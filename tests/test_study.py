@@ -1,6 +1,7 @@
 """The study end to end: the BEM sphere against the exact series, and the study's own logic."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -69,7 +70,7 @@ def test_bem_sphere_study_agrees_with_the_exact_series_end_to_end():
 
 
 def test_study_command_writes_json_and_figures(tmp_path, capsys):
-    data = yaml.safe_load((rig.Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml").read_text())
+    data = yaml.safe_load((Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml").read_text())
     data["scene"]["body"] = {"shape": "sphere", "radius": 0.4}
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(data))
