@@ -515,13 +515,13 @@ def main(argv=None):
     if message:
         sys.stderr.write(message)
     if argv is None:
-        _exit_if_stuck(code)
+        _exit_past_portaudio(code)
     if message:
         sys.exit(code)
     return code
 
 
-def _exit_if_stuck(code):
+def _exit_past_portaudio(code):
     """Exit at once, without PortAudio's clean-up at exit, when a sound-card command failed or PortAudio was
     left hanging: on a dead JACK server that clean-up hangs, or aborts the process on an assertion."""
     sd_backend = sys.modules.get("anc_audio.backends.soundcard")
