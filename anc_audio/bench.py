@@ -160,7 +160,7 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     for _ in range(int(np.ceil(WARM_UP_S * rig.device.samplerate_hz / block))):  # the paths' histories filled,
         one_block()  # the smoothed level settled (its time constant is 0.2 s)
     c.start_control()
-    c.fs[3], c.fs[0] = 1.0, kernels.ADAPTING
+    c.fs[kernels.GAIN], c.fs[kernels.MODE] = 1.0, kernels.ADAPTING
     w_before = c.W.copy()
 
     per_sample_rows = block / c.factor
@@ -170,8 +170,10 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     x = rng.standard_normal((k, 1))
     u, e = np.zeros((k, len(ch.actuators))), np.zeros((k, len(ch.outer)))
 
+    felms = kernels.entry_point(kernels.felms, p, x, fe.arrays, 1e-12, 1.0, 1, u, e)  # as the block kernel calls it
+
     def felms_only():
-        kernels.felms(p, x, *fe.kernel_state(), 1e-12, 1.0, 1, u, e)
+        felms(p, x, fe.arrays, 1e-12, 1.0, 1, u, e)
 
     with one_thread():
         s_block = _median_time(one_block, repeats)

@@ -197,7 +197,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                      "p99_ms": float(np.percentile(cb, 99)) if cb.size else 0.0,
                      "max_ms": float(cb.max()) if cb.size else 0.0, "block_ms": 1e3 * ctl.block_s},
         "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode,
-        "step": float(ctl.fs[1]), "audio_seconds": elapsed, "wall_seconds": wall,
+        "step": ctl.step, "audio_seconds": elapsed, "wall_seconds": wall,
         "backend": getattr(backend, "name", type(backend).__name__),
         "stopped_by": stopped_by,
         "events": script.applied,

@@ -3,6 +3,7 @@
 import numpy as np
 
 from anc_audio import bench
+from anc_audio.control import kernels
 from anc_audio.control.felms import Felms
 
 
@@ -59,7 +60,7 @@ def test_every_timed_block_adapts_or_the_bench_fails_loudly(monkeypatch):
 
     def no_baseline(self):  # the bench before: control started before any block measured the level
         real(self)
-        self.fs[4] = 1e-30
+        self.fs[kernels.BASELINE] = 1e-30
 
     monkeypatch.setattr(Controller, "start_control", no_baseline)
     with pytest.raises(ControlError, match=r"^bench tiny: the controller was 'diverged' \(estimated error rose far "

@@ -62,3 +62,46 @@ def test_felms_in_single_precision_follows_double(case):
     assert np.abs(e32 - e64).max() < 1e-4 * np.abs(e64).max()
     assert np.abs(u32 - u64).max() < 1e-4 * np.abs(u64).max()
     assert np.abs(W32 - W64).max() < 1e-4 * np.abs(W64).max()
+
+
+def test_no_compiled_function_takes_more_than_twelve_parameters():
+    """The kernels take their arrays grouped per stage (namedtuples), never a long positional list."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    import anc_audio
+
+    counts = {}
+    for info in pkgutil.walk_packages(anc_audio.__path__, "anc_audio."):
+        if info.name.endswith("__main__"):
+            continue
+        module = importlib.import_module(info.name)
+        for name, f in vars(module).items():
+            if isinstance(f, CPUDispatcher) and f.__module__ == module.__name__:
+                counts[f"{info.name}.{name}"] = len(inspect.signature(f.py_func).parameters)
+    assert counts["anc_audio.control.kernels.process_block"] == 12
+    assert "anc_audio.control.kernels.felms" in counts and "anc_audio.dsp.kernels.decimate" in counts
+    assert {k: n for k, n in counts.items() if n > 12} == {}
+
+
+def test_the_entry_point_is_the_compiled_form_for_those_types_only(case):
+    from anc_audio.control import kernels
+
+    p, x, G, H_i, H, W0 = case
+    fe = Felms(G, H_i, H, K, R, update=4, max_rows=64)
+    fe.W = W0
+    args = (p[:64], x[:64], fe.arrays, 1e-3, 0.9999, 1, np.zeros((64, A)), np.zeros((64, M_O)))
+    entry = kernels.entry_point(kernels.felms, *args)
+    assert entry is kernels.felms.overloads[kernels.felms.signatures[0]].entry_point  # float64
+    saved = [a.copy() for a in fe.state_arrays()]
+    entry(*args)
+    u_entry, W_entry = args[6].copy(), fe.W
+    for a, b in zip(fe.state_arrays(), saved):
+        a[...] = b
+    kernels.felms(*args)
+    assert np.array_equal(args[6], u_entry) and np.array_equal(fe.W, W_entry)
+    with pytest.raises(TypeError, match=r"^felms has no compiled form for \(array\(float32, 2d, C\), "):
+        kernels.entry_point(kernels.felms, p[:64].astype(np.float32), *args[1:])

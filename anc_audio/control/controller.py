@@ -18,7 +18,8 @@ from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from . import kernels
 from .felms import Felms
-from .kernels import ADAPTING, DIVERGED, FROZEN, OFF, RAMPING, STOPPED
+from .kernels import (ADAPTING, ALPHA, BASELINE, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, LEVEL, LOG_FIELDS, LOG_PEAK,
+                      MODE, OFF, RAMPING, REASON, STATE_SLOTS, STOPPED)
 
 MODES = {OFF: "off", RAMPING: "ramping", ADAPTING: "adapting", FROZEN: "frozen", DIVERGED: "diverged",
          STOPPED: "stopped"}
@@ -31,7 +32,6 @@ SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
 NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
 NOISE_TAPS = 129  # of its band-pass at the control rate
-LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun")
 
 
 def dense(fir):
@@ -128,15 +128,14 @@ class Controller:
         # the broadband drive: white noise through a band-pass at the control rate
         self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
         self.noise_h = noise_filter(self.band_hz, self.rate_hz) if self.broadband else np.zeros(1)
-        self.noise_buf = np.zeros(2 * len(self.noise_h))
-        self.rng = np.array([np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] | np.uint64(1), 0],
-                            np.uint64)
+        rng = np.array([np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] | np.uint64(1), 0], np.uint64)
+        self.noise = kernels.Noise(self.noise_h, np.zeros(2 * len(self.noise_h)), rng)
         # multirate front-end, with the calibration's own chain: the dsp classes hold the state, the block
         # kernel calls their kernels on it; the interpolator's last channel carries the broadband drive
         h = control_lowpass(self.fs_hz, self.rate_hz)
         self.decimator = Decimator(h, self.factor, self.in_cols, self.blocksize)
         self.interpolator = Interpolator(h, self.factor, A + 1, self.blocksize)
-        self.u_blk, self.e_blk, self.x_blk = np.zeros((k_max, A + 1)), np.zeros((k_max, m_o)), np.zeros((k_max, R))
+        self.signals = kernels.Signals(np.zeros((k_max, R)), np.zeros((k_max, A + 1)), np.zeros((k_max, m_o)))
         # steering and safety
         f0 = ctl.frequency_hz
         self.H_f0 = fir_response(self.H, f0, self.rate_hz)
@@ -144,11 +143,13 @@ class Controller:
         self.alpha = self.auto_step() if self.auto else float(step or ctl.step)
         self.gamma = 1.0 - self.alpha * ctl.leakage
         w_max = 10 * rig.safety.output_limit * np.sqrt(A * K) / (self.primary_level if self.generated else 0.1)
-        self.settings = np.array([n_i, m_o, f0, self.rate_hz, max(rig.safety.ramp_s, 1e-3), FADE_S, w_max,
-                                  ERROR_RISE, rig.safety.output_limit, 1.0 / (SMOOTHING_S * self.rate_hz),
-                                  XRUN_FREEZE_S * self.rate_hz, self.primary_level], float)
-        self.fs = np.zeros(10)
-        self.fs[1], self.fs[2] = self.alpha, self.gamma
+        self.settings = kernels.Settings(
+            f0_hz=float(f0), rate_hz=float(self.rate_hz), ramp_s=float(max(rig.safety.ramp_s, 1e-3)),
+            fade_s=float(FADE_S), w_max=float(w_max), error_rise=float(ERROR_RISE),
+            output_limit=float(rig.safety.output_limit), smoothing=1.0 / (SMOOTHING_S * self.rate_hz),
+            hold_samples=float(XRUN_FREEZE_S * self.rate_hz), primary_level=float(self.primary_level))
+        self.fs = np.zeros(STATE_SLOTS)  # the state the main thread steers (slots kernels.MODE ...)
+        self.fs[ALPHA], self.fs[GAMMA] = self.alpha, self.gamma
         n_blocks = int(record_s * self.fs_hz / self.blocksize) + 2
         self.log = np.zeros((n_blocks, len(LOG_FIELDS)))
         self.callback_s = np.zeros(n_blocks)
@@ -156,12 +157,13 @@ class Controller:
         self.rec_pos = np.zeros(1, np.int64)
         self.block = 0
         self.xruns = 0
-        # the kernel's arguments around the block's own (indata, outdata, xrun, log row), gathered once
-        self._args = ((self.in_cols, self.act_cols, self.primary_col, self.ref_col),
-                      (*self.decimator.kernel_state(), *self.interpolator.kernel_state(), *self.felms.kernel_state(),
-                       self.noise_h, self.noise_buf, self.rng, self.u_blk, self.e_blk, self.x_blk, self.fs,
-                       self.settings, self.log),
-                      (self.rec, self.rec_pos))
+        # the kernel's stage arguments after the block's own (indata, outdata, xrun, log row), gathered once
+        self.ports = kernels.Ports(self.in_cols, self.act_cols, int(self.primary_col), int(self.ref_col), n_i, m_o)
+        self._args = (self.ports, self.decimator.kernel_state(), self.noise, self.felms.arrays,
+                      kernels.Steering(self.fs, self.settings), self.interpolator.kernel_state(), self.signals,
+                      kernels.Record(self.log, self.rec, self.rec_pos))
+        indata = np.zeros((self.blocksize, rig.device.inputs), np.float32)
+        self._kernel = kernels.entry_point(kernels.process_block, indata, indata, 0, 0, *self._args)
         self._warm_up()
 
     @property
@@ -208,8 +210,7 @@ class Controller:
     # ---------------------------------------------------------- callback
     def _call(self, indata, outdata, xrun):
         row = min(self.block, self.log.shape[0] - 1)
-        ports, state, record = self._args
-        kernels.process_block(indata, outdata, *ports, xrun, *state, row, *record)
+        self._kernel(indata, outdata, xrun, row, *self._args)
 
     def callback(self, indata, outdata, frames, time_info, status):
         """The stream callback: one call into the compiled block kernel."""
@@ -233,59 +234,65 @@ class Controller:
         self.rec_pos[0] = 0
 
     def _state_arrays(self):
-        return (*self.decimator.kernel_state()[2:], *self.interpolator.kernel_state()[1:],
-                *self.felms.state_arrays(), self.noise_buf, self.rng, self.fs, self.log, self.rec)
+        d, i = self.decimator.kernel_state(), self.interpolator.kernel_state()
+        return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
+                self.noise.ring, self.noise.rng, self.fs, self.log, self.rec)
 
     # ---------------------------------------------------------- steering
     def start_control(self):
         """Take the error level so far as the baseline (and, with ``step: auto`` and a reference input, the
         reference's power for the step), then ramp in and adapt."""
-        self.fs[4] = max(self.fs[5], 1e-30)
+        self.fs[BASELINE] = max(self.fs[LEVEL], 1e-30)
         if self.auto and not self.generated:
             x = self.recorded()[2]
             power = float(np.mean(x[len(x) // 5:] ** 2)) if len(x) > 10 else 0.0
             if power > 0:
                 self.set_step(self.auto_step(power))
-        self.fs[0] = RAMPING
+        self.fs[MODE] = RAMPING
 
     def stop(self):
         """Fade the loudspeakers out (within 50 ms) and stop adapting."""
-        if self.fs[0] != DIVERGED:
-            self.fs[0] = STOPPED
+        if self.fs[MODE] != DIVERGED:
+            self.fs[MODE] = STOPPED
 
     def set_step(self, alpha):
         """Change the step (and keep the leakage)."""
-        self.fs[1] = alpha
-        self.fs[2] = 1.0 - alpha * self.rig.control.leakage
+        self.fs[ALPHA] = alpha
+        self.fs[GAMMA] = 1.0 - alpha * self.rig.control.leakage
+
+    @property
+    def step(self):
+        """The step alpha in use."""
+        return float(self.fs[ALPHA])
 
     @property
     def mode(self):
         """off, ramping, adapting, frozen (adaptation held after an xrun), diverged or stopped."""
-        if int(self.fs[0]) == ADAPTING and self.fs[6] > 0.0:
+        if int(self.fs[MODE]) == ADAPTING and self.fs[HOLD] > 0.0:
             return "frozen"
-        return MODES[int(self.fs[0])]
+        return MODES[int(self.fs[MODE])]
 
     @property
     def faded(self):
         """True when the output gain is back to zero."""
-        return self.fs[3] <= 0.0
+        return self.fs[GAIN] <= 0.0
 
     @property
     def silent(self):
         """True once the gain is zero and the last block played nothing (the interpolation filter's tail out)."""
         row = min(self.block, self.log.shape[0]) - 1
-        return self.faded and row >= 0 and self.log[row, LOG_FIELDS.index("peak")] == 0.0
+        return self.faded and row >= 0 and self.log[row, LOG_PEAK] == 0.0
 
     @property
     def diverged(self):
-        return int(self.fs[0]) == DIVERGED
+        return int(self.fs[MODE]) == DIVERGED
 
     @property
     def reason(self):
         """Why it diverged, or why adaptation is frozen; empty otherwise."""
         if self.mode == "frozen":
             return f"adaptation held {XRUN_FREEZE_S:g} s after an xrun"
-        return REASONS[int(self.fs[7])]
+        return REASONS[int(self.fs[REASON])]
 
     @property
     def block_s(self):

@@ -18,7 +18,8 @@ windows as rows, and (324 x 11392) products of 32 samples about 2 times
 faster with them as columns.
 
 :class:`Felms` builds that once, preallocates the histories and scratch for
-`max_rows` control samples per call, and hands the kernel its arguments.
+`max_rows` control samples per call, and hands the kernel its arguments
+(:class:`~anc_audio.control.kernels.FelmsArrays`, :attr:`Felms.arrays`).
 """
 
 import numpy as np
@@ -82,11 +83,8 @@ class Felms:
         self.ist[ACROSS] = int(self.across)
         self.ist[FILLED] = depth
         self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
-
-    def kernel_state(self):
-        """The arrays :func:`kernels.felms` takes after `p` and `x`, up to its scalars."""
-        return (self.GH, self.Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh, self.work, self.uo, self.eo,
-                self.fo, self.GtT, self.ist)
+        self.arrays = kernels.FelmsArrays(self.GH, self.Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh,
+                                          self.work, self.uo, self.eo, self.fo, self.GtT, self.ist)
 
     def run(self, p, x, alpha, gamma, adapt=True):
         """Run the kernel over whole signals (any length: in calls of at most `max_rows`); returns u and e."""
@@ -95,8 +93,8 @@ class Felms:
         e = np.zeros((len(p), self.shape["outer"]))
         step = self.uo.shape[0] // self.shape["actuators"]
         for i in range(0, len(p), step):
-            kernels.felms(p[i:i + step], x[i:i + step], *self.kernel_state(), float(alpha), float(gamma),
-                          int(adapt), u[i:i + step], e[i:i + step])
+            kernels.felms(p[i:i + step], x[i:i + step], self.arrays, float(alpha), float(gamma), int(adapt),
+                          u[i:i + step], e[i:i + step])
         return u, e
 
     @property

@@ -20,8 +20,10 @@ output limit and the primary's drive. Every array is preallocated by
 Both compile for float64 and float32 paths and filters.
 """
 
+from collections import namedtuple
+
 import numpy as np
-from numba import float32, float64, int64, njit, uint64, void
+from numba import float32, float64, int64, njit, types, uint64
 
 from ..dsp import kernels as dsp
 
@@ -31,13 +33,80 @@ _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from
 # lengths of [p u], e and x, samples per update block, windows as columns (1) or rows (0)
 FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS = range(8)
 
+# slots of the controller's float state, which the main thread steers (`Steering.state`): the mode, the step
+# alpha and leakage gamma, the output gain of the ramp and fade (0 .. 1), the smoothed |e|^2 before control (the
+# watchdog's baseline) and now, control samples of adaptation still held after an xrun, why it diverged, the
+# control samples and the device frames so far (the phases of the generated tone and of the primary's drive)
+MODE, ALPHA, GAMMA, GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX = range(10)
+STATE_SLOTS = 10
+
+# columns of the per-block log
+LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun")
+LOG_MODE, LOG_REASON, LOG_E_POWER, LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN = range(len(LOG_FIELDS))
+
 # where the reference comes from, when not from an input (ref_col >= 0)
 REF_TONE, REF_NOISE = -1, -2
 
-# controller states (the `mode` slot of the float state)
+# controller states (the MODE slot)
 OFF, RAMPING, ADAPTING, FROZEN, DIVERGED, STOPPED = 0, 1, 2, 3, 4, 5
 # why it diverged
 NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR = 0, 1, 2, 3
+
+# The kernels' arguments, one namedtuple per stage: numba types a namedtuple field by field (and caches it, which
+# it cannot do for a jitclass), so a field is read by name and two arrays of one type cannot be swapped.
+Ports = namedtuple("Ports", "in_cols act_cols primary_col ref_col inner outer")
+Ports.__doc__ = """Where the block's signals are: `in_cols` the device inputs decimated (inner mics, outer mics,
+then the reference if one is read), `act_cols` the actuators' outputs, `primary_col` the primary's output (-1:
+none), `ref_col` the reference's position in `in_cols` or REF_TONE / REF_NOISE; `inner`, `outer`: N_i, M_o."""
+Noise = namedtuple("Noise", "h ring rng")
+Noise.__doc__ = """The generated broadband reference: white noise from the xorshift64* state ``rng[0]`` through
+the FIR `h`, whose doubled ring is `ring` (its position ``rng[1]``)."""
+Signals = namedtuple("Signals", "x u e")
+Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
+column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
+FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist")
+FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid out by :class:`~.felms.Felms`."
+Steering = namedtuple("Steering", "state settings")
+Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
+Settings = namedtuple("Settings", "f0_hz rate_hz ramp_s fade_s w_max error_rise output_limit smoothing "
+                      "hold_samples primary_level")
+Settings.__doc__ = """The controller's constants: the tone's frequency and the control rate, the ramp-in and
+fade-out times, the bound on |W|, the watchdog's error rise, the output limit (full scale 1), the weight of a
+block's |e|^2 in the smoothed level per control sample, the adaptation held after an xrun (control samples) and
+the primary's drive level."""
+Record = namedtuple("Record", "log signals position")
+Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS), the recorded control-rate
+`signals` (outer mics, estimate e, reference) and how many rows of them are filled (``position[0]``)."""
+
+
+def tuple_type(cls, **fields):
+    """The numba type of the namedtuple `cls` with these numba types for its fields."""
+    return types.BaseTuple.from_types([fields[f] for f in cls._fields], cls)
+
+
+def entry_point(kernel, *args):
+    """The compiled form of `kernel` for these arguments, to call without numba's per-call dispatch.
+
+    The dispatcher types every argument again at each call, and it types a
+    namedtuple in Python: about 7 us per block of paper-config3's 38 us
+    (measured here), for arguments whose types cannot change between blocks.
+    An array argument matches a signature's array of its dtype and dimensions
+    in the same layout or in any layout ('A'). TypeError when `kernel` was
+    not compiled for them.
+    """
+    from numba import typeof
+
+    actual = [typeof(a) for a in args]
+
+    def fits(want, got):
+        if isinstance(want, types.Array) and isinstance(got, types.Array):
+            return want.dtype == got.dtype and want.ndim == got.ndim and want.layout in ("A", got.layout)
+        return want == got
+
+    for sig, compiled in kernel.overloads.items():
+        if len(sig) == len(actual) and all(fits(w, g) for w, g in zip(sig, actual)):
+            return compiled.entry_point
+    raise TypeError(f"{kernel.__name__} has no compiled form for ({', '.join(map(str, actual))})")
 
 
 @njit(**_OPTS)
@@ -78,14 +147,20 @@ def _at(i, j, outputs, rows, across):
     return j * rows + i if across else i * outputs + j
 
 
-def _felms_signature(t):
+def felms_arrays_type(t):
+    """The numba type of FelmsArrays in precision `t` (float64 or float32)."""
     m, v = t[:, ::1], t[::1]
-    return void(float64[:, :], float64[:, :], m, m, m, m, m, m, m, v, v, v, v, m, int64[::1], float64, float64,
-                int64, float64[:, :], float64[:, :])
+    return tuple_type(FelmsArrays, GH=m, Hm=m, WmT=m, GamT=m, zh=m, eh=m, xh=m, work=v, uo=v, eo=v, fo=v, GtT=m,
+                      ist=int64[::1])
+
+
+def _felms_signature(t):
+    return types.void(float64[:, :], float64[:, :], felms_arrays_type(t), float64, float64, int64, float64[:, :],
+                      float64[:, :])
 
 
 @njit([_felms_signature(float64), _felms_signature(float32)], **_OPTS)
-def felms(p, x, GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist, alpha, gamma, adapt, u_out, e_out):
+def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
     """Run the FELMS over the k control samples of `p` (k x N_i) and `x` (k x R).
 
     W changes every ``ist[UPDATE]`` control samples (counted across calls, so
@@ -96,18 +171,20 @@ def felms(p, x, GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist, alpha
     into one matrix product over the block's samples (BLAS), the form that
     large rigs need. With ``adapt == 0`` W stays as it is.
 
-    Layout (see :class:`~anc_audio.control.felms.Felms`, which builds it):
-    the histories zh = [p | u] (N_i + A channels), eh (M_o) and xh (R) are
-    channel-major (channels x time, oldest column first), sharing the fill
-    count ``ist[FILLED]``; a window of L samples flattened channel by
-    channel is one row (or column, ``ist[ACROSS]``) of a Toeplitz matrix, so
-    that the windows of [p u] times GH are e, those of e times Hm are f and
-    those of x times W are u. GH and Hm are stored transposed when
-    ``ist[ACROSS]``: BLAS runs fastest that way for many samples per product,
-    the other way for few. `work` is scratch for the windows, `uo`, `eo`,
-    `fo` for the products (flat), GtT (A x K R) for the block's gradient.
-    `u_out`, `e_out` get u and e in float64.
+    Layout of `fe` (:class:`FelmsArrays`, built by
+    :class:`~anc_audio.control.felms.Felms`): the histories zh = [p | u]
+    (N_i + A channels), eh (M_o) and xh (R) are channel-major (channels x
+    time, oldest column first), sharing the fill count ``ist[FILLED]``; a
+    window of L samples flattened channel by channel is one row (or column,
+    ``ist[ACROSS]``) of a Toeplitz matrix, so that the windows of [p u] times
+    GH are e, those of e times Hm are f and those of x times W are u. GH and
+    Hm are stored transposed when ``ist[ACROSS]``: BLAS runs fastest that way
+    for many samples per product, the other way for few. `work` is scratch
+    for the windows, `uo`, `eo`, `fo` for the products (flat), GtT (A x K R)
+    for the block's gradient. `u_out`, `e_out` get u and e in float64.
     """
+    GH, Hm, WmT, GamT, zh, eh, xh, work = fe.GH, fe.Hm, fe.WmT, fe.GamT, fe.zh, fe.eh, fe.xh, fe.work
+    uo, eo, fo, GtT, ist = fe.uo, fe.eo, fe.fo, fe.GtT, fe.ist
     n_i = p.shape[1]
     A = WmT.shape[0]
     Mo = eh.shape[0]
@@ -205,137 +282,121 @@ def gaussian(rng):
     return np.sqrt(-2.0 * np.log(1.0 - u1)) * np.cos(2.0 * np.pi * u2)
 
 
-def _block_signature(t):
-    m, v = t[:, ::1], t[::1]
-    return void(float32[:, :], float32[:, :], int64[:], int64[:], int64, int64, int64,
-                float32[::1], int64, float32[:, ::1], int64[:], float64[:, ::1], float32[::1],
-                float64[:, ::1], float64[:, ::1], int64[:], float64[:, :], float64[::1], float64[::1],
-                m, m, m, m, m, m, m, v, v, v, v, m, int64[::1],
-                float64[::1], float64[::1], uint64[::1],
-                float64[:, :], float64[:, :], float64[:, :], float64[:],
-                float64[:], float64[:, :], int64, float64[:, :], int64[:])
-
-
-@njit([_block_signature(float64), _block_signature(float32)], **_OPTS)
-def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun,
-                  dec_h, factor, dec_buf, dec_state, dec_out, dec_work,
-                  int_poly, int_hist, int_state, int_out, int_work_z, int_work_y,
-                  GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist,
-                  noise_h, noise_buf, rng,
-                  u_blk, e_blk, x_blk, fs, settings, log, log_row, rec, rec_pos):
-    """One stream block: everything between `indata` and `outdata`, in one call.
-
-    `in_cols` lists the device inputs decimated (inner mics, outer mics, then
-    the reference if any); `act_cols` the actuator outputs; `primary_col` the
-    primary's output (-1: none); `ref_col` the position of the reference in
-    `in_cols`, or REF_TONE (a tone at f0, generated) or REF_NOISE (band-limited
-    noise generated at the control rate: white noise from `rng` through the FIR
-    `noise_h`, whose doubled ring is `noise_buf`; it reaches the primary's
-    output through the interpolator's last channel). The FELMS's arrays come
-    from :class:`~anc_audio.control.felms.Felms`. `fs` is the float state (see
-    the controller), `settings` the constants. A row of `log` gets the block's
-    summary.
-    """
-    frames = indata.shape[0]
-    n_i = int(settings[0])
-    m_o = int(settings[1])
-    A = act_cols.shape[0]
-    # 1. inputs to the control rate (inner, outer, reference)
-    k = dsp.decimate(indata, in_cols, dec_h, factor, dec_buf, dec_state, dec_out, dec_work)
-    # 2. reference: the primary's electric drive, from the reference input or generated
-    w0 = 2.0 * np.pi * settings[2] / settings[3]  # rad per control sample
-    M = noise_h.shape[0]
+@njit(**_OPTS)
+def _reference(x, k, dec_out, io, noise, state, settings):
+    """The block's k reference samples into `x`: read from the reference input, or generated (the tone at f0,
+    or the band-limited noise)."""
+    w0 = 2.0 * np.pi * settings.f0_hz / settings.rate_hz  # rad per control sample
+    h, ring, rng = noise.h, noise.ring, noise.rng
+    M = h.shape[0]
     for n in range(k):
-        if ref_col >= 0:
-            x_blk[n, 0] = dec_out[n, ref_col]
-        elif ref_col == REF_TONE:
-            x_blk[n, 0] = np.sin(w0 * fs[8])
+        if io.ref_col >= 0:
+            x[n, 0] = dec_out[n, io.ref_col]
+        elif io.ref_col == REF_TONE:
+            x[n, 0] = np.sin(w0 * state[CONTROL_INDEX])
         else:
             q = int(rng[1]) + 1
             if q == M:
                 q = 0
             rng[1] = q
             v = gaussian(rng)
-            noise_buf[q] = v
-            noise_buf[q + M] = v
+            ring[q] = v
+            ring[q + M] = v
             acc = 0.0
             for j in range(M):  # newest at q + M
-                acc += noise_h[j] * noise_buf[q + M - j]
-            x_blk[n, 0] = min(1.0, max(-1.0, acc))
-        fs[8] += 1.0
-    mode = int(fs[0])
-    if xrun != 0:
-        fs[6] = settings[10]  # control samples of frozen adaptation left
-    adapt = 1 if (mode == ADAPTING and fs[6] <= 0.0) else 0
-    felms(dec_out[:k, :n_i], x_blk[:k], GH, Hm, WmT, GamT, zh, eh, xh, work, uo, eo, fo, GtT, ist,
-          fs[1], fs[2], adapt, u_blk[:k, :A], e_blk[:k])
-    # 3. safety: watchdog, ramp and fade
+                acc += h[j] * ring[q + M - j]
+            x[n, 0] = min(1.0, max(-1.0, acc))
+        state[CONTROL_INDEX] += 1.0
+
+
+@njit(**_OPTS)
+def _watchdog(u, e, k, outer, fe, state, settings):
+    """The block's |e|^2 (per sample and mic) and |W|^2; the smoothed level updated. A controller that runs
+    (ramping, adapting or frozen) with a NaN or Inf, |W| beyond its bound or the smoothed level risen far above
+    its baseline diverges: W and its pending gradient are zeroed (the safe state), the reason kept."""
+    A = fe.WmT.shape[0]
     e_pow = 0.0
     for n in range(k):
-        for m in range(m_o):
-            e_pow += e_blk[n, m] * e_blk[n, m]
-    e_pow = e_pow / max(k * m_o, 1)
+        for m in range(outer):
+            e_pow += e[n, m] * e[n, m]
+    e_pow = e_pow / max(k * outer, 1)
     w_norm = 0.0
     for a in range(A):
-        for q in range(WmT.shape[1]):
-            w_norm += float64(WmT[a, q]) * float64(WmT[a, q])
+        for q in range(fe.WmT.shape[1]):
+            w_norm += float64(fe.WmT[a, q]) * float64(fe.WmT[a, q])
     bad = not np.isfinite(e_pow) or not np.isfinite(w_norm)
     for n in range(k):
         for a in range(A):
-            if not np.isfinite(u_blk[n, a]):
+            if not np.isfinite(u[n, a]):
                 bad = True
     if k > 0:
-        smooth = settings[9]
-        fs[5] = e_pow if fs[5] == 0.0 else (1 - smooth) * fs[5] + smooth * e_pow
-    reason = NO_REASON
+        w = settings.smoothing
+        state[LEVEL] = e_pow if state[LEVEL] == 0.0 else (1 - w) * state[LEVEL] + w * e_pow
+    mode = int(state[MODE])
     if mode in (RAMPING, ADAPTING, FROZEN):
+        reason = NO_REASON
         if bad:
             reason = REASON_NAN
-        elif w_norm > settings[6] * settings[6]:
+        elif w_norm > settings.w_max * settings.w_max:
             reason = REASON_NORM
-        elif fs[4] > 0.0 and fs[5] > settings[7] * fs[4]:
+        elif state[BASELINE] > 0.0 and state[LEVEL] > settings.error_rise * state[BASELINE]:
             reason = REASON_ERROR
         if reason != NO_REASON:
-            fs[0] = DIVERGED
-            fs[7] = reason
-            mode = DIVERGED
-            for a in range(A):  # reset W and its pending gradient: the safe state
-                for q in range(WmT.shape[1]):
-                    WmT[a, q] = 0.0
-                    GamT[a, q] = 0.0
-            ist[LEAK] = 0
-    up = 1.0 / (settings[4] * settings[3])  # ramp-in per control sample
-    down = 1.0 / (settings[5] * settings[3])  # fade-out per control sample
+            state[MODE] = DIVERGED
+            state[REASON] = reason
+            for a in range(A):
+                for q in range(fe.WmT.shape[1]):
+                    fe.WmT[a, q] = 0.0
+                    fe.GamT[a, q] = 0.0
+            fe.ist[LEAK] = 0
+    return e_pow, w_norm
+
+
+@njit(**_OPTS)
+def _ramp(u, x, k, io, state, settings):
+    """The drives u times the output gain, which ramps in while the controller runs and fades out otherwise
+    (a drive that is not finite plays as 0); the primary's broadband drive into u's last column."""
+    A = io.act_cols.shape[0]
+    up = 1.0 / (settings.ramp_s * settings.rate_hz)  # per control sample
+    down = 1.0 / (settings.fade_s * settings.rate_hz)
     for n in range(k):
+        mode = int(state[MODE])
         if mode == RAMPING or mode == ADAPTING or mode == FROZEN:
-            fs[3] = min(1.0, fs[3] + up)
-            if mode == RAMPING and fs[3] >= 1.0:
-                fs[0] = ADAPTING
-                mode = ADAPTING
+            state[GAIN] = min(1.0, state[GAIN] + up)
+            if mode == RAMPING and state[GAIN] >= 1.0:
+                state[MODE] = ADAPTING
         else:
-            fs[3] = max(0.0, fs[3] - down)
-        g = fs[3]
+            state[GAIN] = max(0.0, state[GAIN] - down)
+        g = state[GAIN]
         for a in range(A):
-            v = u_blk[n, a] * g
-            u_blk[n, a] = v if np.isfinite(v) else 0.0
-        u_blk[n, A] = settings[11] * x_blk[n, 0] if ref_col == REF_NOISE else 0.0  # the primary's drive
-    if fs[6] > 0.0:
-        fs[6] -= k
+            v = u[n, a] * g
+            u[n, a] = v if np.isfinite(v) else 0.0
+        u[n, A] = settings.primary_level * x[n, 0] if io.ref_col == REF_NOISE else 0.0
+
+
+@njit(**_OPTS)
+def _record(rec, k, dec_out, sig, io):
+    """The block's outer mics, estimate and reference appended to the recording (while it has room)."""
+    out, pos = rec.signals, rec.position
+    m_o = io.outer
     for n in range(k):
-        r = rec_pos[0]
-        if r < rec.shape[0]:
+        r = pos[0]
+        if r < out.shape[0]:
             for m in range(m_o):
-                rec[r, m] = dec_out[n, n_i + m]
-                rec[r, m_o + m] = e_blk[n, m]
-            rec[r, 2 * m_o] = x_blk[n, 0]
-            rec_pos[0] = r + 1
-    # 4. back to the device rate, limited
-    dsp.interpolate(u_blk[:k], int_poly, factor, int_hist, int_state, int_out, frames, int_work_z, int_work_y)
-    limit = settings[8]
+                out[r, m] = dec_out[n, io.inner + m]
+                out[r, m_o + m] = sig.e[n, m]
+            out[r, 2 * m_o] = sig.x[n, 0]
+            pos[0] = r + 1
+
+
+@njit(**_OPTS)
+def _limit(y, outdata, frames, act_cols, limit):
+    """The interpolated drives `y` into the actuators' outputs, clipped to +-limit (not finite: 0); returns the
+    block's peak."""
     peak = 0.0
     for i in range(frames):
-        for a in range(A):
-            v = int_out[i, a]
+        for a in range(act_cols.shape[0]):
+            v = y[i, a]
             if not np.isfinite(v):
                 v = 0.0
             elif v > limit:
@@ -345,23 +406,89 @@ def process_block(indata, outdata, in_cols, act_cols, primary_col, ref_col, xrun
             outdata[i, act_cols[a]] = v
             if abs(v) > peak:
                 peak = abs(v)
-    # 5. the primary, when anc-audio drives it: a tone at f0, phase-continuous at the device rate, or the
-    # interpolated noise
-    if primary_col >= 0:
-        if ref_col == REF_NOISE:
+    return peak
+
+
+@njit(**_OPTS)
+def _primary(outdata, frames, y, io, factor, state, settings):
+    """The primary's drive, when anc-audio plays it: a tone at f0, phase-continuous at the device rate, or the
+    interpolated noise (the interpolator's last channel)."""
+    if io.primary_col >= 0:
+        if io.ref_col == REF_NOISE:
+            A = io.act_cols.shape[0]
             for i in range(frames):
-                outdata[i, primary_col] = int_out[i, A]
+                outdata[i, io.primary_col] = y[i, A]
         else:
-            w1 = 2.0 * np.pi * settings[2] / (settings[3] * factor)
+            w1 = 2.0 * np.pi * settings.f0_hz / (settings.rate_hz * factor)
             for i in range(frames):
-                outdata[i, primary_col] = settings[11] * np.sin(w1 * (fs[9] + i))
-    fs[9] += frames
-    # 6. the block's log row: mode (adapting with adaptation held after an xrun reads frozen), reason, |e|^2,
-    # |W|^2, output peak, control samples, xrun
-    log[log_row, 0] = FROZEN if (fs[0] == ADAPTING and fs[6] > 0.0) else fs[0]
-    log[log_row, 1] = fs[7]
-    log[log_row, 2] = e_pow
-    log[log_row, 3] = w_norm
-    log[log_row, 4] = peak
-    log[log_row, 5] = k
-    log[log_row, 6] = xrun
+                outdata[i, io.primary_col] = settings.primary_level * np.sin(w1 * (state[DEVICE_INDEX] + i))
+    state[DEVICE_INDEX] += frames
+
+
+def block_types(t):
+    """The numba types of :func:`process_block`'s stage arguments, paths and filters in precision `t`."""
+    m, i = float64[:, ::1], int64[::1]
+    dec = tuple_type(dsp.Decimation, h_rev=float32[::1], factor=int64, buf=float32[:, ::1], state=i, out=m,
+                     work=float32[::1])
+    itp = tuple_type(dsp.Interpolation, poly=m, factor=int64, hist=m, state=i, out=m, work_z=float64[::1],
+                     work_y=float64[::1])
+    return dict(
+        io=tuple_type(Ports, in_cols=i, act_cols=i, primary_col=int64, ref_col=int64, inner=int64, outer=int64),
+        dec=dec, noise=tuple_type(Noise, h=float64[::1], ring=float64[::1], rng=uint64[::1]),
+        fe=felms_arrays_type(t),
+        steer=tuple_type(Steering, state=float64[::1],
+                         settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
+        itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i))
+
+
+def _block_signature(t):
+    a = block_types(t)
+    return types.void(float32[:, :], float32[:, :], int64, int64, a["io"], a["dec"], a["noise"], a["fe"],
+                      a["steer"], a["itp"], a["sig"], a["rec"])
+
+
+@njit([_block_signature(float64), _block_signature(float32)], **_OPTS)
+def process_block(indata, outdata, xrun, row, io, dec, noise, fe, steer, itp, sig, rec):
+    """One stream block: everything between `indata` and `outdata`, in one call.
+
+    The stages in order, each with its namedtuple: the inputs `io.in_cols` to
+    the control rate (`dec`, :class:`~anc_audio.dsp.kernels.Decimation`), the
+    reference (from the input, or generated: `noise`), the FELMS (`fe`),
+    safety (watchdog, ramp and fade, driven by the main thread through
+    `steer`), the recording (`rec`), back to the device rate (`itp`,
+    :class:`~anc_audio.dsp.kernels.Interpolation`), the output limit and the
+    primary's drive. `sig` holds the block's control-rate signals. A nonzero
+    `xrun` holds adaptation for ``settings.hold_samples``; row `row` of the
+    log gets the block's summary. Every array is preallocated by
+    :class:`~anc_audio.control.controller.Controller`; nothing here allocates.
+    """
+    state, settings = steer.state, steer.settings
+    frames = indata.shape[0]
+    A = io.act_cols.shape[0]
+    # 1. inputs to the control rate (inner, outer, reference)
+    k = dsp.decimate(indata, io.in_cols, dec.h_rev, dec.factor, dec.buf, dec.state, dec.out, dec.work)
+    # 2. reference and FELMS
+    _reference(sig.x, k, dec.out, io, noise, state, settings)
+    if xrun != 0:
+        state[HOLD] = settings.hold_samples
+    adapt = 1 if (int(state[MODE]) == ADAPTING and state[HOLD] <= 0.0) else 0
+    felms(dec.out[:k, :io.inner], sig.x[:k], fe, state[ALPHA], state[GAMMA], adapt, sig.u[:k, :A], sig.e[:k])
+    # 3. safety: watchdog, ramp and fade
+    e_pow, w_norm = _watchdog(sig.u, sig.e, k, io.outer, fe, state, settings)
+    _ramp(sig.u, sig.x, k, io, state, settings)
+    if state[HOLD] > 0.0:
+        state[HOLD] -= k
+    _record(rec, k, dec.out, sig, io)
+    # 4. back to the device rate, limited; the primary
+    dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work_z, itp.work_y)
+    peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit)
+    _primary(outdata, frames, itp.out, io, dec.factor, state, settings)
+    # 5. the block's log row (adapting with adaptation held after an xrun reads frozen)
+    log = rec.log
+    log[row, LOG_MODE] = FROZEN if (state[MODE] == ADAPTING and state[HOLD] > 0.0) else state[MODE]
+    log[row, LOG_REASON] = state[REASON]
+    log[row, LOG_E_POWER] = e_pow
+    log[row, LOG_W_NORM2] = w_norm
+    log[row, LOG_PEAK] = peak
+    log[row, LOG_SAMPLES] = k
+    log[row, LOG_XRUN] = xrun

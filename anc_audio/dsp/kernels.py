@@ -9,11 +9,20 @@ holds the plain NumPy references).
 State: ``state[1]`` is the phase, the global high-rate sample index modulo
 the factor, in both. Both keep linear histories (oldest row first, ``state[0]``
 rows filled, moved to the top when full): the decimator of high-rate samples,
-the interpolator of low-rate samples.
+the interpolator of low-rate samples. :class:`Decimation` and
+:class:`Interpolation` name each kernel's state in the order the kernel takes
+it, so that a caller passes it whole (``decimate(x, cols, *state)``).
 """
+
+from collections import namedtuple
 
 import numpy as np
 from numba import float32, float64, int64, njit
+
+Decimation = namedtuple("Decimation", "h_rev factor buf state out work")
+Decimation.__doc__ = "The arguments of :func:`decimate` after its input and columns."
+Interpolation = namedtuple("Interpolation", "poly factor hist state out work_z work_y")
+Interpolation.__doc__ = "The arguments of :func:`interpolate` after its input and frame count."
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
 DECIMATE_GROUP = 16  # outputs per matrix product in decimate
@@ -74,9 +83,9 @@ def decimate(x, cols, h_rev, factor, buf, state, y, work):
     return count
 
 
-@njit(int64(float64[:, :], float64[:, ::1], int64, float64[:, ::1], int64[:], float64[:, :], int64, float64[::1],
+@njit(int64(float64[:, :], int64, float64[:, ::1], int64, float64[:, ::1], int64[:], float64[:, :], float64[::1],
             float64[::1]), **_OPTS)
-def interpolate(z, poly, factor, hist, state, y, frames, work_z, work_y):
+def interpolate(z, frames, poly, factor, hist, state, y, work_z, work_y):
     """Raise `z` (low-rate samples x channels) by `factor` into the first `frames` rows of `y`.
 
     ``poly[p, j] = factor * g[p + j * factor]`` is the polyphase form of the

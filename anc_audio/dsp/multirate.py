@@ -77,16 +77,14 @@ class Decimator:
         self._state[:] = (len(self.h) - 1, 0)
 
     def kernel_state(self):
-        """(h reversed, factor, buffer, state, output, scratch) as :func:`kernels.decimate` takes them after
-        its input and columns, for a compiled caller that runs the kernel itself."""
-        return self._h_rev, self.factor, self._buf, self._state, self._out, self._work
+        """The kernel's state (:class:`kernels.Decimation`), for a compiled caller that runs it itself."""
+        return kernels.Decimation(self._h_rev, self.factor, self._buf, self._state, self._out, self._work)
 
     def process(self, x):
         """Convert a block (frames x channels, float32); returns a view of the new low-rate samples."""
         if x.shape[0] > self.max_frames:
             raise ValueError(f"block of {x.shape[0]} frames is longer than the {self.max_frames} prepared for")
-        n = kernels.decimate(x, self.columns, self._h_rev, self.factor, self._buf, self._state, self._out,
-                             self._work)
+        n = kernels.decimate(x, self.columns, *self.kernel_state())
         return self._out[:n]
 
 
@@ -151,9 +149,9 @@ class Interpolator:
         self._state[:] = (self.history, 0)
 
     def kernel_state(self):
-        """(polyphase filter, history, state, output, scratch z, scratch y) as :func:`kernels.interpolate`
-        takes them around its factor and frame count, for a compiled caller that runs the kernel itself."""
-        return self._poly, self._hist, self._state, self._out, self._work_z, self._work_y
+        """The kernel's state (:class:`kernels.Interpolation`), for a compiled caller that runs it itself."""
+        return kernels.Interpolation(self._poly, self.factor, self._hist, self._state, self._out, self._work_z,
+                                     self._work_y)
 
     def process(self, z, frames):
         """Next `frames` high-rate samples (a view, frames x channels) from low-rate samples `z`."""
@@ -162,8 +160,7 @@ class Interpolator:
         need = self.needed(frames)
         if z.shape != (need, self.channels):
             raise ValueError(f"{frames} frames need {need} x {self.channels} low-rate samples, got {z.shape}")
-        kernels.interpolate(np.ascontiguousarray(z, float), self._poly, self.factor, self._hist, self._state,
-                            self._out, frames, self._work_z, self._work_y)
+        kernels.interpolate(np.ascontiguousarray(z, float), frames, *self.kernel_state())
         return self._out[:frames]
 
 
