@@ -234,3 +234,14 @@ def _kind(value):
     if isinstance(value, (dict, list)):
         return f"{type(value).__name__} {value!r}"[:60]
     return f"{type(value).__name__} {value!r}"
+
+
+def ranges(numbers):
+    """1, 2, 3, 5, 7, 8 as '1-3, 5, 7-8': a channel list as a rig writes it (what Reader.channels reads)."""
+    runs = []
+    for n in sorted(numbers):
+        if runs and n == runs[-1][1] + 1:
+            runs[-1][1] = n
+        else:
+            runs.append([n, n])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)

@@ -23,6 +23,7 @@ from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Interrupts, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
+from .control.inputs import InputWatch, fault_lines
 from .files import describe
 
 EXIT_OK, EXIT_DIVERGED = 0, 3  # after SIGINT or SIGTERM: 128 + the signal's number (130, 143)
@@ -107,6 +108,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
                            f"the last {EVAL_S:g} s are the evaluation")
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step)
+    inputs = InputWatch(ctl, calibration)
     fs = backend.samplerate_hz
     start_block = int(round(before_s * fs / backend.blocksize))
     end_block = int(round(duration_s * fs / backend.blocksize))
@@ -141,7 +143,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             raise CallbackStop
 
     code = EXIT_OK
-    live = _Live(ctl, calibration, windows) if display else None
+    live = _Live(ctl, calibration, windows, inputs) if display else None
     t0 = time.perf_counter()
     stop_s, stopped_by = None, None
     stream = backend.stream(callback, finished_callback=done.set)
@@ -163,6 +165,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                         stopping["asked"] = True
                         code = 128 + interrupts.signum
                         stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
+                    inputs.poll()
                     if truth:
                         truth.pull()
                     if live:
@@ -173,6 +176,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         if live:
             live.close()
     wall = time.perf_counter() - t0
+    inputs.poll()
     if truth:
         truth.pull()
     if ctl.diverged:
@@ -185,6 +189,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                                        truth.levels() if truth and code == EXIT_OK else None)
     else:  # stopped before control ran long enough to say anything
         reductions, per_mic = {}, {}
+    if reductions:
+        reductions.update(measured_reliability(inputs.faults, windows[0], after))
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
@@ -201,6 +207,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "backend": getattr(backend, "name", type(backend).__name__),
         "stopped_by": stopped_by,
         "events": script.applied,
+        "faults": inputs.faults,
     }
     result = RunResult(summary, per_mic, ctl, code)
     if out_dir is not None:
@@ -210,6 +217,21 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             result.summary["log"] = result.summary["figure"] = None
             result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
     return result
+
+
+def measured_reliability(faults, *windows):
+    """Whether the measured reduction (from the outer mics' readings) and the estimated one (from the inner
+    mics' and the reference's) mean anything: not when one of those inputs was faulty in a window (before
+    control, converged). ``measured_reliable``, ``estimated_reliable`` and why not."""
+    def during(f):
+        return any(f["time_s"] < b and (f["until_s"] is None or f["until_s"] > a) for a, b in windows)
+
+    out = {}
+    for name, roles in (("measured", ("outer",)), ("estimated", ("inner", "reference"))):
+        bad = [f for f in faults if f["role"] in roles and during(f)]
+        out[f"{name}_reliable"] = not bad
+        out[f"{name}_unreliable_because"] = "; ".join(fault_lines(bad, until=False)) or None
+    return out
 
 
 class _Script:
@@ -276,8 +298,8 @@ def write_records(result, folder):
 class _Live:
     """The live terminal table (rich), redrawn a few times a second from the kernel's log and recordings."""
 
-    def __init__(self, ctl, calibration, windows):
-        self.ctl, self.windows = ctl, windows
+    def __init__(self, ctl, calibration, windows, inputs):
+        self.ctl, self.windows, self.inputs = ctl, windows, inputs
         self.levels = Levels(ctl, calibration)
         self.before = None
         self.live = None
@@ -316,7 +338,10 @@ class _Live:
         load = 100 * ctl.callback_s[max(ctl.block - 1, 0)] / ctl.block_s if ctl.block else 0.0
         title = (f"{ctl.rig.name}  t = {ctl.block * ctl.block_s:5.1f} s  state: {ctl.mode}"
                  f"{' (' + ctl.reason + ')' if ctl.reason else ''}  load {load:4.1f} %  xruns {ctl.xruns}  "
-                 f"|W| {np.sqrt(row[3]):.3g}")
+                 f"|W| {np.sqrt(row[LOG_FIELDS.index('w_norm2')]):.3g}")
+        faults = self.inputs.active()
+        if faults:
+            title += "\nfaults: " + ", ".join(faults)
         t = Table(title=title)
         for col in ("outer mic", "estimated (dB FS)", "measured scattered (dB FS)", "reduction (dB)"):
             t.add_column(col, justify="right")

@@ -4,6 +4,8 @@ import contextlib
 
 import numpy as np
 
+from ._schema import ranges
+from .control.inputs import fault_lines
 from .acoustics.scene import spec_from_rig
 
 
@@ -52,7 +54,7 @@ def print_check(rig, summary):
     for g in ("inner", "outer", "actuators"):
         ch = getattr(rig.channels, g)
         d = near.get(g)
-        t.add_row(g, _ranges(ch), str(len(ch)), "-" if d is None else f"{d:.3f}")
+        t.add_row(g, ranges(ch), str(len(ch)), "-" if d is None else f"{d:.3f}")
     console.print(t)
     c = rig.control
     what = (f"broadband {c.band_hz[0]:g}-{c.band_hz[1]:g} Hz" if c.reference == "broadband"
@@ -65,19 +67,6 @@ def print_check(rig, summary):
         console.print(f"body {sc.body.shape} {tuple(sc.body.size)} m, c = {sc.speed_of_sound:.1f} m/s, "
                       f"primary {sc.primary.kind}, solver {summary['solver']}")
     console.print("[green]rig OK[/green]")
-
-
-def _ranges(numbers):
-    out, start, prev = [], None, None
-    for n in list(numbers) + [None]:
-        if start is None:
-            start = prev = n
-        elif n is not None and n == prev + 1:
-            prev = n
-        else:
-            out.append(f"{start}" if start == prev else f"{start}-{prev}")
-            start = prev = n
-    return ", ".join(out)
 
 
 @contextlib.contextmanager
@@ -208,8 +197,15 @@ def print_run(s):
         print(f"warning: the reference knows the primary's noise {-margin:.1f} ms later than the loudspeakers "
               "can act on it (broadband control needs it earlier): drive the primary from anc-audio "
               "(channels.primary), take the reference closer to the source, or shorten the block")
+    for what in ("measured", "estimated"):
+        if red and not red.get(f"{what}_reliable", True):
+            print(f"the {what} reduction is unreliable: {red[f'{what}_unreliable_because']}")
+    for line in fault_lines(s.get("faults", [])):
+        print("fault: " + line)
     cb = s["callback"]
     state = "DIVERGED: " + s["reason"] if s["diverged"] else s["state"]
+    if s.get("reason") and not s["diverged"]:
+        state += f" ({s['reason']})"
     print(f"state {state}; converged after {s['converged_after_s']:.1f} s of control; xruns {s['xruns']}; "
           f"callback mean {cb['mean_ms']:.2f} ms, p99 {cb['p99_ms']:.2f} ms, max {cb['max_ms']:.2f} ms of "
           f"{cb['block_ms']:.2f} ms; {s['audio_seconds']:.0f} s of audio in {s['wall_seconds']:.1f} s")

@@ -78,10 +78,11 @@ def test_each_event_lands_on_the_first_sample_of_its_block(calibrated, tmp_path)
 
 
 @pytest.mark.parametrize("item, message", [
-    ({"at_s": 1, "event": "dead_mike", "channel": 2}, "[0].event: 'dead_mike' is not one of: dead_mic, clipping"),
+    ({"at_s": 1, "event": "dead_mike", "channel": 2},
+     "[0].event: 'dead_mike' is not one of: dead_mic, stuck_mic, clipping"),
     ({"at_s": 1, "event": "dead_mic"}, "[0].channel: missing: event dead_mic needs channel"),
-    ({"at_s": 1, "event": "dead_mic", "channel": 8}, "[0].channel: input 8 is not a mic of the rig (mics: inputs "
-                                                     "1-7)"),
+    ({"at_s": 1, "event": "dead_mic", "channel": 9}, "[0].channel: input 9 is not a mic or the reference of "
+                                                     "the rig (inputs 1-8)"),
     ({"at_s": 1, "event": "remove_body", "channel": 2}, "[0].channel: event remove_body takes no channel (it takes: "
                                                         "nothing)"),
     ({"at_s": -1, "event": "xrun"}, "[0].at_s: -1 s must be at least 0 s"),
@@ -119,7 +120,7 @@ def test_sim_jack_commands_are_the_same_events(make_rig):
     assert ev.parse_command("fault clipping", rig) == ev.Event(0.0, "clipping")
     assert ev.parse_command("temperature 25", rig).celsius == 25.0
     assert ev.parse_command("  ", rig) is None
-    with pytest.raises(RigError, match="input 9 is not a mic of the rig"):
+    with pytest.raises(RigError, match="input 9 is not a mic or the reference of the rig"):
         ev.parse_command("fault dead_mic 9", rig)
     with pytest.raises(RigError, match="unknown command 'melt'"):
         ev.parse_command("melt", rig)

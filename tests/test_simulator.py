@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from anc_audio.backends.simulator import PRIMARY_DRIVE, P_REF, Simulator, loudspeaker_response
+from anc_audio.backends.simulator import PRIMARY_DRIVE, P_REF, STUCK_AT, Simulator, loudspeaker_response
 from anc_audio.errors import DeviceError, SceneError
 
 FS = 48000
@@ -173,8 +173,14 @@ def test_a_dead_mic_is_flat_and_a_clipping_one_sits_at_full_scale(make_rig, scen
     sim.clear_faults()
     rec = run(sim, drive)
     assert np.abs(rec[:, 1]).max() > 0 and np.abs(rec[:, 5]).max() < 1.0
-    with pytest.raises(DeviceError, match="input channel 8 is not a mic of rig sphere-test"):
-        sim.inject_fault("dead_mic", channel=8)
+    with pytest.raises(DeviceError, match="input channel 9 is not a mic or the reference of rig sphere-test"):
+        sim.inject_fault("dead_mic", channel=9)
+    # a stuck converter reads one value; a dead mic with a preamp's hiss reads only that noise
+    sim.inject_fault("stuck_mic", channel=3)
+    sim.inject_fault("dead_mic", channel=4, noise_dbfs=-80.0)
+    rec = run(sim, drive)
+    assert np.all(rec[:, 2] == np.float32(STUCK_AT))
+    assert 20 * np.log10(np.sqrt(np.mean(rec[:, 3].astype(float) ** 2))) == pytest.approx(-80.0, abs=0.3)
     with pytest.raises(ValueError, match="fault 'smoke'"):
         sim.inject_fault("smoke")
 

@@ -5,7 +5,9 @@ One event is a mapping ``{at_s: SECONDS, event: KIND, ...}``:
 ==============  ==========================  ==================================================
 event           keys                        what the simulator does
 ==============  ==========================  ==================================================
-dead_mic        channel                     the mic on that input reads a flat zero
+dead_mic        channel, noise_dbfs         the mic (or reference) on that input reads a flat zero, or
+                                            only its preamp's hiss at noise_dbfs (RMS) if given
+stuck_mic       channel                     that input's converter is stuck at a quarter of full scale
 clipping        channel (all mics), gain_db  the preamp gains gain_db (30): the input clips
 remove_body                                 the body is taken out of the field
 insert_body     offset_m ([0, 0, 0])        the body is put back, moved by offset_m
@@ -14,7 +16,7 @@ xrun            (none)                      the next block is lost, as after a l
 clear_faults                                every mic works again
 ==============  ==========================  ==================================================
 
-``channel`` is the 1-based input channel of a mic. :func:`load` reads a YAML list of them
+``channel`` is the 1-based input channel of a mic or of the reference. :func:`load` reads a YAML list of them
 (``anc-audio run --events FILE``), :func:`parse_command` one line of ``sim-jack``'s standard input;
 :func:`apply` makes the change. A moved box body needs a BEM scene: :func:`prepare` computes (and
 caches) it before a stream starts.
@@ -24,10 +26,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._schema import ranges
 from ..errors import AncError, RigError
 
 KINDS = {  # event: (required keys, optional keys)
-    "dead_mic": (("channel",), ()),
+    "dead_mic": (("channel",), ("noise_dbfs",)),
+    "stuck_mic": (("channel",), ()),
     "clipping": ((), ("channel", "gain_db")),
     "remove_body": ((), ()),
     "insert_body": ((), ("offset_m",)),
@@ -47,11 +51,12 @@ class Event:
     gain_db: float = 30.0
     offset_m: tuple = None
     celsius: float = None
+    noise_dbfs: float = None
 
     def summary(self):
         """Plain data for a JSON summary (only the keys the event has)."""
         out = {"at_s": self.at_s, "event": self.kind}
-        for k in ("channel", "offset_m", "celsius"):
+        for k in ("channel", "offset_m", "celsius", "noise_dbfs"):
             if getattr(self, k) is not None:
                 out[k] = list(getattr(self, k)) if k == "offset_m" else getattr(self, k)
         if self.kind == "clipping":
@@ -59,7 +64,16 @@ class Event:
         return out
 
 
-ALL_KEYS = ("at_s", "event", "channel", "gain_db", "offset_m", "celsius")
+ALL_KEYS = ("at_s", "event", "channel", "gain_db", "offset_m", "celsius", "noise_dbfs")
+
+
+FAULTS = ("dead_mic", "stuck_mic", "clipping", "xrun")  # the simulator's inject_fault kinds
+
+
+def _inputs(rig):
+    """The input channels an event may name: the mics and the reference."""
+    ch = rig.channels
+    return set(ch.inner) | set(ch.outer) | ({ch.reference} if ch.reference is not None else set())
 
 
 def _event(r, item, key, mics):
@@ -80,7 +94,8 @@ def _event(r, item, key, mics):
     if d.get("channel") is not None:
         channel = r.channel(d["channel"], sub("channel"))
         if channel not in mics:
-            r.fail(sub("channel"), f"input {channel} is not a mic of the rig (mics: inputs {_ranges(mics)})")
+            r.fail(sub("channel"), f"input {channel} is not a mic or the reference of the rig (inputs "
+                                   f"{ranges(mics)})")
     offset = None
     if d.get("offset_m") is not None:
         offset = tuple(r.vector(d["offset_m"], sub("offset_m"), "m", length=3))
@@ -88,20 +103,9 @@ def _event(r, item, key, mics):
                                                               high=60.0)
     return Event(at_s=r.number(d["at_s"], sub("at_s"), "s", low=0.0), kind=kind, channel=channel,
                  gain_db=r.number(d.get("gain_db", 30.0), sub("gain_db"), "dB", low=0.0, high=120.0),
-                 offset_m=offset, celsius=celsius)
-
-
-def _ranges(numbers):
-    """1, 2, 3, 5, 7, 8 as '1-3, 5, 7-8' (channel lists as a rig writes them)."""
-    runs, out = [], []
-    for n in sorted(numbers):
-        if runs and n == runs[-1][1] + 1:
-            runs[-1][1] = n
-        else:
-            runs.append([n, n])
-    for a, b in runs:
-        out.append(str(a) if a == b else f"{a}-{b}")
-    return ", ".join(out)
+                 offset_m=offset, celsius=celsius,
+                 noise_dbfs=None if d.get("noise_dbfs") is None else r.number(d["noise_dbfs"], sub("noise_dbfs"),
+                                                                             "dB FS", low=-200.0, high=0.0))
 
 
 def load(path, rig):
@@ -118,14 +122,13 @@ def load(path, rig):
     r = Reader(str(path))
     if not isinstance(data, list):
         r.fail("", "expected a list of events such as [{at_s: 35, event: dead_mic, channel: 9}]")
-    mics = set(rig.channels.inner) | set(rig.channels.outer)
-    events = [_event(r, item, f"[{i}]", mics) for i, item in enumerate(data)]
+    events = [_event(r, item, f"[{i}]", _inputs(rig)) for i, item in enumerate(data)]
     return sorted(events, key=lambda e: e.at_s)
 
 
 def parse_command(line, rig):
     """An event (at time 0) from one command line: ``remove``, ``insert [DX DY DZ]``, ``temperature C``,
-    ``fault dead_mic|clipping|xrun [CHANNEL]``, ``clear``; None for an empty line.
+    ``fault dead_mic|stuck_mic|clipping|xrun [CHANNEL]``, ``clear``; None for an empty line.
 
     Raises
     ------
@@ -145,8 +148,8 @@ def parse_command(line, rig):
             item = {"event": "temperature", "celsius": float(rest[0])}
         elif cmd == "fault":
             item = {"event": rest[0], **({"channel": int(rest[1])} if len(rest) > 1 else {})}
-            if rest[0] not in ("dead_mic", "clipping", "xrun"):
-                raise RigError(f"fault {rest[0]!r}: expected dead_mic, clipping or xrun")
+            if rest[0] not in FAULTS:
+                raise RigError(f"fault {rest[0]!r}: expected {', '.join(FAULTS[:-1])} or {FAULTS[-1]}")
         elif cmd == "clear":
             item = {"event": "clear_faults"}
         else:
@@ -155,10 +158,10 @@ def parse_command(line, rig):
         raise RigError(f"{line.strip()}: expected {COMMANDS}") from None
     from .._schema import Reader
 
-    return _event(Reader(line.strip()), {"at_s": 0.0, **item}, "", set(rig.channels.inner) | set(rig.channels.outer))
+    return _event(Reader(line.strip()), {"at_s": 0.0, **item}, "", _inputs(rig))
 
 
-COMMANDS = "remove | insert [DX DY DZ] | temperature C | fault dead_mic|clipping|xrun [CHANNEL] | clear | quit"
+COMMANDS = f"remove | insert [DX DY DZ] | temperature C | fault {'|'.join(FAULTS)} [CHANNEL] | clear | quit"
 
 
 def prepare(events, simulator):
@@ -170,8 +173,8 @@ def prepare(events, simulator):
 
 def apply(simulator, event):
     """Make the change `event` describes to `simulator`."""
-    if event.kind in ("dead_mic", "clipping", "xrun"):
-        simulator.inject_fault(event.kind, channel=event.channel, gain_db=event.gain_db)
+    if event.kind in FAULTS:
+        simulator.inject_fault(event.kind, channel=event.channel, gain_db=event.gain_db, noise_dbfs=event.noise_dbfs)
     elif event.kind == "remove_body":
         simulator.remove_body()
     elif event.kind == "insert_body":

@@ -39,7 +39,8 @@ from .sim_paths import PRIMARY_DRIVE, Paths, PathDesign, internal_factor, loudsp
 # Stop-band attenuation of the resampling filters (their pass-band ripple is the same fraction).
 RESAMPLING_ATTENUATION_DB = 60.0
 P_REF = 20e-6  # Pa, 0 dB SPL
-FAULTS = ("dead_mic", "clipping", "xrun")
+FAULTS = ("dead_mic", "stuck_mic", "clipping", "xrun")
+STUCK_AT = 0.25  # a stuck converter's reading (full scale 1)
 
 
 def converters(rig, frequencies=None):
@@ -154,8 +155,12 @@ class Simulator:
         self.temperature_c = sc.temperature_c
         self.body_offset_m = np.zeros(3)
         self.body_present = True
-        self._dead = np.zeros(self.mics, bool)
-        self._overdrive = np.ones(self.mics)
+        # faults, per mic and (last) the reference input: no signal, a preamp's gain, a stuck converter's value
+        self._dead = np.zeros(self.mics + 1, bool)
+        self._overdrive = np.ones(self.mics + 1)
+        self._stuck = np.zeros(self.mics + 1)
+        self._hiss = np.zeros(self.mics + 1)  # RMS of a dead input's own noise (full scale 1)
+        self._rng_hiss = np.random.default_rng(7)
         self._scale = self.mic_scale.copy()  # full scale per Pa of each mic, faults included
         self._xruns_pending = 0
         self._truth_on = False
@@ -242,35 +247,43 @@ class Simulator:
         """True when the simulator drives the primary itself (the rig has no primary output channel)."""
         return self._primary_col is None
 
-    def inject_fault(self, kind, channel=None, gain_db=30.0):
+    def inject_fault(self, kind, channel=None, gain_db=30.0, noise_dbfs=None):
         """Break something, as it happens on hardware.
 
         Parameters
         ----------
-        kind : {'dead_mic', 'clipping', 'xrun'}
-            'dead_mic': the input `channel` reads a flat zero. 'clipping': the
-            preamp of `channel` (every mic when None) gains `gain_db`, so that
-            the input clips at full scale. 'xrun': the next block is dropped
-            (the stream reports it in the callback's status).
+        kind : {'dead_mic', 'stuck_mic', 'clipping', 'xrun'}
+            'dead_mic': the input `channel` reads a flat zero, or its preamp's
+            hiss only, at `noise_dbfs` (RMS) when given. 'stuck_mic': it
+            reads STUCK_AT for ever. 'clipping': the preamp of `channel` (every
+            mic when None) gains `gain_db`, so that the input clips at full
+            scale. 'xrun': the next block is dropped (the stream reports it in
+            the callback's status).
         channel : int, optional
-            1-based device input channel of a mic.
+            1-based device input channel of a mic or of the reference.
         """
         if kind not in FAULTS:
             raise ValueError(f"fault {kind!r}: expected one of {', '.join(FAULTS)}")
         if kind == "xrun":
             self._xruns_pending += 1
             return
-        mics = slice(None) if channel is None and kind == "clipping" else self._mic_index(channel)
+        mics = slice(0, self.mics) if channel is None and kind == "clipping" else self._mic_index(channel)
         if kind == "dead_mic":
             self._dead[mics] = True
+            self._hiss[mics] = 0.0 if noise_dbfs is None else 10 ** (noise_dbfs / 20)
+        elif kind == "stuck_mic":
+            self._dead[mics] = True
+            self._stuck[mics] = STUCK_AT
         else:
             self._overdrive[mics] = 10 ** (gain_db / 20)
-        self._scale = self.mic_scale * self._overdrive * ~self._dead
+        self._scale = self.mic_scale * self._overdrive[:-1] * ~self._dead[:-1]
 
     def clear_faults(self):
         """Every mic works again."""
         self._dead[:] = False
         self._overdrive[:] = 1.0
+        self._stuck[:] = 0.0
+        self._hiss[:] = 0.0
         self._scale = self.mic_scale.copy()
         self._xruns_pending = 0
 
@@ -282,9 +295,12 @@ class Simulator:
         return False
 
     def _mic_index(self, channel):
+        """The fault arrays' index of input `channel` (1-based): a mic's, or the last for the reference."""
+        if self._reference_col is not None and channel == self._reference_col + 1:
+            return self.mics
         hits = np.flatnonzero(self._mic_cols == (channel or 0) - 1)
         if not hits.size:
-            raise DeviceError(f"input channel {channel} is not a mic of rig {self.rig.name}")
+            raise DeviceError(f"input channel {channel} is not a mic or the reference of rig {self.rig.name}")
         return int(hits[0])
 
     def record_truth(self, on=True):
@@ -409,11 +425,17 @@ class Simulator:
             parts = np.concatenate([incident, scattered, act], axis=1).astype(float)
             self._truth.append((self.samples, self._truth_interpolator.process(parts, frames).copy()))
         out = self._out[:frames]
-        sim_kernels.record(pressure, self._scale, self._mic_cols, out)
+        sim_kernels.record(pressure, self._scale, self._stuck[:-1], self._mic_cols, out)
         if self._reference_col is not None:
             line = np.concatenate([self._reference, primary])
-            out[:, self._reference_col] = np.clip(line[:frames], -1.0, 1.0)
+            r = self.mics
+            gain = 0.0 if self._dead[r] else self._overdrive[r]
+            out[:, self._reference_col] = np.clip(line[:frames] * gain + self._stuck[r], -1.0, 1.0)
             self._reference = line[frames:]
+        hiss = np.flatnonzero(self._hiss)
+        if hiss.size:  # dead inputs that still read their preamp's noise
+            cols = [self._reference_col if h == self.mics else self._mic_cols[h] for h in hiss]
+            out[:, cols] += (self._hiss[hiss] * self._rng_hiss.standard_normal((frames, hiss.size))).astype(np.float32)
         self.samples += frames
         return out
 

@@ -18,8 +18,8 @@ from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from . import kernels
 from .felms import Felms
-from .kernels import (ADAPTING, ALPHA, BASELINE, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, LEVEL, LOG_FIELDS, LOG_PEAK,
-                      MODE, OFF, RAMPING, REASON, STATE_SLOTS, STOPPED)
+from .kernels import (ADAPTING, ALPHA, BASELINE, BLOCKS, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, HOLD_CAUSE, HOLD_INPUT,
+                      INPUT_SLOTS, LEVEL, LOG_FIELDS, LOG_PEAK, MODE, OFF, RAMPING, REASON, STATE_SLOTS, STOPPED)
 
 MODES = {OFF: "off", RAMPING: "ramping", ADAPTING: "adapting", FROZEN: "frozen", DIVERGED: "diverged",
          STOPPED: "stopped"}
@@ -27,7 +27,13 @@ REASONS = {kernels.NO_REASON: "", kernels.REASON_NAN: "NaN or Inf in the signals
            kernels.REASON_NORM: "control filter norm beyond its bound",
            kernels.REASON_ERROR: "estimated error rose far above its level before control"}
 ERROR_RISE = 4.0  # diverged when the smoothed |e|^2 exceeds this many times its level before control
-XRUN_FREEZE_S = 0.1  # adaptation frozen this long after an xrun
+XRUN_FREEZE_S = 0.1  # adaptation frozen this long after an xrun, or after a fault of an inner mic or the reference
+CLIP_LEVEL = 0.99  # an input sample this near full scale (-0.09 dB FS) counts as clipped
+FLAT_S = 0.1  # the same sample repeated this long: the input is flat (dead at zero, else stuck)
+LOW_S = 0.2  # every block this long below its floor (DEAD_DB under its expected level): the input is dead
+CLIP_GAP_S = 0.5  # a clipping ends after this long without a clipped sample
+HELD_BY = {kernels.HELD_CLIPPING: "{} clips", kernels.HELD_FLAT: "{} is flat (dead or stuck)",
+           kernels.HELD_LOW: "{} reads far below its expected level (dead)"}
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
 NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
@@ -147,7 +153,18 @@ class Controller:
             f0_hz=float(f0), rate_hz=float(self.rate_hz), ramp_s=float(max(rig.safety.ramp_s, 1e-3)),
             fade_s=float(FADE_S), w_max=float(w_max), error_rise=float(ERROR_RISE),
             output_limit=float(rig.safety.output_limit), smoothing=1.0 / (SMOOTHING_S * self.rate_hz),
-            hold_samples=float(XRUN_FREEZE_S * self.rate_hz), primary_level=float(self.primary_level))
+            hold_samples=float(XRUN_FREEZE_S * self.rate_hz), primary_level=float(self.primary_level),
+            clip_level=CLIP_LEVEL, flat_frames=FLAT_S * self.fs_hz, low_frames=LOW_S * self.fs_hz,
+            clip_gap_frames=CLIP_GAP_S * self.fs_hz)
+        # the input watch: every input read, its faults; those of the inner mics and the reference hold adaptation
+        n_in = len(self.in_cols)
+        inputs = np.zeros((n_in, INPUT_SLOTS))
+        inputs[:, kernels.IN_LAST] = np.nan  # (no sample repeats it)
+        inputs[:, [kernels.IN_CLIP_FROM, kernels.IN_CLIP_LAST, kernels.IN_LOW_FROM, kernels.IN_OK_FROM]] = -1.0
+        freeze = np.zeros(n_in, np.int64)
+        freeze[:n_i] = 1
+        freeze[n_i + m_o:] = 1
+        self.watch = kernels.Watch(inputs, np.zeros(n_in), freeze, np.zeros((2, n_in), np.float32))
         self.fs = np.zeros(STATE_SLOTS)  # the state the main thread steers (slots kernels.MODE ...)
         self.fs[ALPHA], self.fs[GAMMA] = self.alpha, self.gamma
         n_blocks = int(record_s * self.fs_hz / self.blocksize) + 2
@@ -155,15 +172,14 @@ class Controller:
         self.callback_s = np.zeros(n_blocks)
         self.rec = np.zeros((int(record_s * self.rate_hz) + k_max, 2 * m_o + 1))
         self.rec_pos = np.zeros(1, np.int64)
-        self.block = 0
         self.xruns = 0
-        # the kernel's stage arguments after the block's own (indata, outdata, xrun, log row), gathered once
+        # the kernel's stage arguments after the block's own (indata, outdata, xrun), gathered once
         self.ports = kernels.Ports(self.in_cols, self.act_cols, int(self.primary_col), int(self.ref_col), n_i, m_o)
-        self._args = (self.ports, self.decimator.kernel_state(), self.noise, self.felms.arrays,
+        self._args = (self.ports, self.watch, self.decimator.kernel_state(), self.noise, self.felms.arrays,
                       kernels.Steering(self.fs, self.settings), self.interpolator.kernel_state(), self.signals,
                       kernels.Record(self.log, self.rec, self.rec_pos))
         indata = np.zeros((self.blocksize, rig.device.inputs), np.float32)
-        self._kernel = kernels.entry_point(kernels.process_block, indata, indata, 0, 0, *self._args)
+        self._kernel = kernels.entry_point(kernels.process_block, indata, indata, 0, *self._args)
         self._warm_up()
 
     @property
@@ -209,18 +225,22 @@ class Controller:
 
     # ---------------------------------------------------------- callback
     def _call(self, indata, outdata, xrun):
-        row = min(self.block, self.log.shape[0] - 1)
-        self._kernel(indata, outdata, xrun, row, *self._args)
+        self._kernel(indata, outdata, xrun, *self._args)
 
     def callback(self, indata, outdata, frames, time_info, status):
         """The stream callback: one call into the compiled block kernel."""
         t0 = time.perf_counter()
         xrun = 1 if (status.input_overflow or status.output_underflow) else 0
         self.xruns += xrun
+        block = int(self.fs[BLOCKS])
         self._call(indata, outdata, xrun)
-        if self.block < self.callback_s.shape[0]:
-            self.callback_s[self.block] = time.perf_counter() - t0
-        self.block += 1
+        if block < self.callback_s.shape[0]:
+            self.callback_s[block] = time.perf_counter() - t0
+
+    @property
+    def block(self):
+        """Blocks run so far."""
+        return int(self.fs[BLOCKS])
 
     def _warm_up(self):
         """Compile and run the kernel once on silence, then forget it (before any stream opens)."""
@@ -236,7 +256,7 @@ class Controller:
     def _state_arrays(self):
         d, i = self.decimator.kernel_state(), self.interpolator.kernel_state()
         return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
-                self.noise.ring, self.noise.rng, self.fs, self.log, self.rec)
+                self.noise.ring, self.noise.rng, self.fs, self.log, self.rec, self.watch.inputs)
 
     # ---------------------------------------------------------- steering
     def start_control(self):
@@ -291,8 +311,18 @@ class Controller:
     def reason(self):
         """Why it diverged, or why adaptation is frozen; empty otherwise."""
         if self.mode == "frozen":
-            return f"adaptation held {XRUN_FREEZE_S:g} s after an xrun"
+            cause = int(self.fs[HOLD_CAUSE])
+            if cause == kernels.HELD_XRUN:
+                return f"adaptation held {XRUN_FREEZE_S:g} s after an xrun"
+            return "adaptation held: " + HELD_BY[cause].format(self.input_name(int(self.fs[HOLD_INPUT])))
         return REASONS[int(self.fs[REASON])]
+
+    def input_name(self, i):
+        """Role and device channel (1-based) of input `i` of the kernel's inputs: "inner 9", "outer 26",
+        "reference"."""
+        n_i, m_o, _ = self.counts
+        role = "inner" if i < n_i else "outer" if i < n_i + m_o else "reference"
+        return role if role == "reference" else f"{role} {int(self.in_cols[i]) + 1}"
 
     @property
     def block_s(self):

@@ -180,12 +180,18 @@ def evaluate(ctl, calibration, before, after, truth=None):
 
 
 def converged_after_s(ctl, start_s, tolerance_db=1.0):
-    """Seconds from the start of control until the smoothed |e|^2 stays within `tolerance_db` of its end."""
+    """Seconds from the start of control until the block's |e|^2 stays within `tolerance_db` of its end,
+    over the blocks that adapted or could have (not those frozen: an estimate from an xrun's or a faulty
+    input's samples says nothing about convergence)."""
+    from .kernels import FROZEN, LOG_E_POWER, LOG_MODE
+
     log = ctl.log[: min(ctl.block, ctl.log.shape[0])]
+    t = np.arange(len(log)) * ctl.block_s
+    kept = log[:, LOG_MODE] != FROZEN
+    log, t = log[kept], t[kept]
     if len(log) < 4:
         return float("nan")
-    level = 10 * np.log10(np.maximum(log[:, 2], 1e-300))
-    t = np.arange(len(log)) * ctl.block_s
+    level = 10 * np.log10(np.maximum(log[:, LOG_E_POWER], 1e-300))
     final = np.median(level[-max(len(level) // 10, 1):])
     outside = np.flatnonzero((np.abs(level - final) > tolerance_db) & (t >= start_s))
     last = t[outside[-1]] if outside.size else start_s

@@ -37,12 +37,23 @@ FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS = range(8)
 # alpha and leakage gamma, the output gain of the ramp and fade (0 .. 1), the smoothed |e|^2 before control (the
 # watchdog's baseline) and now, control samples of adaptation still held after an xrun, why it diverged, the
 # control samples and the device frames so far (the phases of the generated tone and of the primary's drive)
+# ... and, after them, why adaptation is held (HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW) and by which input
+# (its position in Ports.in_cols), and the blocks so far (the log's next row)
 MODE, ALPHA, GAMMA, GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX = range(10)
-STATE_SLOTS = 10
+HOLD_CAUSE, HOLD_INPUT, BLOCKS = 10, 11, 12
+STATE_SLOTS = 13
+NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW = 0, 1, 2, 3, 4
+
+# columns of the input watch's per-input state (Watch.inputs): the last sample, the samples in a row that
+# repeated it, the device frames where the current clipping began and where it last clipped (-1: not), the frame
+# of the first block of the current run of blocks below the floor (-1: not), the last block's mean square, the
+# frame since which no block was faulty (-1: the last one was)
+IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST, IN_LOW_FROM, IN_POWER, IN_OK_FROM = range(7)
+INPUT_SLOTS = 7
 
 # columns of the per-block log
-LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun")
-LOG_MODE, LOG_REASON, LOG_E_POWER, LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN = range(len(LOG_FIELDS))
+LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun", "faults")
+LOG_MODE, LOG_REASON, LOG_E_POWER, LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN, LOG_FAULTS = range(len(LOG_FIELDS))
 
 # where the reference comes from, when not from an input (ref_col >= 0)
 REF_TONE, REF_NOISE = -1, -2
@@ -69,11 +80,18 @@ FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid o
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
 Settings = namedtuple("Settings", "f0_hz rate_hz ramp_s fade_s w_max error_rise output_limit smoothing "
-                      "hold_samples primary_level")
+                      "hold_samples primary_level clip_level flat_frames low_frames clip_gap_frames")
 Settings.__doc__ = """The controller's constants: the tone's frequency and the control rate, the ramp-in and
 fade-out times, the bound on |W|, the watchdog's error rise, the output limit (full scale 1), the weight of a
-block's |e|^2 in the smoothed level per control sample, the adaptation held after an xrun (control samples) and
-the primary's drive level."""
+block's |e|^2 in the smoothed level per control sample, the adaptation held after an xrun or an input's fault
+(control samples), the primary's drive level; the input watch's thresholds: the magnitude that counts as
+clipped, the device frames of repeated samples that make an input flat and of blocks below its floor that make
+it dead, and the gap without a clipped sample that ends a clipping."""
+Watch = namedtuple("Watch", "inputs floor freeze work")
+Watch.__doc__ = """The input watch: per input of Ports.in_cols, its state (`inputs`, columns IN_LAST ..), the
+mean square below which a block counts as dead (`floor`, 0: no level check; set by the main thread once the
+expected levels are known) and whether its fault holds adaptation (`freeze`: the inner mics and the reference,
+those the FELMS reads); `work` (2 x inputs) is scratch."""
 Record = namedtuple("Record", "log signals position")
 Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS), the recorded control-rate
 `signals` (outer mics, estimate e, reference) and how many rows of them are filled (``position[0]``)."""
@@ -283,6 +301,86 @@ def gaussian(rng):
 
 
 @njit(**_OPTS)
+def _watch(dec, frames, k, io, watch, state, settings):
+    """Every used input's faults: clipped (a sample at or beyond `clip_level`), flat (the same sample repeated
+    for `flat_frames`: dead at zero, stuck elsewhere) or far below its expected level (every block for
+    `low_frames` under its floor). A fault of an input that the FELMS reads holds adaptation (and its cause is
+    kept). Returns how many inputs are faulty in this block.
+
+    It reads the block's raw samples where the decimator has just copied them (its history, rows of the inputs
+    side by side: one pass of two comparisons per sample over contiguous rows), and the level from the k
+    decimated samples (the level that the calibration's FRFs predict is the one in the control band)."""
+    n = io.in_cols.shape[0]
+    st, hi, lo = watch.inputs, watch.work[0], watch.work[1]
+    end = dec.state[0]
+    raw = dec.buf[end - frames:end]
+    t0 = state[DEVICE_INDEX]  # device frame of the block's first sample
+    for c in range(n):
+        hi[c] = -np.inf
+        lo[c] = np.inf
+    for i in range(frames):
+        row = raw[i]
+        for c in range(n):
+            v = row[c]
+            if v > hi[c]:
+                hi[c] = v
+            if v < lo[c]:
+                lo[c] = v
+    faulty = 0
+    for c in range(n):
+        if frames == 0:
+            break
+        newest = float64(raw[frames - 1, c])
+        if hi[c] == lo[c]:  # the whole block one value: the run goes on, or starts with the block
+            st[c, IN_FLAT] = st[c, IN_FLAT] + frames if newest == st[c, IN_LAST] else frames - 1.0
+        else:
+            j = frames - 2
+            while j >= 0 and float64(raw[j, c]) == newest:
+                j -= 1
+            st[c, IN_FLAT] = frames - 2.0 - j
+        st[c, IN_LAST] = newest
+        clipped = hi[c] >= settings.clip_level or lo[c] <= -settings.clip_level
+        if clipped:  # (rare) where in the block
+            first, last = -1, -1
+            for i in range(frames):
+                if abs(float64(raw[i, c])) >= settings.clip_level:
+                    if first < 0:
+                        first = i
+                    last = i
+            if st[c, IN_CLIP_LAST] < 0 or t0 + first - st[c, IN_CLIP_LAST] > settings.clip_gap_frames:
+                st[c, IN_CLIP_FROM] = t0 + first
+            st[c, IN_CLIP_LAST] = t0 + last
+        if k > 0:
+            ss = 0.0
+            for m in range(k):
+                ss += dec.out[m, c] * dec.out[m, c]
+            st[c, IN_POWER] = ss / k
+            if watch.floor[c] > 0.0 and st[c, IN_POWER] < watch.floor[c]:
+                if st[c, IN_LOW_FROM] < 0:
+                    st[c, IN_LOW_FROM] = t0
+            else:
+                st[c, IN_LOW_FROM] = -1.0
+        cause = NOT_HELD
+        if clipped:
+            cause = HELD_CLIPPING
+        elif st[c, IN_FLAT] >= settings.flat_frames:
+            cause = HELD_FLAT
+        elif st[c, IN_LOW_FROM] >= 0 and t0 + frames - st[c, IN_LOW_FROM] >= settings.low_frames:
+            cause = HELD_LOW
+        if cause == NOT_HELD:
+            if st[c, IN_OK_FROM] < 0:
+                st[c, IN_OK_FROM] = t0
+        else:
+            st[c, IN_OK_FROM] = -1.0
+            faulty += 1
+            if watch.freeze[c] != 0:
+                state[HOLD] = settings.hold_samples
+                state[HOLD_CAUSE] = cause
+                state[HOLD_INPUT] = c
+    return faulty
+
+
+@njit(**_OPTS)
 def _reference(x, k, dec_out, io, noise, state, settings):
     """The block's k reference samples into `x`: read from the reference input, or generated (the tone at f0,
     or the band-limited noise)."""
@@ -313,7 +411,8 @@ def _reference(x, k, dec_out, io, noise, state, settings):
 def _watchdog(u, e, k, outer, fe, state, settings):
     """The block's |e|^2 (per sample and mic) and |W|^2; the smoothed level updated. A controller that runs
     (ramping, adapting or frozen) with a NaN or Inf, |W| beyond its bound or the smoothed level risen far above
-    its baseline diverges: W and its pending gradient are zeroed (the safe state), the reason kept."""
+    its baseline diverges: W and its pending gradient are zeroed (the safe state), the reason kept. While
+    adaptation is held, the level stays and the rise is not tested."""
     A = fe.WmT.shape[0]
     e_pow = 0.0
     for n in range(k):
@@ -329,7 +428,8 @@ def _watchdog(u, e, k, outer, fe, state, settings):
         for a in range(A):
             if not np.isfinite(u[n, a]):
                 bad = True
-    if k > 0:
+    held = state[HOLD] > 0.0  # W does not move: the estimate from an xrun's or a faulty input's samples is
+    if k > 0 and not held:  # kept out of the smoothed level, and the error-rise test waits
         w = settings.smoothing
         state[LEVEL] = e_pow if state[LEVEL] == 0.0 else (1 - w) * state[LEVEL] + w * e_pow
     mode = int(state[MODE])
@@ -339,7 +439,7 @@ def _watchdog(u, e, k, outer, fe, state, settings):
             reason = REASON_NAN
         elif w_norm > settings.w_max * settings.w_max:
             reason = REASON_NORM
-        elif state[BASELINE] > 0.0 and state[LEVEL] > settings.error_rise * state[BASELINE]:
+        elif not held and state[BASELINE] > 0.0 and state[LEVEL] > settings.error_rise * state[BASELINE]:
             reason = REASON_ERROR
         if reason != NO_REASON:
             state[MODE] = DIVERGED
@@ -438,39 +538,44 @@ def block_types(t):
         fe=felms_arrays_type(t),
         steer=tuple_type(Steering, state=float64[::1],
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
-        itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i))
+        itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i),
+        watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1]))
 
 
 def _block_signature(t):
     a = block_types(t)
-    return types.void(float32[:, :], float32[:, :], int64, int64, a["io"], a["dec"], a["noise"], a["fe"],
+    return types.void(float32[:, :], float32[:, :], int64, a["io"], a["watch"], a["dec"], a["noise"], a["fe"],
                       a["steer"], a["itp"], a["sig"], a["rec"])
 
 
 @njit([_block_signature(float64), _block_signature(float32)], **_OPTS)
-def process_block(indata, outdata, xrun, row, io, dec, noise, fe, steer, itp, sig, rec):
+def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, sig, rec):
     """One stream block: everything between `indata` and `outdata`, in one call.
 
-    The stages in order, each with its namedtuple: the inputs `io.in_cols` to
-    the control rate (`dec`, :class:`~anc_audio.dsp.kernels.Decimation`), the
+    The stages in order, each with its namedtuple: the inputs `io.in_cols`
+    to the control rate (`dec`, :class:`~anc_audio.dsp.kernels.Decimation`)
+    and watched for faults (`watch`), the
     reference (from the input, or generated: `noise`), the FELMS (`fe`),
     safety (watchdog, ramp and fade, driven by the main thread through
     `steer`), the recording (`rec`), back to the device rate (`itp`,
     :class:`~anc_audio.dsp.kernels.Interpolation`), the output limit and the
     primary's drive. `sig` holds the block's control-rate signals. A nonzero
-    `xrun` holds adaptation for ``settings.hold_samples``; row `row` of the
-    log gets the block's summary. Every array is preallocated by
+    `xrun` holds adaptation for ``settings.hold_samples``, like a fault of an
+    input that the FELMS reads; the log's row ``state[BLOCKS]`` (the last one
+    once they are all used) gets the block's summary. Every array is preallocated by
     :class:`~anc_audio.control.controller.Controller`; nothing here allocates.
     """
     state, settings = steer.state, steer.settings
     frames = indata.shape[0]
     A = io.act_cols.shape[0]
-    # 1. inputs to the control rate (inner, outer, reference)
+    # 1. the inputs to the control rate (inner, outer, reference), and watched
     k = dsp.decimate(indata, io.in_cols, dec.h_rev, dec.factor, dec.buf, dec.state, dec.out, dec.work)
+    faulty = _watch(dec, frames, k, io, watch, state, settings)
     # 2. reference and FELMS
     _reference(sig.x, k, dec.out, io, noise, state, settings)
     if xrun != 0:
         state[HOLD] = settings.hold_samples
+        state[HOLD_CAUSE] = HELD_XRUN
     adapt = 1 if (int(state[MODE]) == ADAPTING and state[HOLD] <= 0.0) else 0
     felms(dec.out[:k, :io.inner], sig.x[:k], fe, state[ALPHA], state[GAMMA], adapt, sig.u[:k, :A], sig.e[:k])
     # 3. safety: watchdog, ramp and fade
@@ -478,13 +583,17 @@ def process_block(indata, outdata, xrun, row, io, dec, noise, fe, steer, itp, si
     _ramp(sig.u, sig.x, k, io, state, settings)
     if state[HOLD] > 0.0:
         state[HOLD] -= k
+        if state[HOLD] <= 0.0:
+            state[HOLD_CAUSE] = NOT_HELD
     _record(rec, k, dec.out, sig, io)
     # 4. back to the device rate, limited; the primary
     dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work_z, itp.work_y)
     peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit)
     _primary(outdata, frames, itp.out, io, dec.factor, state, settings)
-    # 5. the block's log row (adapting with adaptation held after an xrun reads frozen)
+    # 5. the block's log row (adapting with adaptation held reads frozen)
     log = rec.log
+    row = min(int(state[BLOCKS]), log.shape[0] - 1)
+    state[BLOCKS] += 1.0
     log[row, LOG_MODE] = FROZEN if (state[MODE] == ADAPTING and state[HOLD] > 0.0) else state[MODE]
     log[row, LOG_REASON] = state[REASON]
     log[row, LOG_E_POWER] = e_pow
@@ -492,3 +601,4 @@ def process_block(indata, outdata, xrun, row, io, dec, noise, fe, steer, itp, si
     log[row, LOG_PEAK] = peak
     log[row, LOG_SAMPLES] = k
     log[row, LOG_XRUN] = xrun
+    log[row, LOG_FAULTS] = faulty
