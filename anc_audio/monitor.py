@@ -23,6 +23,7 @@ from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Interrupts, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
+from .control.health import Health, warning_line
 from .control.inputs import InputWatch, fault_lines
 from .files import describe
 
@@ -40,6 +41,7 @@ class RunResult:
     exit_code: int
     timeline: dict = field(default_factory=dict)
     records_error: str = None  # why the log folder could not be written
+    health: object = None  # the Health comparisons (for the log's columns)
 
 
 class _Truth:
@@ -109,6 +111,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                            f"the last {EVAL_S:g} s are the evaluation")
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step)
     inputs = InputWatch(ctl, calibration)
+    health = Health(ctl, calibration)
     fs = backend.samplerate_hz
     start_block = int(round(before_s * fs / backend.blocksize))
     end_block = int(round(duration_s * fs / backend.blocksize))
@@ -143,7 +146,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             raise CallbackStop
 
     code = EXIT_OK
-    live = _Live(ctl, calibration, windows, inputs) if display else None
+    live = _Live(ctl, calibration, windows, inputs, health) if display else None
     t0 = time.perf_counter()
     stop_s, stopped_by = None, None
     stream = backend.stream(callback, finished_callback=done.set)
@@ -166,6 +169,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                         code = 128 + interrupts.signum
                         stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
                     inputs.poll()
+                    for w in health.poll(exclude=inputs.faulty()):
+                        print(warning_line(rig.name, w), file=sys.stderr, flush=True)
                     if truth:
                         truth.pull()
                     if live:
@@ -177,6 +182,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             live.close()
     wall = time.perf_counter() - t0
     inputs.poll()
+    for w in health.poll(exclude=inputs.faulty()):
+        print(warning_line(rig.name, w), file=sys.stderr, flush=True)
     if truth:
         truth.pull()
     if ctl.diverged:
@@ -190,7 +197,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     else:  # stopped before control ran long enough to say anything
         reductions, per_mic = {}, {}
     if reductions:
-        reductions.update(measured_reliability(inputs.faults, windows[0], after))
+        reductions.update(measured_reliability(inputs.faults, health.warnings, windows[0], after))
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
@@ -208,8 +215,9 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "stopped_by": stopped_by,
         "events": script.applied,
         "faults": inputs.faults,
+        "health": health.summary(),
     }
-    result = RunResult(summary, per_mic, ctl, code)
+    result = RunResult(summary, per_mic, ctl, code, health=health)
     if out_dir is not None:
         try:
             write_records(result, Path(out_dir))
@@ -219,18 +227,25 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     return result
 
 
-def measured_reliability(faults, *windows):
+def measured_reliability(faults, warnings, *windows):
     """Whether the measured reduction (from the outer mics' readings) and the estimated one (from the inner
     mics' and the reference's) mean anything: not when one of those inputs was faulty in a window (before
-    control, converged). ``measured_reliable``, ``estimated_reliable`` and why not."""
+    control, converged), nor, for the measured one, once the rig no longer matched its calibration (a health
+    warning): the field with the body removed that it subtracts is then stale. ``measured_reliable``,
+    ``estimated_reliable`` and why not."""
     def during(f):
         return any(f["time_s"] < b and (f["until_s"] is None or f["until_s"] > a) for a, b in windows)
 
     out = {}
     for name, roles in (("measured", ("outer",)), ("estimated", ("inner", "reference"))):
-        bad = [f for f in faults if f["role"] in roles and during(f)]
-        out[f"{name}_reliable"] = not bad
-        out[f"{name}_unreliable_because"] = "; ".join(fault_lines(bad, until=False)) or None
+        why = fault_lines([f for f in faults if f["role"] in roles and during(f)], until=False)
+        stale = [w for w in warnings if during(w)]
+        if name == "measured" and stale:
+            off = ", ".join(f"{w['group']} {w['mismatch_db']:+.1f} dB" for w in stale)
+            why.append(f"the rig no longer matches its calibration from {min(w['time_s'] for w in stale):.1f} s "
+                       f"(mismatch {off}; {stale[0]['cause'].split(':')[0]})")
+        out[f"{name}_reliable"] = not why
+        out[f"{name}_unreliable_because"] = "; ".join(why) or None
     return out
 
 
@@ -288,8 +303,9 @@ def write_records(result, folder):
     ctl = result.controller
     n = min(ctl.block, ctl.log.shape[0])
     t = np.arange(n) * ctl.block_s
-    data = np.column_stack([t, ctl.log[:n], ctl.callback_s[:n] * 1e3])
-    header = "time_s," + ",".join(LOG_FIELDS) + ",callback_ms"
+    health = result.health.at(t) if result.health is not None else np.full((n, 2), np.nan)
+    data = np.column_stack([t, ctl.log[:n], ctl.callback_s[:n] * 1e3, health])
+    header = "time_s," + ",".join(LOG_FIELDS) + ",callback_ms,inner_mismatch_db,outer_mismatch_db"
     np.savetxt(folder / "log.csv", data, delimiter=",", header=header, comments="", fmt="%.6g")
     result.summary["log"] = str(folder / "log.csv")
     result.summary["figure"] = str(run_figure(result, folder / "run.png"))
@@ -298,8 +314,8 @@ def write_records(result, folder):
 class _Live:
     """The live terminal table (rich), redrawn a few times a second from the kernel's log and recordings."""
 
-    def __init__(self, ctl, calibration, windows, inputs):
-        self.ctl, self.windows, self.inputs = ctl, windows, inputs
+    def __init__(self, ctl, calibration, windows, inputs, health):
+        self.ctl, self.windows, self.inputs, self.health = ctl, windows, inputs, health
         self.levels = Levels(ctl, calibration)
         self.before = None
         self.live = None
@@ -342,6 +358,11 @@ class _Live:
         faults = self.inputs.active()
         if faults:
             title += "\nfaults: " + ", ".join(faults)
+        if self.health.history:
+            _, inner, outer = self.health.history[-1]
+            title += f"\ncalibration's health: mismatch inner {inner:.0f} dB, outer {outer:.0f} dB"
+            if self.health.open():
+                title += " - NO LONGER MATCHES THE RIG"
         t = Table(title=title)
         for col in ("outer mic", "estimated (dB FS)", "measured scattered (dB FS)", "reduction (dB)"):
             t.add_column(col, justify="right")

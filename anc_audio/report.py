@@ -202,6 +202,14 @@ def print_run(s):
             print(f"the {what} reduction is unreliable: {red[f'{what}_unreliable_because']}")
     for line in fault_lines(s.get("faults", [])):
         print("fault: " + line)
+    h = s.get("health")
+    if h and h["inner_mismatch_db"] is not None:
+        print(f"calibration's health: mismatch inner {h['inner_mismatch_db']:.1f} dB, outer "
+              f"{h['outer_mismatch_db']:.1f} dB at the end (worst {h['inner_mismatch_max_db']:.1f}, "
+              f"{h['outer_mismatch_max_db']:.1f} dB); " + (f"{len(h['warnings'])} warning(s), the first at "
+                                                          f"{h['warnings'][0]['time_s']:.1f} s: "
+                                                          f"{h['warnings'][0]['cause']}" if h["warnings"] else
+                                                          "it matches the rig"))
     cb = s["callback"]
     state = "DIVERGED: " + s["reason"] if s["diverged"] else s["state"]
     if s.get("reason") and not s["diverged"]:

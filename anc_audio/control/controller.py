@@ -32,6 +32,7 @@ CLIP_LEVEL = 0.99  # an input sample this near full scale (-0.09 dB FS) counts a
 FLAT_S = 0.1  # the same sample repeated this long: the input is flat (dead at zero, else stuck)
 LOW_S = 0.2  # every block this long below its floor (DEAD_DB under its expected level): the input is dead
 CLIP_GAP_S = 0.5  # a clipping ends after this long without a clipped sample
+LOCKIN_S, LOCKIN_SNAPSHOTS = 0.5, 256  # the lock-in windows at f0 (the calibration's health), and how many kept
 HELD_BY = {kernels.HELD_CLIPPING: "{} clips", kernels.HELD_FLAT: "{} is flat (dead or stuck)",
            kernels.HELD_LOW: "{} reads far below its expected level (dead)"}
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
@@ -155,7 +156,7 @@ class Controller:
             output_limit=float(rig.safety.output_limit), smoothing=1.0 / (SMOOTHING_S * self.rate_hz),
             hold_samples=float(XRUN_FREEZE_S * self.rate_hz), primary_level=float(self.primary_level),
             clip_level=CLIP_LEVEL, flat_frames=FLAT_S * self.fs_hz, low_frames=LOW_S * self.fs_hz,
-            clip_gap_frames=CLIP_GAP_S * self.fs_hz)
+            clip_gap_frames=CLIP_GAP_S * self.fs_hz, lockin_samples=float(max(round(LOCKIN_S * self.rate_hz), 1)))
         # the input watch: every input read, its faults; those of the inner mics and the reference hold adaptation
         n_in = len(self.in_cols)
         inputs = np.zeros((n_in, INPUT_SLOTS))
@@ -164,7 +165,9 @@ class Controller:
         freeze = np.zeros(n_in, np.int64)
         freeze[:n_i] = 1
         freeze[n_i + m_o:] = 1
-        self.watch = kernels.Watch(inputs, np.zeros(n_in), freeze, np.zeros((2, n_in), np.float32))
+        self.watch = kernels.Watch(inputs, np.zeros(n_in), freeze, np.zeros((2, n_in), np.float32),
+                                   np.zeros((n_in + A + 1, 2)), np.zeros((LOCKIN_SNAPSHOTS, n_in + A + 1, 2)),
+                                   np.zeros(1, np.int64))
         self.fs = np.zeros(STATE_SLOTS)  # the state the main thread steers (slots kernels.MODE ...)
         self.fs[ALPHA], self.fs[GAMMA] = self.alpha, self.gamma
         n_blocks = int(record_s * self.fs_hz / self.blocksize) + 2
@@ -256,7 +259,8 @@ class Controller:
     def _state_arrays(self):
         d, i = self.decimator.kernel_state(), self.interpolator.kernel_state()
         return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
-                self.noise.ring, self.noise.rng, self.fs, self.log, self.rec, self.watch.inputs)
+                self.noise.ring, self.noise.rng, self.fs, self.log, self.rec, self.watch.inputs, self.watch.lockin,
+                self.watch.snapshots, self.watch.taken)
 
     # ---------------------------------------------------------- steering
     def start_control(self):

@@ -127,6 +127,10 @@ class InputWatch:
         name = self.ctl.input_name(i)
         return name.split()[0], int(self.ctl.in_cols[i]) + 1
 
+    def faulty(self):
+        """Positions (in the controller's inputs) of the inputs with a fault now."""
+        return sorted(self._open)
+
     def active(self):
         """The faults now, as "inner 9 dead" (sorted by input)."""
         return [f"{self.ctl.input_name(i)} {rec['kind']}" for i, (rec, _) in sorted(self._open.items())]

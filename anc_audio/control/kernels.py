@@ -80,18 +80,23 @@ FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid o
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
 Settings = namedtuple("Settings", "f0_hz rate_hz ramp_s fade_s w_max error_rise output_limit smoothing "
-                      "hold_samples primary_level clip_level flat_frames low_frames clip_gap_frames")
+                      "hold_samples primary_level clip_level flat_frames low_frames clip_gap_frames "
+                      "lockin_samples")
 Settings.__doc__ = """The controller's constants: the tone's frequency and the control rate, the ramp-in and
 fade-out times, the bound on |W|, the watchdog's error rise, the output limit (full scale 1), the weight of a
 block's |e|^2 in the smoothed level per control sample, the adaptation held after an xrun or an input's fault
 (control samples), the primary's drive level; the input watch's thresholds: the magnitude that counts as
 clipped, the device frames of repeated samples that make an input flat and of blocks below its floor that make
-it dead, and the gap without a clipped sample that ends a clipping."""
-Watch = namedtuple("Watch", "inputs floor freeze work")
+it dead, and the gap without a clipped sample that ends a clipping; the control samples per lock-in window."""
+Watch = namedtuple("Watch", "inputs floor freeze work lockin snapshots taken")
 Watch.__doc__ = """The input watch: per input of Ports.in_cols, its state (`inputs`, columns IN_LAST ..), the
 mean square below which a block counts as dead (`floor`, 0: no level check; set by the main thread once the
 expected levels are known) and whether its fault holds adaptation (`freeze`: the inner mics and the reference,
-those the FELMS reads); `work` (2 x inputs) is scratch."""
+those the FELMS reads); `work` (2 x inputs) is scratch; `lockin` (inputs + A + 1, 2) the running sums, from the
+stream's start, of the decimated inputs, the drives u (as played) and the reference x times exp(-j w0 n), n
+the control sample (real, imaginary), copied into the ring `snapshots` (S, inputs + A + 1, 2) every
+``settings.lockin_samples`` control samples (``taken[0]`` so far): the main thread's phasors at f0 over those
+windows of audio, however late it looks, for the calibration's health."""
 Record = namedtuple("Record", "log signals position")
 Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS), the recorded control-rate
 `signals` (outer mics, estimate e, reference) and how many rows of them are filled (``position[0]``)."""
@@ -490,6 +495,37 @@ def _record(rec, k, dec_out, sig, io):
 
 
 @njit(**_OPTS)
+def _lock_in(watch, k, dec_out, sig, io, n0, w0, window):
+    """Add the block's k control samples of every input, drive and the reference, times exp(-j w0 n) (n from
+    `n0`, the block's first control sample), to the running sums; copy them to the next snapshot after every
+    `window` control samples of the stream."""
+    acc = watch.lockin
+    n_in = io.in_cols.shape[0]
+    A = io.act_cols.shape[0]
+    ring = watch.snapshots.shape[0]
+    for n in range(k):
+        ph = w0 * (n0 + n)
+        c, s = np.cos(ph), -np.sin(ph)
+        for i in range(n_in):
+            v = dec_out[n, i]
+            acc[i, 0] += v * c
+            acc[i, 1] += v * s
+        for a in range(A):
+            v = sig.u[n, a]
+            acc[n_in + a, 0] += v * c
+            acc[n_in + a, 1] += v * s
+        v = sig.x[n, 0]
+        acc[n_in + A, 0] += v * c
+        acc[n_in + A, 1] += v * s
+        if (int(n0) + n + 1) % window == 0:
+            slot = watch.taken[0] % ring
+            for i in range(acc.shape[0]):
+                watch.snapshots[slot, i, 0] = acc[i, 0]
+                watch.snapshots[slot, i, 1] = acc[i, 1]
+            watch.taken[0] += 1
+
+
+@njit(**_OPTS)
 def _limit(y, outdata, frames, act_cols, limit):
     """The interpolated drives `y` into the actuators' outputs, clipped to +-limit (not finite: 0); returns the
     block's peak."""
@@ -539,7 +575,8 @@ def block_types(t):
         steer=tuple_type(Steering, state=float64[::1],
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
         itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i),
-        watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1]))
+        watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1], lockin=m,
+                         snapshots=float64[:, :, ::1], taken=i))
 
 
 def _block_signature(t):
@@ -572,6 +609,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
     k = dsp.decimate(indata, io.in_cols, dec.h_rev, dec.factor, dec.buf, dec.state, dec.out, dec.work)
     faulty = _watch(dec, frames, k, io, watch, state, settings)
     # 2. reference and FELMS
+    n0 = state[CONTROL_INDEX]
     _reference(sig.x, k, dec.out, io, noise, state, settings)
     if xrun != 0:
         state[HOLD] = settings.hold_samples
@@ -586,6 +624,8 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
         if state[HOLD] <= 0.0:
             state[HOLD_CAUSE] = NOT_HELD
     _record(rec, k, dec.out, sig, io)
+    _lock_in(watch, k, dec.out, sig, io, n0, 2.0 * np.pi * settings.f0_hz / settings.rate_hz,
+             int(settings.lockin_samples))
     # 4. back to the device rate, limited; the primary
     dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work_z, itp.work_y)
     peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit)

@@ -1,0 +1,179 @@
+"""The estimate's health during a run: do the mics still read what the calibration says they should?
+
+The calibration holds, at f0, what every mic reads per unit of each drive
+with the body present (the stage-present FRFs of the actuators and of the
+primary). Given the drives u that the controller played and the reference x,
+the mics' phasors at f0 are predicted,
+
+    P_m = C(f0) T_m,act u + D(f0) g T_m,prim x      (primary driven by anc-audio, g its level)
+    P_m = C(f0) T_m,act u + T_m,prim x              (a reference input: T_prim is against it)
+
+with D the decimation filter's response and C = D I the whole interpolation
+and decimation chain, and compared with what they measure, every window of
+``controller.LOCKIN_S`` of audio (phasors from the block kernel's lock-in
+sums, which it snapshots at the end of each window: ``Watch.snapshots``, so
+the comparison's time is the audio's however late the main thread looks). The mismatch of a group of mics (inner, outer) is
+``20 log10 ||M - P|| / ||P||``; a healthy run stays far below
+MISMATCH_WARN_DB (the calibration's noise and the FELMS's leakage of
+nothing else), a rig that no longer matches its calibration (the body moved
+or removed, the air warmer, a mic moved) goes above it, and the pattern
+tells the likely cause: every mic at its predicted level with its phase
+shifted the same way is the speed of sound (the air's temperature: every
+path's delay scales with it); a mismatch carried by a few mics is those
+mics, or the body near them, moved.
+
+Tonal references only: for a broadband reference the same comparison needs
+cross-spectra over the band, which is not done yet (``health`` is null).
+"""
+
+import numpy as np
+
+from ..calibration import fit
+from ..dsp.multirate import control_lowpass, response
+
+MISMATCH_WARN_DB = -20.0  # a group's mismatch above this warns (healthy runs here: -50 to -65 dB)
+CLEAR_DB = 3.0  # a warning ends when the mismatch is this far back under the threshold
+SAME_LEVEL_DB = 1.5  # every mic within this of its predicted level ...
+SAME_SHIFT = 0.5  # ... and its phase shifted the same way (spread at most half the mean): the speed of sound
+FEW_MICS = 0.6  # the three worst mics carry this much of the mismatch's energy: those mics (or the body) moved
+
+
+class Health:
+    """Predicted against measured mic phasors at f0, per window; warnings with their likely cause.
+
+    Parameters
+    ----------
+    controller : Controller
+    calibration : Calibration
+    """
+
+    def __init__(self, controller, calibration):
+        ctl = self.ctl = controller
+        self.available = not ctl.broadband and "present" in calibration.stages
+        self.history = []  # (time_s, inner_mismatch_db, outer_mismatch_db)
+        self.warnings = []
+        self._open = {}
+        self._seen = 0  # snapshots compared so far
+        self._previous = None  # the last snapshot compared (its control sample, its sums)
+        if not self.available:
+            return
+        n_i, m_o, A = ctl.counts
+        i = calibration.f0_index
+        present = calibration.stages["present"]
+        f0, fs = ctl.rig.control.frequency_hz, ctl.fs_hz
+        T = present.frf[i]  # (mics, sources): the actuators, then the primary
+        self.D = complex(response(control_lowpass(fs, ctl.rate_hz), [f0], fs)[0])
+        self.C = complex(fit.chain_response(np.array([f0]), fs, ctl.rate_hz)[0])
+        self.T_act, self.T_prim = T[:, :A], T[:, -1]
+        self.prim_gain = self.D * ctl.primary_level if ctl.generated else 1.0
+        self.mics = n_i + m_o
+
+    def phasors(self, a, b):
+        """Measured and predicted mic phasors, and the drives', between two snapshots."""
+        n = b[0] - a[0]
+        z = (b[1][:, 0] - a[1][:, 0] + 1j * (b[1][:, 1] - a[1][:, 1])) * (2.0 / n)
+        n_in, A = len(self.ctl.in_cols), self.ctl.counts[2]
+        M, U, X = z[:self.mics], z[n_in:n_in + A], z[n_in + A]
+        P = self.C * (self.T_act @ U) + self.prim_gain * self.T_prim * X
+        return M, P
+
+    def poll(self, exclude=()):
+        """Compare every lock-in window the kernel has finished since the last call (main thread), leaving out
+        the inputs `exclude` (positions in the controller's inputs: those with a fault now). Returns the new
+        warnings."""
+        if not self.available:
+            return []
+        w = self.ctl.watch
+        taken, ring, window = int(w.taken[0]), w.snapshots.shape[0], self.ctl.settings.lockin_samples
+        new = []
+        for i in range(max(self._seen, taken - ring + 1), taken):
+            snap = ((i + 1) * window, w.snapshots[i % ring].copy())
+            if self._previous is not None and self._previous[0] == i * window:  # consecutive: one window
+                new += self._compare(self._previous, snap, exclude)
+            self._previous = snap
+        self._seen = taken
+        return new
+
+    def _compare(self, a, b, exclude):
+        M, P = self.phasors(a, b)
+        keep = np.ones(len(M), bool)
+        keep[[i for i in exclude if i < len(M)]] = False
+        t = b[0] / self.ctl.rate_hz
+        n_i = self.ctl.counts[0]
+        inner, outer = keep.copy(), keep.copy()
+        inner[n_i:], outer[:n_i] = False, False
+        db = [mismatch_db(M[g], P[g]) if g.any() else np.nan for g in (inner, outer)]
+        self.history.append((t, *db))
+        new = []
+        for group, value in zip(("inner", "outer"), db):
+            w = self._open.get(group)
+            if w is None and value > MISMATCH_WARN_DB:  # (NaN: no mic of the group left, nothing to say)
+                w = {"time_s": round(float(t), 3), "group": group, "mismatch_db": round(value, 1),
+                     "cause": self.cause(M[keep], P[keep], np.flatnonzero(keep)), "until_s": None}
+                self._open[group] = w
+                self.warnings.append(w)
+                new.append(w)
+            elif w is not None:
+                w["mismatch_db"] = round(max(w["mismatch_db"], value), 1)
+                if not value >= MISMATCH_WARN_DB - CLEAR_DB:
+                    w["until_s"] = round(float(t), 3)
+                    del self._open[group]
+        return new
+
+    def cause(self, M, P, mics):
+        """The likely cause, from the pattern of the mismatch over the `mics` compared."""
+        ratio = M / np.where(P == 0, 1, P)
+        level_db = 20 * np.log10(np.maximum(np.abs(ratio), 1e-300))
+        phase = np.angle(ratio)
+        if (np.max(np.abs(level_db)) <= SAME_LEVEL_DB and (np.all(phase > 0) or np.all(phase < 0))
+                and np.std(phase) <= SAME_SHIFT * abs(np.mean(phase))):
+            way = "warmer" if np.mean(phase) > 0 else "colder"  # earlier arrivals: a faster sound, warmer air
+            return (f"every mic at its level, its phase shifted the same way ({np.min(phase):+.2f} to "
+                    f"{np.max(phase):+.2f} rad): the speed of sound changed (the air {way}); calibrate again")
+        err = np.abs(M - P) ** 2
+        worst = np.argsort(err)[::-1][:3]
+        if len(err) >= 9 and err[worst].sum() >= FEW_MICS * err.sum():  # (of fewer mics, three are not a few)
+            names = ", ".join(self.ctl.input_name(int(mics[m])) for m in sorted(worst))
+            return f"a few mics carry it ({names}): they, or the body near them, moved"
+        return "the field at every mic changed: the body moved or removed, or the primary changed"
+
+    def open(self):
+        """The warnings that last now."""
+        return list(self._open.values())
+
+    def summary(self):
+        """The JSON's ``health``: the worst mismatch per group over the run's comparisons, and the warnings."""
+        if not self.available:
+            return None
+        h = np.array([row[1:] for row in self.history]) if self.history else np.full((1, 2), np.nan)
+        last = h[-1]
+        return {"inner_mismatch_db": _num(last[0]), "outer_mismatch_db": _num(last[1]),
+                "inner_mismatch_max_db": _num(np.nanmax(h[:, 0])), "outer_mismatch_max_db": _num(np.nanmax(h[:, 1])),
+                "warnings": self.warnings}
+
+    def at(self, times_s):
+        """The latest comparison at each time (for the log's columns); NaN before the first."""
+        out = np.full((len(times_s), 2), np.nan)
+        if not self.history:
+            return out
+        h = np.array(self.history)
+        idx = np.searchsorted(h[:, 0], times_s, side="right") - 1
+        ok = idx >= 0
+        out[ok] = h[idx[ok], 1:]
+        return out
+
+
+def mismatch_db(M, P):
+    """20 log10 of ||M - P|| / ||P||: how far the measured phasors are from the predicted ones."""
+    return float(20 * np.log10(max(np.linalg.norm(M - P), 1e-300) / max(np.linalg.norm(P), 1e-300)))
+
+
+def _num(v):
+    return None if not np.isfinite(v) else round(float(v), 2)
+
+
+def warning_line(name, w):
+    """One line for a health warning."""
+    return (f"{name}: warning at {w['time_s']:.1f} s: the {w['group']} mics read {10 ** (w['mismatch_db'] / 20):.0%} "
+            f"off what the calibration predicts (mismatch {w['mismatch_db']:+.1f} dB, warned above "
+            f"{MISMATCH_WARN_DB:g}): the rig no longer matches it; likely cause: {w['cause']}")
