@@ -12,11 +12,12 @@ with D the decimation filter's response and C = D I the whole interpolation
 and decimation chain, and compared with what they measure, every window of
 ``controller.LOCKIN_S`` of audio (phasors from the block kernel's lock-in
 sums, which it snapshots at the end of each window: ``Watch.snapshots``, so
-the comparison's time is the audio's however late the main thread looks). The mismatch of a group of mics (inner, outer) is
+the comparison's time is the audio's however late the main thread looks).
+The mismatch of a group of mics (inner, outer) is
 ``20 log10 ||M - P|| / ||P||``; a healthy run stays far below
-MISMATCH_WARN_DB (the calibration's noise and the FELMS's leakage of
-nothing else), a rig that no longer matches its calibration (the body moved
-or removed, the air warmer, a mic moved) goes above it, and the pattern
+MISMATCH_WARN_DB (the calibration's and the mics' noise), a rig that no
+longer matches its calibration (the body moved or removed, the air warmer,
+a mic moved) goes above it, and the pattern
 tells the likely cause: every mic at its predicted level with its phase
 shifted the same way is the speed of sound (the air's temperature: every
 path's delay scales with it); a mismatch carried by a few mics is those
