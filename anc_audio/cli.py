@@ -174,7 +174,8 @@ def cmd_calibrate(args):
             input(f"{message} ")
 
     with take_progress() as progress:
-        cal = calibrate(r, backend, out, stage=args.stage, lam=args.lam, prompt=prompt, progress=progress)
+        cal = calibrate(r, backend, out, stage=args.stage, lam=args.lam, prompt=prompt, progress=progress,
+                        temperature_c=args.temperature)
     if cal is None:
         print(f"stage {args.stage} measured and kept in {out}; measure the other stage to complete the calibration")
         return 0
@@ -220,6 +221,14 @@ def _run(args, r, cal, backend):
 
     out = _run_folder(args, r)
     check_destination(out, 8 << 20, "run folder", ControlError)  # before the run, not after it
+    if args.temperature is not None:
+        from .calibration.paths import at_temperature
+        from .rig import speed_of_sound
+
+        measured = cal.temperature_c
+        cal = at_temperature(cal, args.temperature)
+        print(f"calibration warped from {measured:g} to {args.temperature:g} degC (speed of sound "
+              f"{speed_of_sound(measured):.1f} -> {speed_of_sound(args.temperature):.1f} m/s)")
     result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, step=args.step,
                          display=not args.no_display, out_dir=out, events=_events(args, r))
     print_run(result.summary)
@@ -354,6 +363,9 @@ def _run_args(p):
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the log and the figure (default runs)")
     p.add_argument("--events", metavar="FILE", help="simulator: a YAML list of changes during the run, e.g. "
                    "[{at_s: 35, event: dead_mic, channel: 9}, {at_s: 40, event: remove_body}]")
+    p.add_argument("--temperature", type=float, default=None, metavar="C",
+                   help="the air's temperature now (degC): the calibration's FRFs are warped from the temperature "
+                        "they were measured at before the paths are fitted")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
 
 
@@ -435,6 +447,9 @@ def build_parser():
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
                    help="Tikhonov lambda: auto (discrepancy principle, GCV fallback), gcv, none or a number "
                         "relative to the largest singular value (default: the rig's calibration.lambda)")
+    p.add_argument("--temperature", type=float, default=None, metavar="C",
+                   help="the air's temperature now, kept with the calibration for run --temperature (default: "
+                        "the rig's calibration.temperature_c, else the simulator's air)")
     _backend_args(p)
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_calibrate)

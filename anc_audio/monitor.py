@@ -25,6 +25,7 @@ from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
 from .control.health import Health, warning_line
 from .control.inputs import InputWatch, fault_lines
+from .control.swap import DeadMics
 from .files import describe
 
 EXIT_OK, EXIT_DIVERGED = 0, 3  # after SIGINT or SIGTERM: 128 + the signal's number (130, 143)
@@ -112,6 +113,11 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step)
     inputs = InputWatch(ctl, calibration)
     health = Health(ctl, calibration)
+    dead = DeadMics(ctl, calibration)
+    # run faster than real time, the simulated stream waits from the block where an inner mic's death holds
+    # adaptation until G is identified again without it (as if that took no audio time, and the main thread
+    # looked at once); paced or on hardware it runs on, and the paths swap in when ready
+    gate_stream = isinstance(backend, LoopbackBackend) and not backend.paced
     fs = backend.samplerate_hz
     start_block = int(round(before_s * fs / backend.blocksize))
     end_block = int(round(duration_s * fs / backend.blocksize))
@@ -136,6 +142,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         if on_block is not None:
             on_block(ctl, indata)
         ctl.callback(indata, outdata, frames, time_info, status)
+        if gate_stream and ctl.dead_input_held():  # the main thread sees it at this block (see DeadMics)
+            script.gate()
         if ctl.block == start_block:
             ctl.start_control()
         if stopping["asked"] and ctl.silent:  # a few silent blocks after the fade, logged as "stopped"
@@ -169,6 +177,11 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                         code = 128 + interrupts.signum
                         stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
                     inputs.poll()
+                    dead.update(inputs)
+                    if script.gated:
+                        watchdog.touch()
+                        if dead.busy is None:  # nothing (more) to identify: the stream goes on
+                            script.ungate()
                     for w in health.poll(exclude=inputs.faulty()):
                         print(warning_line(rig.name, w), file=sys.stderr, flush=True)
                     if truth:
@@ -197,7 +210,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     else:  # stopped before control ran long enough to say anything
         reductions, per_mic = {}, {}
     if reductions:
-        reductions.update(measured_reliability(inputs.faults, health.warnings, windows[0], after))
+        reductions.update(measured_reliability(inputs.faults, health.warnings, windows[0], after,
+                                               dropped=dead.changes))
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
@@ -216,6 +230,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "events": script.applied,
         "faults": inputs.faults,
         "health": health.summary(),
+        "path_changes": dead.changes,
+        "temperature_c": calibration.temperature_c,  # the air the paths were made for (after --temperature)
     }
     result = RunResult(summary, per_mic, ctl, code, health=health)
     if out_dir is not None:
@@ -227,19 +243,28 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     return result
 
 
-def measured_reliability(faults, warnings, *windows):
+def measured_reliability(faults, warnings, *windows, dropped=()):
     """Whether the measured reduction (from the outer mics' readings) and the estimated one (from the inner
     mics' and the reference's) mean anything: not when one of those inputs was faulty in a window (before
     control, converged), nor, for the measured one, once the rig no longer matched its calibration (a health
     warning): the field with the body removed that it subtracts is then stale. ``measured_reliable``,
-    ``estimated_reliable`` and why not."""
-    def during(f):
-        return any(f["time_s"] < b and (f["until_s"] is None or f["until_s"] > a) for a, b in windows)
+    ``estimated_reliable`` and why not. An inner mic `dropped` from G (the path changes) no longer counts from
+    its change on."""
+    def during(f, end=None):
+        return any(f["time_s"] < b and (end is None or end > a) for a, b in windows)
+
+    def left_out(f):  # when the estimate stopped reading this inner mic (None: it did not)
+        return next((c["time_s"] for c in dropped if f["role"] == "inner" and f["channel"] in c["dropped_inner"]
+                     and c["time_s"] >= f["time_s"]), None)
+
+    def end(f):
+        ends = [t for t in (f.get("until_s"), left_out(f)) if t is not None]
+        return min(ends) if ends else None
 
     out = {}
     for name, roles in (("measured", ("outer",)), ("estimated", ("inner", "reference"))):
-        why = fault_lines([f for f in faults if f["role"] in roles and during(f)], until=False)
-        stale = [w for w in warnings if during(w)]
+        why = fault_lines([f for f in faults if f["role"] in roles and during(f, end(f))], until=False)
+        stale = [w for w in warnings if during(w, w["until_s"])]
         if name == "measured" and stale:
             off = ", ".join(f"{w['group']} {w['mismatch_db']:+.1f} dB" for w in stale)
             why.append(f"the rig no longer matches its calibration from {min(w['time_s'] for w in stale):.1f} s "
@@ -265,12 +290,28 @@ class _Script:
             apply_event.prepare(self.pending, sim)  # a moved body's scene now, not while the stream runs
         self._block = self._next_block()
         self._held, self._go = threading.Event(), threading.Event()
+        self._gate = threading.Event()  # cleared: the stream waits at its next block (see gate)
+        self._gate.set()
 
     def _next_block(self):
         return int(np.ceil(self.pending[0].at_s * self.fs / self.blocksize - 1e-9)) if self.pending else None
 
+    @property
+    def gated(self):
+        return not self._gate.is_set()
+
+    def gate(self):
+        """Hold the stream at its next block until :meth:`ungate` (main thread: work that must take no audio
+        time, in a simulation that runs faster than real time)."""
+        self._gate.clear()
+
+    def ungate(self):
+        self._gate.set()
+
     def hold_if_due(self, block):
-        """In the stream's thread, before block `block`: wait while the events due are applied."""
+        """In the stream's thread, before block `block`: wait while the events due are applied, or while
+        the stream is gated."""
+        self._gate.wait()
         if self._block is not None and block >= self._block:
             self._held.set()
             self._go.wait()
@@ -293,6 +334,7 @@ class _Script:
         """Never leave the stream held (closing a held stream would wait for it for ever)."""
         self._block = None
         self._go.set()
+        self._gate.set()
 
 
 def write_records(result, folder):

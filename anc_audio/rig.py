@@ -88,6 +88,7 @@ class Calibration:
     retakes: int = 2
     snr_min_db: float = 10.0
     keep_raw: bool = True  # store every take's recording in the calibration folder
+    temperature_c: float = None  # the air's temperature while measuring (a simulated rig: its scene's)
 
 
 @dataclass(frozen=True)
@@ -337,7 +338,7 @@ def _safety(r, data):
 
 def _calibration(r, data, scene, control, device):
     keys = ("band_hz", "level_dbfs", "sweep_s", "tail_s", "window_s", "frequency_step_hz", "method", "lambda",
-            "retakes", "snr_min_db", "keep_raw")
+            "retakes", "snr_min_db", "keep_raw", "temperature_c")
     d = r.mapping(data or {}, "calibration", optional=keys)
     default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
     key = "calibration.band_hz" if "band_hz" in d else "scene.band_hz"  # the default is the scene's band
@@ -363,7 +364,9 @@ def _calibration(r, data, scene, control, device):
         method=r.choice(d.get("method", "sequential"), "calibration.method", ("sequential", "interleaved")),
         retakes=r.integer(d.get("retakes", 2), "calibration.retakes", "takes", low=0, high=10),
         snr_min_db=r.number(d.get("snr_min_db", 10.0), "calibration.snr_min_db", "dB", low=-20.0, high=100.0),
-        keep_raw=r.boolean(d.get("keep_raw", True), "calibration.keep_raw"))
+        keep_raw=r.boolean(d.get("keep_raw", True), "calibration.keep_raw"),
+        temperature_c=None if d.get("temperature_c") is None else r.number(
+            d["temperature_c"], "calibration.temperature_c", "degC", low=-50.0, high=60.0))
 
 
 def _scene(r, data, channels):

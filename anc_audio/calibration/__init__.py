@@ -10,11 +10,12 @@ from pathlib import Path
 
 from ..errors import CalibrationError
 from ..files import MB, check_destination, describe
-from . import store
+from . import paths, store
 from .measure import STAGES, Measurement
 
 
-def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=None, figures=True, say=None):
+def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=None, figures=True, say=None,
+              temperature_c=None):
     """Measure the rig's stages on `backend`, identify, and write the calibration folder `out`.
 
     Before any take, `out` is checked: a folder anc-audio did not write (or a file) is refused, the
@@ -38,6 +39,9 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
         ``progress(stage, done, total, take)``.
     say : callable, optional
         ``say(line)``: what was done to the folder besides writing it (leftovers removed); default print.
+    temperature_c : float, optional
+        The air's temperature now (degC), kept with the calibration so that `run --temperature` can
+        re-warp it; default the rig's ``calibration.temperature_c``, else the simulator's air.
 
     Returns
     -------
@@ -71,7 +75,8 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     stages = {**have, **measured}
     cal = None
     if all(n in stages for n in STAGES):
-        cal = store.from_stages(key, stages["present"], stages["removed"], lam)
+        cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
+                                temperature_c=measured_at(rig, backend, temperature_c))
     through = store.measured_with(backend)
     try:
         for line in store.write(out, key, measured, cal, figures=figures, through=through):
@@ -80,6 +85,17 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
         raise CalibrationError(f"{out}: cannot write the calibration ({describe(exc)}); "
                                f"{_rescue(out, key, stages, through)}") from None
     return cal
+
+
+def measured_at(rig, backend, temperature_c=None):
+    """The air's temperature of a calibration: given, else the rig's ``calibration.temperature_c``, else the
+    simulator's (None: not known)."""
+    if temperature_c is not None:
+        return float(temperature_c)
+    if rig.calibration.temperature_c is not None:
+        return rig.calibration.temperature_c
+    sim = getattr(backend, "simulator", None)
+    return None if sim is None else float(sim.temperature_c)
 
 
 def _rescue(out, key, stages, through):
@@ -108,7 +124,8 @@ def identify_folder(folder, lam=None, figures=True, say=None):
     """Identify again from the FRFs stored in `folder` (no measurement) and rewrite it."""
     meta = store.read_meta(folder)
     stages = store.load_stages(folder)
-    cal = store.from_stages(meta["rig"], stages["present"], stages["removed"], lam)
+    cal = paths.from_stages(meta["rig"], stages["present"], stages["removed"], lam,
+                            temperature_c=meta.get("temperature_c"))
     try:
         said = store.write(folder, meta["rig"], {}, cal, figures=figures)
     except OSError as exc:

@@ -100,9 +100,18 @@ def control_firs(frequencies, G, H_i, H_p, device_rate_hz, rate, f0, taps, refer
     chain = chain_response(frequencies, device_rate_hz, rate)[:, None, None]
     if reference == "broadband":
         lo = frequencies[0] if band_lo is None else band_lo
-        return {"G": broadband_fir(frequencies, G, rate, lo, taps, bulk_delay=False),
+        return {"G": g_fir(frequencies, G, rate, f0, taps, reference, lo),
                 "H_i": broadband_fir(frequencies, H_i * chain, rate, lo, taps),
                 "H_p": broadband_fir(frequencies, H_p * chain, rate, lo, taps)}
-    return {"G": tonal_fir(frequencies, G, rate, f0, taps, bulk_delay=False),
+    return {"G": g_fir(frequencies, G, rate, f0, taps, reference),
             "H_i": tonal_fir(frequencies, H_i * chain, rate, f0, taps),
             "H_p": tonal_fir(frequencies, H_p * chain, rate, f0, taps)}
+
+
+def g_fir(frequencies, G, rate, f0, taps, reference="tonal", band_lo=None):
+    """G as FIRs at the control rate (no bulk delay: G maps the decimated inner mics to the estimate, both
+    through the same filters), tonal or broadband as in :func:`control_firs`."""
+    if reference == "broadband":
+        lo = frequencies[0] if band_lo is None else band_lo
+        return broadband_fir(frequencies, G, rate, lo, taps, bulk_delay=False)
+    return tonal_fir(frequencies, G, rate, f0, taps, bulk_delay=False)

@@ -28,11 +28,9 @@ from ..errors import CalibrationError
 from ..files import MB, pid_alive
 from ..rig import to_dict
 from . import fit
-from .identify import estimation_error, identify_band, tikhonov
 from .measure import STAGES, Stage
 
 VERSION = 1
-LAMBDA_CURVE = np.logspace(-6, 0, 49)  # relative lambdas of the error-against-lambda curve
 
 
 def rig_key(rig):
@@ -40,7 +38,7 @@ def rig_key(rig):
     d = to_dict(rig, path=False)
     key = {"name": d["name"], "backend": d["backend"], "device": d["device"], "channels": d["channels"],
            "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "path_taps", "reference")},
-           "calibration": d["calibration"]}
+           "calibration": {k: v for k, v in d["calibration"].items() if k != "temperature_c"}}
     if d["scene"] is not None:
         key["scene"] = d["scene"]
     return key
@@ -122,6 +120,7 @@ class Calibration:
     lambda_curve: np.ndarray
     snr_db_min: float
     notes: list = field(default_factory=list)
+    temperature_c: float = None  # the air's while the stages were measured (None: not known)
 
     @property
     def f0_index(self):
@@ -178,49 +177,7 @@ class Calibration:
                 "fir_error_at_f0": self.fir_errors(),
                 **({} if self.control_band() is None else
                    {"fir_error_band_median": self.fir_errors(self.control_band())}),
-                "notes": list(self.notes)}
-
-
-def from_stages(key, present, removed, lam=None):
-    """Identify G, H_i, H_p from the two stages (docs/design.md section 5).
-
-    Parameters
-    ----------
-    key : dict
-        :func:`rig_key` of the rig (what a stored calibration keeps of it).
-    present, removed : Stage
-    lam : str or float, optional
-        Default: the rig's ``calibration.lambda``.
-    """
-    ch, ctl = key["channels"], key["control"]
-    lam = key["calibration"]["lam"] if lam is None else lam
-    n_i, A = len(ch["inner"]), len(ch["actuators"])
-    f0 = ctl["frequency_hz"]
-    band_hz = key["calibration"]["band_hz"]
-    f = present.frequencies
-    T_in = present.frf[:, :n_i, :A]
-    S_out = present.frf[:, n_i:, :A] - removed.frf[:, n_i:, :A]
-    # expected norm of the noise in S_out: both stages' floors over every outer mic and actuator
-    noise = np.sqrt(np.nansum(present.noise[:, n_i:, :A] ** 2 + removed.noise[:, n_i:, :A] ** 2, axis=(1, 2)))
-    G, lam_abs, lam_rel, cond = identify_band(T_in, S_out, lam, noise)
-    H_p, H_i = T_in, removed.frf[:, n_i:, :A]
-    H = G @ H_p + H_i
-    firs = fit.control_firs(f, G, H_i, H_p, key["device"]["samplerate_hz"], ctl["rate_hz"], f0, ctl["path_taps"],
-                            ctl.get("reference", "tonal"), band_hz[0])
-    i = int(np.argmin(np.abs(f - f0)))
-    p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
-    err = estimation_error(G[i], p, s)
-    svd = np.linalg.svd(T_in[i], full_matrices=False)  # one SVD for the unregularised G and the curve
-    err0 = estimation_error(tikhonov(T_in[i], S_out[i], 0.0, svd=svd).G, p, s)
-    curve = np.array([[r, estimation_error(tikhonov(T_in[i], S_out[i], r * svd[1][0], svd=svd).G, p, s)]
-                      for r in LAMBDA_CURVE])
-    snr = np.concatenate([present.snr_db[:, :, :A], removed.snr_db[:, :, :A]], axis=1)
-    band = (f >= band_hz[0]) & (f <= band_hz[1])
-    snr_min = float(np.min(np.median(snr[band], axis=0)))
-    return Calibration(rig=key, stages={"present": present, "removed": removed}, lam_method=lam,
-                       frequencies=f, G=G, H_i=H_i, H_p=H_p, H=H, lam=lam_abs, lam_relative=lam_rel,
-                       condition=cond, firs=firs, estimation_error=err, estimation_error_unregularized=err0,
-                       lambda_curve=curve, snr_db_min=snr_min, notes=present.notes + removed.notes)
+                "temperature_c": self.temperature_c, "notes": list(self.notes)}
 
 
 # ---------------------------------------------------------------- files
@@ -506,4 +463,4 @@ def load(folder, rig, backend=None):
                        estimation_error=meta["estimation_error"],
                        estimation_error_unregularized=meta["estimation_error_unregularized"],
                        lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
-                       notes=meta.get("notes", []))
+                       notes=meta.get("notes", []), temperature_c=meta.get("temperature_c"))

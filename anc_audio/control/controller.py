@@ -68,10 +68,12 @@ def fir_response(taps, f, rate_hz):
     return np.tensordot(z, taps, axes=(0, 0))
 
 
-def paths(calibration):
-    """The calibration's FIRs as the controller's lag-first arrays: G, H_i and H = G * H_p + H_i."""
-    G, H_i = dense(calibration.firs["G"]), dense(calibration.firs["H_i"])
-    return {"G": G, "H_i": H_i, "H": compose(G, dense(calibration.firs["H_p"]), H_i)}
+def paths(calibration, firs=None):
+    """The calibration's FIRs (or `firs`, a dict like its own) as the controller's lag-first arrays: G, H_i
+    and H = G * H_p + H_i."""
+    firs = calibration.firs if firs is None else firs
+    G, H_i = dense(firs["G"]), dense(firs["H_i"])
+    return {"G": G, "H_i": H_i, "H": compose(G, dense(firs["H_p"]), H_i)}
 
 
 def noise_filter(band_hz, rate_hz, rms=NOISE_RMS, taps=NOISE_TAPS):
@@ -147,6 +149,7 @@ class Controller:
         f0 = ctl.frequency_hz
         self.H_f0 = fir_response(self.H, f0, self.rate_hz)
         self.auto = (step or ctl.step) == "auto"
+        self._x_power = None  # the reference input's power, once measured (for the auto step)
         self.alpha = self.auto_step() if self.auto else float(step or ctl.step)
         self.gamma = 1.0 - self.alpha * ctl.leakage
         w_max = 10 * rig.safety.output_limit * np.sqrt(A * K) / (self.primary_level if self.generated else 0.1)
@@ -271,8 +274,29 @@ class Controller:
             x = self.recorded()[2]
             power = float(np.mean(x[len(x) // 5:] ** 2)) if len(x) > 10 else 0.0
             if power > 0:
+                self._x_power = power
                 self.set_step(self.auto_step(power))
         self.fs[MODE] = RAMPING
+
+    def swap_paths(self, paths, released=()):
+        """Run with new paths (the same shapes: :func:`paths` of a calibration's FIRs) from the next block on.
+
+        The main thread builds the FELMS's path arrays for them; the callback picks them up at its next
+        call, between two blocks (one assignment of the argument tuple: atomic for it). The histories, W and
+        the state go on. The inputs `released` (positions among the kernel's inputs: inner mics now left out
+        of G) no longer hold adaptation when they are faulty. With ``step: auto`` the step follows the new H.
+        """
+        GH, Hm = self.felms.layout(paths["G"], paths["H_i"], paths["H"])
+        arrays = self.felms.arrays._replace(GH=GH, Hm=Hm)
+        self.G, self.H_i, self.H = paths["G"], paths["H_i"], paths["H"]
+        self.H_f0 = fir_response(self.H, self.rig.control.frequency_hz, self.rate_hz)
+        for i in released:
+            self.watch.freeze[i] = 0
+        args = [arrays if a is self.felms.arrays else a for a in self._args]
+        self.felms.arrays, self.felms.GH, self.felms.Hm = arrays, GH, Hm
+        self._args = tuple(args)
+        if self.auto:
+            self.set_step(self.auto_step(self._x_power))
 
     def stop(self):
         """Fade the loudspeakers out (within 50 ms) and stop adapting."""
@@ -320,6 +344,13 @@ class Controller:
                 return f"adaptation held {XRUN_FREEZE_S:g} s after an xrun"
             return "adaptation held: " + HELD_BY[cause].format(self.input_name(int(self.fs[HOLD_INPUT])))
         return REASONS[int(self.fs[REASON])]
+
+    def dead_input_held(self):
+        """True while adaptation is held by an inner mic in G that is flat or far below its level (not an xrun,
+        not a clipping, not the reference): one for the main thread to drop."""
+        cause, i = int(self.fs[HOLD_CAUSE]), int(self.fs[HOLD_INPUT])
+        return (self.fs[HOLD] > 0 and cause in (kernels.HELD_FLAT, kernels.HELD_LOW) and i < self.counts[0]
+                and self.watch.freeze[i] != 0)
 
     def input_name(self, i):
         """Role and device channel (1-based) of input `i` of the kernel's inputs: "inner 9", "outer 26",

@@ -62,14 +62,10 @@ class Felms:
         L = max(Lg, Li)
         C = Ni + A
         self.shape = dict(inner=Ni, outer=Mo, actuators=A, references=R, taps=K, L=L, J=J)
-        GH = np.zeros((C, L, Mo))
-        GH[:Ni, L - Lg:] = G[::-1].transpose(2, 0, 1)
-        GH[Ni:, L - Li:] = H_i[::-1].transpose(2, 0, 1)
         rows = int(max_rows)
         self.across = rows >= ACROSS_ROWS
-        GH, Hm = GH.reshape(C * L, Mo), H.transpose(1, 0, 2).reshape(Mo * J, A)
-        self.GH = np.ascontiguousarray(GH.T if self.across else GH, dt)
-        self.Hm = np.ascontiguousarray(Hm.T if self.across else Hm, dt)
+        self.dtype = dt
+        self.GH, self.Hm = self.layout(G, H_i, H)
         self.WmT = np.zeros((A, R * K), dt)
         self.GamT = np.zeros_like(self.WmT)
         self.GtT = np.zeros_like(self.WmT)
@@ -85,6 +81,25 @@ class Felms:
         self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
         self.arrays = kernels.FelmsArrays(self.GH, self.Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh,
                                           self.work, self.uo, self.eo, self.fo, self.GtT, self.ist)
+
+    def layout(self, G, H_i, H):
+        """GH and Hm for the paths G, H_i, H (lag-first), in this FELMS's layout (see the module); the
+        lengths may be shorter than this FELMS's L and J (zero-padded), never longer."""
+        s = self.shape
+        Ni, Mo, A, L, J = s["inner"], s["outer"], s["actuators"], s["L"], s["J"]
+        Lg, Li = G.shape[0], H_i.shape[0]
+        if G.shape[1:] != (Mo, Ni) or H_i.shape[1:] != (Mo, A) or H.shape[1:] != (Mo, A) or max(Lg, Li) > L \
+                or H.shape[0] > J:
+            raise ValueError(f"paths {G.shape}, {H_i.shape}, {H.shape} do not fit a FELMS of {Ni} inner, {Mo} outer "
+                             f"mics, {A} actuators, {L} and {J} lags")
+        GH = np.zeros((Ni + A, L, Mo))
+        GH[:Ni, L - Lg:] = G[::-1].transpose(2, 0, 1)
+        GH[Ni:, L - Li:] = H_i[::-1].transpose(2, 0, 1)
+        Hfull = np.zeros((J, Mo, A))
+        Hfull[:H.shape[0]] = H
+        GH, Hm = GH.reshape((Ni + A) * L, Mo), Hfull.transpose(1, 0, 2).reshape(Mo * J, A)
+        return (np.ascontiguousarray(GH.T if self.across else GH, self.dtype),
+                np.ascontiguousarray(Hm.T if self.across else Hm, self.dtype))
 
     def run(self, p, x, alpha, gamma, adapt=True):
         """Run the kernel over whole signals (any length: in calls of at most `max_rows`); returns u and e."""

@@ -131,6 +131,10 @@ class InputWatch:
         """Positions (in the controller's inputs) of the inputs with a fault now."""
         return sorted(self._open)
 
+    def kind(self, i):
+        """The kind of input i's fault now (None: it has none)."""
+        return self._open[i][0]["kind"] if i in self._open else None
+
     def active(self):
         """The faults now, as "inner 9 dead" (sorted by input)."""
         return [f"{self.ctl.input_name(i)} {rec['kind']}" for i, (rec, _) in sorted(self._open.items())]
