@@ -153,3 +153,21 @@ def jack_server():
             sd._terminate()
     proc.terminate()
     proc.wait()
+
+
+@pytest.fixture(scope="session")
+def calibrated_sphere(tmp_path_factory):
+    """The sphere test rig (short sweeps) calibrated once for the session, for tests that only read the
+    calibration: (rig, calibration, its folder's parent, also the scene cache)."""
+    import copy
+
+    from anc_audio import rig as rigs
+    from anc_audio.backends import open_backend
+    from anc_audio.calibration import calibrate
+
+    tmp = tmp_path_factory.mktemp("calibrated-sphere")
+    d = copy.deepcopy(SPHERE_RIG)
+    d["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3}
+    rig = rigs.from_dict(d, str(tmp / "sphere-test.yaml"))
+    cal = calibrate(rig, open_backend(rig, cache_dir=tmp), tmp / "cal", figures=False, say=lambda line: None)
+    return rig, cal, tmp

@@ -10,26 +10,14 @@ import yaml
 from anc_audio import monitor
 from anc_audio.backends import events as ev
 from anc_audio.backends import open_backend
-from anc_audio.calibration import calibrate
 from anc_audio.control.health import MISMATCH_WARN_DB, Health, mismatch_db
 
 FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
 
 
-@pytest.fixture(scope="module")
-def sphere(tmp_path_factory):
-    """The sphere test rig, calibrated once for the module."""
-    import copy
-
-    from anc_audio import rig as rigs
-    from conftest import SPHERE_RIG
-
-    tmp = tmp_path_factory.mktemp("health")
-    d = copy.deepcopy(SPHERE_RIG)
-    d["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3}
-    rig = rigs.from_dict(d, str(tmp / "sphere-test.yaml"))
-    cal = calibrate(rig, open_backend(rig, cache_dir=tmp), tmp / "cal", figures=False, say=lambda line: None)
-    return rig, cal, tmp
+@pytest.fixture
+def sphere(calibrated_sphere):
+    return calibrated_sphere
 
 
 def _run(sphere, items, duration_s=14.0):

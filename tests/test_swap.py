@@ -18,14 +18,9 @@ from anc_audio.control.controller import paths as controller_paths
 from conftest import SPHERE_RIG
 
 
-@pytest.fixture(scope="module")
-def sphere(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("swap")
-    d = copy.deepcopy(SPHERE_RIG)
-    d["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3}
-    rig = rigs.from_dict(d, str(tmp / "sphere-test.yaml"))
-    cal = calibrate(rig, open_backend(rig, cache_dir=tmp), tmp / "cal", figures=False, say=lambda line: None)
-    return rig, cal, tmp
+@pytest.fixture
+def sphere(calibrated_sphere):
+    return calibrated_sphere
 
 
 def test_without_is_the_identification_of_a_calibration_that_never_had_the_mic(sphere):
