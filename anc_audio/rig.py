@@ -63,6 +63,7 @@ class Control:
     update: int = 1  # control samples per W update (1: every sample; more: one matrix product per block)
     precision: str = "float64"  # of the controller's paths and filters: float64 or float32
     band_hz: tuple = None  # band of the broadband drive and evaluation; default: calibration band to 0.4 x rate
+    algorithm: str = "auto"  # 'felms', 'preconditioned' (tonal: every mode of H at one rate) or 'auto'
 
 
 @dataclass(frozen=True)
@@ -297,7 +298,7 @@ def _check_channels(r, ch, device):
 def _control(r, data, device):
     d = r.mapping(data or {}, "control", optional=("frequency_hz", "rate_hz", "taps", "step", "leakage",
                                                    "primary_level", "reference", "path_taps", "update",
-                                                   "precision", "band_hz"))
+                                                   "precision", "band_hz", "algorithm"))
     rate = r.number(d.get("rate_hz", 1200.0), "control.rate_hz", "Hz", low=100.0)
     ratio = device.samplerate_hz / rate
     if abs(ratio - round(ratio)) > 1e-9:
@@ -318,7 +319,11 @@ def _control(r, data, device):
         if not 0 < band[0] < band[1] <= top:
             r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
                                       f"{PASS_FRACTION:g} x the control rate ({top:g} Hz), the controller's pass band")
-    return Control(frequency_hz=freq, rate_hz=rate, taps=taps,
+    algorithm = r.choice(d.get("algorithm", "auto"), "control.algorithm", ("auto", "felms", "preconditioned"))
+    if algorithm == "preconditioned" and d.get("reference", "tonal") == "broadband":
+        r.fail("control.algorithm", "preconditioned needs a tonal reference (it inverts H at f0); for broadband "
+                                    "use felms or auto")
+    return Control(frequency_hz=freq, rate_hz=rate, taps=taps, algorithm=algorithm,
                    step=step, leakage=r.number(d.get("leakage", 0.0), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(d.get("primary_level", 0.5), "control.primary_level", "full scale",
                                           low=0.0, high=1.0, open_low=True),

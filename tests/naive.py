@@ -16,12 +16,13 @@ def interpolate(z, g, factor):
     return np.stack([np.convolve(up[:, c], factor * g)[: len(up)] for c in range(z.shape[1])], axis=1)
 
 
-def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1):
+def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1, precondition=None):
     """The FELMS of docs/design.md section 6, sample by sample, on whole signals (zero initial state).
 
     p (N x N_i), x (N x R), G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W0 (K, A, R).
     With `update` > 1, W changes at the end of every `update` samples: leakage gamma per sample and the
-    summed gradient of those samples. Returns u (N x A), e (N x M_o) and the final W.
+    summed gradient of those samples. With `precondition` (P0, P1), the filtered error f(n) becomes
+    P0 f(n) + P1 f(n-1) before the gradient. Returns u (N x A), e (N x M_o) and the final W.
     """
     W = W0.copy()
     N = len(p)
@@ -30,6 +31,7 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1):
     u = np.zeros((N, A))
     e = np.zeros((N, G.shape[1]))
     step = np.zeros_like(W)
+    f_prev = np.zeros(A)
 
     def past(sig, n, j):
         return sig[n - j] if n - j >= 0 else np.zeros(sig.shape[1])
@@ -40,6 +42,8 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1):
             sum(H_i[j] @ past(u, n, j) for j in range(H_i.shape[0]))
         if adapt:
             f = sum(H[j].T @ past(e, n, J - 1 - j) for j in range(J))
+            if precondition is not None:
+                f, f_prev = precondition[0] @ f + precondition[1] @ f_prev, f
             for k in range(K):
                 step[k] += np.outer(f, past(x, n, J - 1 + k))
         if (n + 1) % update == 0:

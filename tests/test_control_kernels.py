@@ -23,11 +23,11 @@ def case():
     return p, x, G, H_i, H, W0
 
 
-def run_kernel(case, blocks, update=1, precision="float64", rows=64, alpha=1e-3, gamma=0.9999):
+def run_kernel(case, blocks, update=1, precision="float64", rows=64, alpha=1e-3, gamma=0.9999, precondition=None):
     """The kernel called on consecutive `blocks` (each cut into calls of at most `rows` samples: from 16 on,
     the windows are columns of its products, below they are rows)."""
     p, x, G, H_i, H, W0 = case
-    fe = Felms(G, H_i, H, K, R, update=update, max_rows=rows, precision=precision)
+    fe = Felms(G, H_i, H, K, R, update=update, max_rows=rows, precision=precision, precondition=precondition)
     assert fe.across == (rows >= 16)
     fe.W = W0
     u, e, i = np.zeros((len(p), A)), np.zeros((len(p), M_O)), 0
@@ -54,6 +54,33 @@ def test_felms_kernel_is_invariant_to_the_block_split(case, update, rows):
         split = run_kernel(case, blocks, update, rows=rows)
         for a, b in zip(whole, split):
             assert np.abs(a - b).max() < 1e-12
+
+
+@pytest.mark.parametrize("update, rows", [(1, 64), (16, 64), (16, 8), (1, 4)])
+def test_preconditioned_felms_kernel_equals_numpy_for_any_split(case, update, rows):
+    """f(n) <- P0 f(n) + P1 f(n-1), carried across calls and layouts: the kernel against the NumPy form."""
+    rng = np.random.default_rng(5)
+    P = (0.5 * rng.standard_normal((A, A)), 0.5 * rng.standard_normal((A, A)))
+    u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-3, gamma=0.9999, update=update, precondition=P)
+    u, e, W = run_kernel(case, [37] * 270 + [10], update, rows=rows, precondition=P)
+    assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
+    plain = run_kernel(case, [37] * 270 + [10], update, rows=rows)[2]
+    assert np.abs(W - plain).max() > 1e-3  # the preconditioner changed the path it took
+
+
+def test_the_tonal_preconditioner_inverts_h_at_f0_on_the_modes_it_keeps():
+    from anc_audio.control.felms import tonal_preconditioner
+
+    rng = np.random.default_rng(2)
+    U, _ = np.linalg.qr(rng.standard_normal((5, 5)) + 1j * rng.standard_normal((5, 5)))
+    V, _ = np.linalg.qr(rng.standard_normal((3, 3)) + 1j * rng.standard_normal((3, 3)))
+    s = np.array([2.0, 0.5, 1e-3])  # gains s^2: 4, 0.25, 1e-6
+    H = U[:, :3] @ np.diag(s) @ V.conj().T
+    w0 = 2 * np.pi * 280 / 1200
+    P0, P1 = tonal_preconditioner(H, w0, delta=1e-4 * 4)
+    Pc = P0 + P1 * np.exp(-1j * w0)  # the two-tap filter's response at f0
+    gains = V.conj().T @ Pc @ (H.conj().T @ H) @ V  # in the modes of H: 1, 1, then 0 for the weak one
+    np.testing.assert_allclose(gains, np.diag([1.0, 1.0, 0.0]), atol=1e-9)
 
 
 def test_felms_in_single_precision_follows_double(case):

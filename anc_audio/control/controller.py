@@ -17,7 +17,7 @@ from ..dsp import FADE_S  # noqa: F401 - the fade-out on divergence or stop
 from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from . import kernels
-from .felms import Felms
+from .felms import Felms, tonal_preconditioner
 from .kernels import (ADAPTING, ALPHA, BASELINE, BLOCKS, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, HOLD_CAUSE, HOLD_INPUT,
                       INPUT_SLOTS, LEVEL, LOG_FIELDS, LOG_PEAK, MODE, OFF, RAMPING, REASON, STATE_SLOTS, STOPPED)
 
@@ -37,6 +37,7 @@ HELD_BY = {kernels.HELD_CLIPPING: "{} clips", kernels.HELD_FLAT: "{} is flat (de
            kernels.HELD_LOW: "{} reads far below its expected level (dead)"}
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
+PRECONDITION_DELTA = 1e-4  # modes of H(f0) weaker than this (in gain s^2 relative to the strongest) left alone
 NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
 NOISE_TAPS = 129  # of its band-pass at the control rate
 
@@ -120,10 +121,13 @@ class Controller:
                                f"the rig's {n_i} inner, {m_o} outer mics and {A} actuators")
         K, R = ctl.taps, 1
         k_max = self.blocksize // self.factor + 2
-        self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
-                           precision=ctl.precision)
-        # the reference: generated with the primary's drive, else read from the reference input
         self.broadband = ctl.reference == "broadband"
+        self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else ("felms" if self.broadband else
+                                                                        "preconditioned")
+        self.H_f0 = fir_response(self.H, ctl.frequency_hz, self.rate_hz)
+        self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
+                           precision=ctl.precision, precondition=self.preconditioner())
+        # the reference: generated with the primary's drive, else read from the reference input
         self.generated = ch.primary is not None
         cols = list(ch.inner) + list(ch.outer) + ([] if self.generated else [ch.reference])
         self.in_cols = np.array(cols, np.int64) - 1
@@ -147,7 +151,6 @@ class Controller:
         self.signals = kernels.Signals(np.zeros((k_max, R)), np.zeros((k_max, A + 1)), np.zeros((k_max, m_o)))
         # steering and safety
         f0 = ctl.frequency_hz
-        self.H_f0 = fir_response(self.H, f0, self.rate_hz)
         self.auto = (step or ctl.step) == "auto"
         self._x_power = None  # the reference input's power, once measured (for the auto step)
         self.alpha = self.auto_step() if self.auto else float(step or ctl.step)
@@ -194,6 +197,14 @@ class Controller:
         return self.felms.W
 
     # ------------------------------------------------------------ the step
+    def preconditioner(self):
+        """(P0, P1) of the tonal preconditioned FELMS for the current H (None for the plain FELMS)."""
+        if self.algorithm != "preconditioned":
+            return None
+        s_max = np.linalg.svd(self.H_f0, compute_uv=False)[0]
+        w0 = 2 * np.pi * self.rig.control.frequency_hz / self.rate_hz
+        return tonal_preconditioner(self.H_f0, w0, PRECONDITION_DELTA * s_max**2)
+
     def auto_step(self, x_power=None):
         """A stable, fast step from the calibrated H, normalised by the reference's power.
 
@@ -207,12 +218,16 @@ class Controller:
         band's fraction of the control band, with s_max the largest over the
         band. P_x is the mean square of the reference: that of the generated
         tone or noise; measured before control for a reference input (until
-        then, that of a tone at `control.primary_level`).
+        then, that of a tone at `control.primary_level`). Preconditioned, every
+        mode of H kept has the gain 1 instead of s^2, and the preconditioner's
+        second tap adds a sample of delay.
         """
         J = self.H.shape[0] + self.rig.control.update - 1
         K = self.rig.control.taps
         if x_power is None:
             x_power = self.reference_power()
+        if self.algorithm == "preconditioned":
+            return float(AUTO_MU * (np.pi / (2 * (J + 1) + 1)) / (0.5 * K * x_power))
         if self.broadband:
             f = np.linspace(*self.band_hz, 64)
             s_max = max(np.linalg.svd(fir_response(self.H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
@@ -287,13 +302,14 @@ class Controller:
         of G) no longer hold adaptation when they are faulty. With ``step: auto`` the step follows the new H.
         """
         GH, Hm = self.felms.layout(paths["G"], paths["H_i"], paths["H"])
-        arrays = self.felms.arrays._replace(GH=GH, Hm=Hm)
         self.G, self.H_i, self.H = paths["G"], paths["H_i"], paths["H"]
         self.H_f0 = fir_response(self.H, self.rig.control.frequency_hz, self.rate_hz)
+        P0, P1 = self.felms.preconditioner_layout(self.preconditioner())
+        arrays = self.felms.arrays._replace(GH=GH, Hm=Hm, P0=P0, P1=P1)
         for i in released:
             self.watch.freeze[i] = 0
         args = [arrays if a is self.felms.arrays else a for a in self._args]
-        self.felms.arrays, self.felms.GH, self.felms.Hm = arrays, GH, Hm
+        self.felms.arrays, self.felms.GH, self.felms.Hm, self.felms.P0, self.felms.P1 = arrays, GH, Hm, P0, P1
         self._args = tuple(args)
         if self.auto:
             self.set_step(self.auto_step(self._x_power))

@@ -25,7 +25,7 @@ faster with them as columns.
 import numpy as np
 
 from . import kernels
-from .kernels import ACROSS, FILLED, TAPS_W, UPDATE, WIN_E, WIN_Z
+from .kernels import ACROSS, FELMS_SLOTS, FILLED, PRECONDITION, TAPS_W, UPDATE, WIN_E, WIN_Z
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
 ACROSS_ROWS = 16  # samples per product from which the windows are columns
@@ -49,9 +49,14 @@ class Felms:
     precision : 'float64' or 'float32'
         Of the paths, filters, histories and products; float32 halves the
         memory the products stream and doubles BLAS throughput on large rigs.
+    precondition : (ndarray, ndarray), optional
+        (P0, P1), A x A: the filtered error f(n) becomes P0 f(n) + P1 f(n-1)
+        before the gradient (see :func:`tonal_preconditioner`); None: the
+        plain FELMS.
     """
 
-    def __init__(self, G, H_i, H, taps, references=1, update=1, max_rows=16, precision="float64"):
+    def __init__(self, G, H_i, H, taps, references=1, update=1, max_rows=16, precision="float64",
+                 precondition=None):
         if precision not in PRECISIONS:
             raise ValueError(f"precision {precision!r}: one of {', '.join(PRECISIONS)}")
         dt = PRECISIONS[precision]
@@ -75,12 +80,16 @@ class Felms:
         self.xh = np.zeros((R, depth + rows), dt)
         self.work = np.zeros(rows * max(L * C, J * Mo, K * R), dt)
         self.uo, self.eo, self.fo = np.zeros(rows * A, dt), np.zeros(rows * Mo, dt), np.zeros(rows * A, dt)
-        self.ist = np.zeros(8, np.int64)
+        self.ist = np.zeros(FELMS_SLOTS, np.int64)
         self.ist[ACROSS] = int(self.across)
         self.ist[FILLED] = depth
         self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
+        self.ist[PRECONDITION] = int(precondition is not None)
+        self.fprev, self.fw = np.zeros(A, dt), np.zeros(2 * rows * A, dt)
+        self.P0, self.P1 = self.preconditioner_layout(precondition)
         self.arrays = kernels.FelmsArrays(self.GH, self.Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh,
-                                          self.work, self.uo, self.eo, self.fo, self.GtT, self.ist)
+                                          self.work, self.uo, self.eo, self.fo, self.GtT, self.ist, self.P0, self.P1,
+                                          self.fprev, self.fw)
 
     def layout(self, G, H_i, H):
         """GH and Hm for the paths G, H_i, H (lag-first), in this FELMS's layout (see the module); the
@@ -100,6 +109,18 @@ class Felms:
         GH, Hm = GH.reshape((Ni + A) * L, Mo), Hfull.transpose(1, 0, 2).reshape(Mo * J, A)
         return (np.ascontiguousarray(GH.T if self.across else GH, self.dtype),
                 np.ascontiguousarray(Hm.T if self.across else Hm, self.dtype))
+
+    def preconditioner_layout(self, precondition):
+        """(P0, P1) in this FELMS's layout and precision (transposed when the samples are rows); zeros for
+        None."""
+        A = self.shape["actuators"]
+        if precondition is None:
+            return np.zeros((A, A), self.dtype), np.zeros((A, A), self.dtype)
+        P0, P1 = (np.asarray(P, float) for P in precondition)
+        if P0.shape != (A, A) or P1.shape != (A, A):
+            raise ValueError(f"preconditioner {P0.shape}, {P1.shape}: expected {A} x {A}")
+        return (np.ascontiguousarray(P0 if self.across else P0.T, self.dtype),
+                np.ascontiguousarray(P1 if self.across else P1.T, self.dtype))
 
     def run(self, p, x, alpha, gamma, adapt=True):
         """Run the kernel over whole signals (any length: in calls of at most `max_rows`); returns u and e."""
@@ -125,7 +146,7 @@ class Felms:
 
     def state_arrays(self):
         """Everything a run changes (for saving and restoring around a warm-up)."""
-        return (self.WmT, self.GamT, self.zh, self.eh, self.xh, self.ist)
+        return (self.WmT, self.GamT, self.zh, self.eh, self.xh, self.ist, self.fprev)
 
     def flops_per_sample(self):
         """Floating-point operations per control sample while adapting (multiply-adds count two)."""
@@ -133,3 +154,19 @@ class Felms:
         C = s["inner"] + s["actuators"]
         return 2 * (s["L"] * C * s["outer"] + s["J"] * s["outer"] * s["actuators"]
                     + 2 * s["taps"] * s["references"] * s["actuators"])
+
+
+def tonal_preconditioner(H_f0, w0, delta):
+    """(P0, P1), real A x A, of the two-tap filter P0 + P1 z^-1 whose response at w0 (rad per control sample)
+    is the inverse of H^H H, H = H(f0) (M_o x A), on the modes of H whose gain s^2 is at least `delta`
+    (absolute, in units of |H|^2), and zero on the others: the filtered error through it makes every mode kept
+    converge at one rate, and leaves the weaker ones alone (they would cost much drive for little, and are
+    the least well known)."""
+    _, sv, Vh = np.linalg.svd(H_f0, full_matrices=True)
+    s2 = np.zeros(Vh.shape[0])
+    s2[:len(sv)] = sv**2
+    inv = np.where(s2 >= delta, 1.0 / np.maximum(s2, 1e-300), 0.0)  # modes weaker than delta: left alone
+    Pc = (Vh.conj().T * inv) @ Vh
+    P1 = -Pc.imag / np.sin(w0)
+    P0 = Pc.real - P1 * np.cos(w0)
+    return P0, P1

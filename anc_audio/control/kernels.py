@@ -30,8 +30,9 @@ from ..dsp import kernels as dsp
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
 
 # slots of the FELMS's integer state: history samples filled, samples since / adapted in the update block, window
-# lengths of [p u], e and x, samples per update block, windows as columns (1) or rows (0)
-FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS = range(8)
+# lengths of [p u], e and x, samples per update block, windows as columns (1) or rows (0), f preconditioned (1)
+FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION = range(9)
+FELMS_SLOTS = 9
 
 # slots of the controller's float state, which the main thread steers (`Steering.state`): the mode, the step
 # alpha and leakage gamma, the output gain of the ramp and fade (0 .. 1), the smoothed |e|^2 before control (the
@@ -75,7 +76,7 @@ the FIR `h`, whose doubled ring is `ring` (its position ``rng[1]``)."""
 Signals = namedtuple("Signals", "x u e")
 Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
 column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
-FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist")
+FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P0 P1 fprev fw")
 FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid out by :class:`~.felms.Felms`."
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
@@ -174,7 +175,42 @@ def felms_arrays_type(t):
     """The numba type of FelmsArrays in precision `t` (float64 or float32)."""
     m, v = t[:, ::1], t[::1]
     return tuple_type(FelmsArrays, GH=m, Hm=m, WmT=m, GamT=m, zh=m, eh=m, xh=m, work=v, uo=v, eo=v, fo=v, GtT=m,
-                      ist=int64[::1])
+                      ist=int64[::1], P0=m, P1=m, fprev=v, fw=v)
+
+
+@njit(**_OPTS)
+def _precondition(fe, rows, across):
+    """f(n) <- P0 f(n) + P1 f(n-1) over the `rows` samples in `fo` (the previous call's last f in `fprev`):
+    the two-tap filter whose response at f0 is (H(f0)^H H(f0) + delta I)^-1, so that every mode of H
+    converges at one rate (the tonal preconditioned FELMS). `fw` holds the shifted f and P0 f. P0 and P1 are
+    stored transposed when the samples are rows (like GH and Hm)."""
+    A = fe.P0.shape[0]
+    n = A * rows
+    if across:  # f is A x rows, a sample per column
+        F = fe.fo[:n].reshape((A, rows))
+        Fs = fe.fw[:n].reshape((A, rows))
+        Y = fe.fw[n:2 * n].reshape((A, rows))
+        for a in range(A):
+            Fs[a, 0] = fe.fprev[a]
+            for i in range(1, rows):
+                Fs[a, i] = F[a, i - 1]
+            fe.fprev[a] = F[a, rows - 1]
+        np.dot(fe.P0, F, Y)
+        np.dot(fe.P1, Fs, F)
+    else:  # f is rows x A, a sample per row
+        F = fe.fo[:n].reshape((rows, A))
+        Fs = fe.fw[:n].reshape((rows, A))
+        Y = fe.fw[n:2 * n].reshape((rows, A))
+        for a in range(A):
+            Fs[0, a] = fe.fprev[a]
+            fe.fprev[a] = F[rows - 1, a]
+        for i in range(1, rows):
+            for a in range(A):
+                Fs[i, a] = F[i - 1, a]
+        np.dot(F, fe.P0, Y)  # (stored transposed in this layout)
+        np.dot(Fs, fe.P1, F)
+    for q in range(n):
+        fe.fo[q] += fe.fw[n + q]
 
 
 def _felms_signature(t):
@@ -264,6 +300,8 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
             # f(n) = sum_j H_j^T e(n - J + 1 + j): the windows e(n-J+1) .. e(n) and Hm
             Ew = _windows(eh, t0 - J + 1, J, rows, work, across)
             _product(Hm, Ew, fo, rows, across)
+            if ist[PRECONDITION] != 0:
+                _precondition(fe, rows, across)
             # gradient sum_n f(n) x(n - J + 1 - k)^T: f and the windows x(n-J-K+2) .. x(n-J+1), as rows
             Xd = _windows(xh, t0 - J - K + 2, K, rows, work, False)
             if across:
