@@ -23,7 +23,7 @@ from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Interrupts, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
-from .control.health import Health, warning_line
+from .control.health import Health, lockin_frequencies, warning_line
 from .control.inputs import InputWatch, fault_lines
 from .control.swap import DeadMics
 from .files import describe
@@ -110,7 +110,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if duration_s < before_s + EVAL_S + 1.0:
         raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
                            f"the last {EVAL_S:g} s are the evaluation")
-    ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step)
+    ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step,
+                     lockin_hz=lockin_frequencies(calibration))
     inputs = InputWatch(ctl, calibration)
     health = Health(ctl, calibration)
     dead = DeadMics(ctl, calibration)

@@ -104,9 +104,11 @@ class Controller:
         Band of the generated broadband drive and of the evaluation; default: the rig's ``control.band_hz``.
     seed : int
         Of the broadband drive.
+    lockin_hz : sequence of float, optional
+        Frequencies of the kernel's lock-in sums (the calibration's health); default f0.
     """
 
-    def __init__(self, rig, paths, blocksize, record_s=120.0, step=None, band_hz=None, seed=1):
+    def __init__(self, rig, paths, blocksize, record_s=120.0, step=None, band_hz=None, seed=1, lockin_hz=None):
         ch, ctl = rig.channels, rig.control
         self.rig = rig
         self.fs_hz = rig.device.samplerate_hz
@@ -162,7 +164,8 @@ class Controller:
             output_limit=float(rig.safety.output_limit), smoothing=1.0 / (SMOOTHING_S * self.rate_hz),
             hold_samples=float(XRUN_FREEZE_S * self.rate_hz), primary_level=float(self.primary_level),
             clip_level=CLIP_LEVEL, flat_frames=FLAT_S * self.fs_hz, low_frames=LOW_S * self.fs_hz,
-            clip_gap_frames=CLIP_GAP_S * self.fs_hz, lockin_samples=float(max(round(LOCKIN_S * self.rate_hz), 1)))
+            clip_gap_frames=CLIP_GAP_S * self.fs_hz,
+            lockin_samples=float(max(round(LOCKIN_S * self.rate_hz), 1)))
         # the input watch: every input read, its faults; those of the inner mics and the reference hold adaptation
         n_in = len(self.in_cols)
         inputs = np.zeros((n_in, INPUT_SLOTS))
@@ -171,9 +174,11 @@ class Controller:
         freeze = np.zeros(n_in, np.int64)
         freeze[:n_i] = 1
         freeze[n_i + m_o:] = 1
+        self.lockin_hz = np.asarray([f0] if lockin_hz is None else lockin_hz, float).reshape(-1)
+        W = len(self.lockin_hz)
         self.watch = kernels.Watch(inputs, np.zeros(n_in), freeze, np.zeros((2, n_in), np.float32),
-                                   np.zeros((n_in + A + 1, 2)), np.zeros((LOCKIN_SNAPSHOTS, n_in + A + 1, 2)),
-                                   np.zeros(1, np.int64))
+                                   2 * np.pi * self.lockin_hz / self.rate_hz, np.zeros((n_in + A + 1, 2 * W)),
+                                   np.zeros((LOCKIN_SNAPSHOTS, n_in + A + 1, 2 * W)), np.zeros(1, np.int64))
         self.fs = np.zeros(STATE_SLOTS)  # the state the main thread steers (slots kernels.MODE ...)
         self.fs[ALPHA], self.fs[GAMMA] = self.alpha, self.gamma
         n_blocks = int(record_s * self.fs_hz / self.blocksize) + 2

@@ -152,8 +152,9 @@ class Felms:
         """Floating-point operations per control sample while adapting (multiply-adds count two)."""
         s = self.shape
         C = s["inner"] + s["actuators"]
+        precondition = 2 * s["actuators"] ** 2 if self.ist[PRECONDITION] else 0  # P0 f(n) + P1 f(n-1)
         return 2 * (s["L"] * C * s["outer"] + s["J"] * s["outer"] * s["actuators"]
-                    + 2 * s["taps"] * s["references"] * s["actuators"])
+                    + 2 * s["taps"] * s["references"] * s["actuators"] + precondition)
 
 
 def tonal_preconditioner(H_f0, w0, delta):

@@ -23,8 +23,12 @@ shifted the same way is the speed of sound (the air's temperature: every
 path's delay scales with it); a mismatch carried by a few mics is those
 mics, or the body near them, moved.
 
-Tonal references only: for a broadband reference the same comparison needs
-cross-spectra over the band, which is not done yet (``health`` is null).
+Tonal references only (``health`` is null for broadband ones): over the
+band, a window's lock-in spectra of broadband signals differ from Y = T X
+by the responses that cross the window's edges, and averaging their
+cross-spectra with the reference did not bring a healthy run's mismatch
+below -19 dB on paper-config3-broadband (the kernel's lock-in takes any
+list of frequencies, ready for a comparison that does).
 """
 
 import numpy as np
@@ -34,6 +38,7 @@ from ..dsp.multirate import control_lowpass, response
 
 MISMATCH_WARN_DB = -20.0  # a group's mismatch above this warns (healthy runs here: -50 to -65 dB)
 CLEAR_DB = 3.0  # a warning ends when the mismatch is this far back under the threshold
+XRUN_MARGIN_S = 0.1  # a window starting this soon after an xrun is left out too
 SAME_LEVEL_DB = 1.5  # every mic within this of its predicted level ...
 SAME_SHIFT = 0.5  # ... and its phase shifted the same way (spread at most half the mean): the speed of sound
 FEW_MICS = 0.6  # the three worst mics carry this much of the mismatch's energy: those mics (or the body) moved
@@ -53,29 +58,37 @@ class Health:
         self.available = not ctl.broadband and "present" in calibration.stages
         self.history = []  # (time_s, inner_mismatch_db, outer_mismatch_db)
         self.warnings = []
+        self.skipped = 0  # windows left out for an xrun in them
         self._open = {}
         self._seen = 0  # snapshots compared so far
         self._previous = None  # the last snapshot compared (its control sample, its sums)
         if not self.available:
             return
         n_i, m_o, A = ctl.counts
-        i = calibration.f0_index
         present = calibration.stages["present"]
-        f0, fs = ctl.rig.control.frequency_hz, ctl.fs_hz
-        T = present.frf[i]  # (mics, sources): the actuators, then the primary
-        self.D = complex(response(control_lowpass(fs, ctl.rate_hz), [f0], fs)[0])
-        self.C = complex(fit.chain_response(np.array([f0]), fs, ctl.rate_hz)[0])
-        self.T_act, self.T_prim = T[:, :A], T[:, -1]
-        self.prim_gain = self.D * ctl.primary_level if ctl.generated else 1.0
+        fs = ctl.fs_hz
+        idx = [int(np.argmin(np.abs(calibration.frequencies - f))) for f in ctl.lockin_hz]
+        f = calibration.frequencies[idx]
+        if np.max(np.abs(f - ctl.lockin_hz)) > 1e-6:
+            raise ValueError(f"lock-in at {ctl.lockin_hz} Hz: not frequencies of the calibration")
+        T = present.frf[idx]  # (W, mics, sources): the actuators, then the primary
+        D = response(control_lowpass(fs, ctl.rate_hz), f, fs)
+        self.C = fit.chain_response(f, fs, ctl.rate_hz)
+        self.T_act, self.T_prim = T[:, :, :A], T[:, :, -1]
+        if not ctl.generated:
+            self.prim_gain = np.ones(len(f))
+        else:  # the tone is played at the device rate, not through the interpolator
+            self.prim_gain = D * ctl.primary_level
         self.mics = n_i + m_o
 
     def phasors(self, a, b):
-        """Measured and predicted mic phasors, and the drives', between two snapshots."""
+        """Measured and predicted mic phasors (W frequencies x mics) between two snapshots."""
         n = b[0] - a[0]
-        z = (b[1][:, 0] - a[1][:, 0] + 1j * (b[1][:, 1] - a[1][:, 1])) * (2.0 / n)
+        d = b[1] - a[1]
+        z = (d[:, 0::2] + 1j * d[:, 1::2]).T * (2.0 / n)  # (W, inputs + A + 1)
         n_in, A = len(self.ctl.in_cols), self.ctl.counts[2]
-        M, U, X = z[:self.mics], z[n_in:n_in + A], z[n_in + A]
-        P = self.C * (self.T_act @ U) + self.prim_gain * self.T_prim * X
+        M, U, X = z[:, :self.mics], z[:, n_in:n_in + A], z[:, n_in + A]
+        P = self.C[:, None] * np.einsum("wma,wa->wm", self.T_act, U) + (self.prim_gain * X)[:, None] * self.T_prim
         return M, P
 
     def poll(self, exclude=()):
@@ -95,22 +108,36 @@ class Health:
         self._seen = taken
         return new
 
+    def _xrun_in(self, a, b):
+        """True when an xrun fell in the window of control samples [a, b), or just before it (its samples
+        then are not what was played and recorded XRUN_MARGIN_S apart)."""
+        from .slots import LOG_XRUN
+
+        ctl = self.ctl
+        per_block = ctl.block_s * ctl.rate_hz
+        lo = max(int((a - XRUN_MARGIN_S * ctl.rate_hz) // per_block), 0)
+        hi = min(int(b // per_block) + 1, ctl.block, ctl.log.shape[0])
+        return hi > lo and bool(np.any(ctl.log[lo:hi, LOG_XRUN]))
+
     def _compare(self, a, b, exclude):
+        if self._xrun_in(a[0], b[0]):
+            self.skipped += 1
+            return []
         M, P = self.phasors(a, b)
-        keep = np.ones(len(M), bool)
-        keep[[i for i in exclude if i < len(M)]] = False
+        keep = np.ones(M.shape[1], bool)
+        keep[[i for i in exclude if i < M.shape[1]]] = False
         t = b[0] / self.ctl.rate_hz
         n_i = self.ctl.counts[0]
         inner, outer = keep.copy(), keep.copy()
         inner[n_i:], outer[:n_i] = False, False
-        db = [mismatch_db(M[g], P[g]) if g.any() else np.nan for g in (inner, outer)]
+        db = [mismatch_db(M[:, g], P[:, g]) if g.any() else np.nan for g in (inner, outer)]
         self.history.append((t, *db))
         new = []
         for group, value in zip(("inner", "outer"), db):
             w = self._open.get(group)
             if w is None and value > MISMATCH_WARN_DB:  # (NaN: no mic of the group left, nothing to say)
                 w = {"time_s": round(float(t), 3), "group": group, "mismatch_db": round(value, 1),
-                     "cause": self.cause(M[keep], P[keep], np.flatnonzero(keep)), "until_s": None}
+                     "cause": self.cause(M[:, keep], P[:, keep], np.flatnonzero(keep)), "until_s": None}
                 self._open[group] = w
                 self.warnings.append(w)
                 new.append(w)
@@ -122,7 +149,9 @@ class Health:
         return new
 
     def cause(self, M, P, mics):
-        """The likely cause, from the pattern of the mismatch over the `mics` compared."""
+        """The likely cause, from the pattern of the mismatch over the `mics` compared (M, P: frequencies x
+        mics, or one frequency's mics)."""
+        M, P = np.atleast_2d(M), np.atleast_2d(P)
         ratio = M / np.where(P == 0, 1, P)
         level_db = 20 * np.log10(np.maximum(np.abs(ratio), 1e-300))
         phase = np.angle(ratio)
@@ -131,7 +160,7 @@ class Health:
             way = "warmer" if np.mean(phase) > 0 else "colder"  # earlier arrivals: a faster sound, warmer air
             return (f"every mic at its level, its phase shifted the same way ({np.min(phase):+.2f} to "
                     f"{np.max(phase):+.2f} rad): the speed of sound changed (the air {way}); calibrate again")
-        err = np.abs(M - P) ** 2
+        err = np.sum(np.abs(M - P) ** 2, axis=0)
         worst = np.argsort(err)[::-1][:3]
         if len(err) >= 9 and err[worst].sum() >= FEW_MICS * err.sum():  # (of fewer mics, three are not a few)
             names = ", ".join(self.ctl.input_name(int(mics[m])) for m in sorted(worst))
@@ -150,7 +179,7 @@ class Health:
         last = h[-1]
         return {"inner_mismatch_db": _num(last[0]), "outer_mismatch_db": _num(last[1]),
                 "inner_mismatch_max_db": _num(np.nanmax(h[:, 0])), "outer_mismatch_max_db": _num(np.nanmax(h[:, 1])),
-                "warnings": self.warnings}
+                "windows": len(self.history), "windows_skipped_for_xruns": self.skipped, "warnings": self.warnings}
 
     def at(self, times_s):
         """The latest comparison at each time (for the log's columns); NaN before the first."""
@@ -178,3 +207,10 @@ def warning_line(name, w):
     return (f"{name}: warning at {w['time_s']:.1f} s: the {w['group']} mics read {10 ** (w['mismatch_db'] / 20):.0%} "
             f"off what the calibration predicts (mismatch {w['mismatch_db']:+.1f} dB, warned above "
             f"{MISMATCH_WARN_DB:g}): the rig no longer matches it; likely cause: {w['cause']}")
+
+
+def lockin_frequencies(calibration):
+    """The frequencies a run's health compares at: f0 (none for a broadband reference)."""
+    if calibration.control_band() is not None:
+        return []
+    return [float(calibration.frequencies[calibration.f0_index])]

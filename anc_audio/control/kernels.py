@@ -26,43 +26,16 @@ import numpy as np
 from numba import float32, float64, int64, njit, types, uint64
 
 from ..dsp import kernels as dsp
+from .slots import (  # noqa: F401 - the named slots, also read through this module
+    FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, FELMS_SLOTS, MODE, ALPHA, GAMMA,
+    GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, BLOCKS, STATE_SLOTS,
+    NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW, IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST,
+    IN_LOW_FROM, IN_POWER, IN_OK_FROM, INPUT_SLOTS, LOG_FIELDS, REF_TONE, REF_NOISE, OFF, RAMPING, ADAPTING, FROZEN,
+    DIVERGED, STOPPED, NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR, LOG_MODE, LOG_REASON, LOG_E_POWER,
+    LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN, LOG_FAULTS)
+from .watch_kernels import lock_in, watch_inputs
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
-
-# slots of the FELMS's integer state: history samples filled, samples since / adapted in the update block, window
-# lengths of [p u], e and x, samples per update block, windows as columns (1) or rows (0), f preconditioned (1)
-FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION = range(9)
-FELMS_SLOTS = 9
-
-# slots of the controller's float state, which the main thread steers (`Steering.state`): the mode, the step
-# alpha and leakage gamma, the output gain of the ramp and fade (0 .. 1), the smoothed |e|^2 before control (the
-# watchdog's baseline) and now, control samples of adaptation still held after an xrun, why it diverged, the
-# control samples and the device frames so far (the phases of the generated tone and of the primary's drive)
-# ... and, after them, why adaptation is held (HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW) and by which input
-# (its position in Ports.in_cols), and the blocks so far (the log's next row)
-MODE, ALPHA, GAMMA, GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX = range(10)
-HOLD_CAUSE, HOLD_INPUT, BLOCKS = 10, 11, 12
-STATE_SLOTS = 13
-NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW = 0, 1, 2, 3, 4
-
-# columns of the input watch's per-input state (Watch.inputs): the last sample, the samples in a row that
-# repeated it, the device frames where the current clipping began and where it last clipped (-1: not), the frame
-# of the first block of the current run of blocks below the floor (-1: not), the last block's mean square, the
-# frame since which no block was faulty (-1: the last one was)
-IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST, IN_LOW_FROM, IN_POWER, IN_OK_FROM = range(7)
-INPUT_SLOTS = 7
-
-# columns of the per-block log
-LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun", "faults")
-LOG_MODE, LOG_REASON, LOG_E_POWER, LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN, LOG_FAULTS = range(len(LOG_FIELDS))
-
-# where the reference comes from, when not from an input (ref_col >= 0)
-REF_TONE, REF_NOISE = -1, -2
-
-# controller states (the MODE slot)
-OFF, RAMPING, ADAPTING, FROZEN, DIVERGED, STOPPED = 0, 1, 2, 3, 4, 5
-# why it diverged
-NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR = 0, 1, 2, 3
 
 # The kernels' arguments, one namedtuple per stage: numba types a namedtuple field by field (and caches it, which
 # it cannot do for a jitclass), so a field is read by name and two arrays of one type cannot be swapped.
@@ -89,15 +62,16 @@ block's |e|^2 in the smoothed level per control sample, the adaptation held afte
 (control samples), the primary's drive level; the input watch's thresholds: the magnitude that counts as
 clipped, the device frames of repeated samples that make an input flat and of blocks below its floor that make
 it dead, and the gap without a clipped sample that ends a clipping; the control samples per lock-in window."""
-Watch = namedtuple("Watch", "inputs floor freeze work lockin snapshots taken")
+Watch = namedtuple("Watch", "inputs floor freeze work lockin_w lockin snapshots taken")
 Watch.__doc__ = """The input watch: per input of Ports.in_cols, its state (`inputs`, columns IN_LAST ..), the
 mean square below which a block counts as dead (`floor`, 0: no level check; set by the main thread once the
 expected levels are known) and whether its fault holds adaptation (`freeze`: the inner mics and the reference,
-those the FELMS reads); `work` (2 x inputs) is scratch; `lockin` (inputs + A + 1, 2) the running sums, from the
-stream's start, of the decimated inputs, the drives u (as played) and the reference x times exp(-j w0 n), n
-the control sample (real, imaginary), copied into the ring `snapshots` (S, inputs + A + 1, 2) every
-``settings.lockin_samples`` control samples (``taken[0]`` so far): the main thread's phasors at f0 over those
-windows of audio, however late it looks, for the calibration's health."""
+those the FELMS reads); `work` (2 x inputs) is scratch; `lockin` (inputs + A + 1, 2 W) the running sums, from
+the stream's start, of the decimated inputs, the drives u (as played) and the reference x times exp(-j w n) for
+each of the W frequencies `lockin_w` (rad per control sample; real, imaginary), n the control sample, copied
+into the ring `snapshots` (S, inputs + A + 1, 2 W) every ``settings.lockin_samples`` control samples
+(``taken[0]`` so far): the main thread's phasors over those windows of audio, however late it looks, for the
+calibration's health (at f0, or at frequencies across the band)."""
 Record = namedtuple("Record", "log signals position")
 Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS), the recorded control-rate
 `signals` (outer mics, estimate e, reference) and how many rows of them are filled (``position[0]``)."""
@@ -344,86 +318,6 @@ def gaussian(rng):
 
 
 @njit(**_OPTS)
-def _watch(dec, frames, k, io, watch, state, settings):
-    """Every used input's faults: clipped (a sample at or beyond `clip_level`), flat (the same sample repeated
-    for `flat_frames`: dead at zero, stuck elsewhere) or far below its expected level (every block for
-    `low_frames` under its floor). A fault of an input that the FELMS reads holds adaptation (and its cause is
-    kept). Returns how many inputs are faulty in this block.
-
-    It reads the block's raw samples where the decimator has just copied them (its history, rows of the inputs
-    side by side: one pass of two comparisons per sample over contiguous rows), and the level from the k
-    decimated samples (the level that the calibration's FRFs predict is the one in the control band)."""
-    n = io.in_cols.shape[0]
-    st, hi, lo = watch.inputs, watch.work[0], watch.work[1]
-    end = dec.state[0]
-    raw = dec.buf[end - frames:end]
-    t0 = state[DEVICE_INDEX]  # device frame of the block's first sample
-    for c in range(n):
-        hi[c] = -np.inf
-        lo[c] = np.inf
-    for i in range(frames):
-        row = raw[i]
-        for c in range(n):
-            v = row[c]
-            if v > hi[c]:
-                hi[c] = v
-            if v < lo[c]:
-                lo[c] = v
-    faulty = 0
-    for c in range(n):
-        if frames == 0:
-            break
-        newest = float64(raw[frames - 1, c])
-        if hi[c] == lo[c]:  # the whole block one value: the run goes on, or starts with the block
-            st[c, IN_FLAT] = st[c, IN_FLAT] + frames if newest == st[c, IN_LAST] else frames - 1.0
-        else:
-            j = frames - 2
-            while j >= 0 and float64(raw[j, c]) == newest:
-                j -= 1
-            st[c, IN_FLAT] = frames - 2.0 - j
-        st[c, IN_LAST] = newest
-        clipped = hi[c] >= settings.clip_level or lo[c] <= -settings.clip_level
-        if clipped:  # (rare) where in the block
-            first, last = -1, -1
-            for i in range(frames):
-                if abs(float64(raw[i, c])) >= settings.clip_level:
-                    if first < 0:
-                        first = i
-                    last = i
-            if st[c, IN_CLIP_LAST] < 0 or t0 + first - st[c, IN_CLIP_LAST] > settings.clip_gap_frames:
-                st[c, IN_CLIP_FROM] = t0 + first
-            st[c, IN_CLIP_LAST] = t0 + last
-        if k > 0:
-            ss = 0.0
-            for m in range(k):
-                ss += dec.out[m, c] * dec.out[m, c]
-            st[c, IN_POWER] = ss / k
-            if watch.floor[c] > 0.0 and st[c, IN_POWER] < watch.floor[c]:
-                if st[c, IN_LOW_FROM] < 0:
-                    st[c, IN_LOW_FROM] = t0
-            else:
-                st[c, IN_LOW_FROM] = -1.0
-        cause = NOT_HELD
-        if clipped:
-            cause = HELD_CLIPPING
-        elif st[c, IN_FLAT] >= settings.flat_frames:
-            cause = HELD_FLAT
-        elif st[c, IN_LOW_FROM] >= 0 and t0 + frames - st[c, IN_LOW_FROM] >= settings.low_frames:
-            cause = HELD_LOW
-        if cause == NOT_HELD:
-            if st[c, IN_OK_FROM] < 0:
-                st[c, IN_OK_FROM] = t0
-        else:
-            st[c, IN_OK_FROM] = -1.0
-            faulty += 1
-            if watch.freeze[c] != 0:
-                state[HOLD] = settings.hold_samples
-                state[HOLD_CAUSE] = cause
-                state[HOLD_INPUT] = c
-    return faulty
-
-
-@njit(**_OPTS)
 def _reference(x, k, dec_out, io, noise, state, settings):
     """The block's k reference samples into `x`: read from the reference input, or generated (the tone at f0,
     or the band-limited noise)."""
@@ -533,37 +427,6 @@ def _record(rec, k, dec_out, sig, io):
 
 
 @njit(**_OPTS)
-def _lock_in(watch, k, dec_out, sig, io, n0, w0, window):
-    """Add the block's k control samples of every input, drive and the reference, times exp(-j w0 n) (n from
-    `n0`, the block's first control sample), to the running sums; copy them to the next snapshot after every
-    `window` control samples of the stream."""
-    acc = watch.lockin
-    n_in = io.in_cols.shape[0]
-    A = io.act_cols.shape[0]
-    ring = watch.snapshots.shape[0]
-    for n in range(k):
-        ph = w0 * (n0 + n)
-        c, s = np.cos(ph), -np.sin(ph)
-        for i in range(n_in):
-            v = dec_out[n, i]
-            acc[i, 0] += v * c
-            acc[i, 1] += v * s
-        for a in range(A):
-            v = sig.u[n, a]
-            acc[n_in + a, 0] += v * c
-            acc[n_in + a, 1] += v * s
-        v = sig.x[n, 0]
-        acc[n_in + A, 0] += v * c
-        acc[n_in + A, 1] += v * s
-        if (int(n0) + n + 1) % window == 0:
-            slot = watch.taken[0] % ring
-            for i in range(acc.shape[0]):
-                watch.snapshots[slot, i, 0] = acc[i, 0]
-                watch.snapshots[slot, i, 1] = acc[i, 1]
-            watch.taken[0] += 1
-
-
-@njit(**_OPTS)
 def _limit(y, outdata, frames, act_cols, limit):
     """The interpolated drives `y` into the actuators' outputs, clipped to +-limit (not finite: 0); returns the
     block's peak."""
@@ -613,8 +476,8 @@ def block_types(t):
         steer=tuple_type(Steering, state=float64[::1],
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
         itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i),
-        watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1], lockin=m,
-                         snapshots=float64[:, :, ::1], taken=i))
+        watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1],
+                         lockin_w=float64[::1], lockin=m, snapshots=float64[:, :, ::1], taken=i))
 
 
 def _block_signature(t):
@@ -645,7 +508,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
     A = io.act_cols.shape[0]
     # 1. the inputs to the control rate (inner, outer, reference), and watched
     k = dsp.decimate(indata, io.in_cols, dec.h_rev, dec.factor, dec.buf, dec.state, dec.out, dec.work)
-    faulty = _watch(dec, frames, k, io, watch, state, settings)
+    faulty = watch_inputs(dec, frames, k, io, watch, state, settings)
     # 2. reference and FELMS
     n0 = state[CONTROL_INDEX]
     _reference(sig.x, k, dec.out, io, noise, state, settings)
@@ -662,8 +525,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
         if state[HOLD] <= 0.0:
             state[HOLD_CAUSE] = NOT_HELD
     _record(rec, k, dec.out, sig, io)
-    _lock_in(watch, k, dec.out, sig, io, n0, 2.0 * np.pi * settings.f0_hz / settings.rate_hz,
-             int(settings.lockin_samples))
+    lock_in(watch, k, dec.out, sig, io, n0, int(settings.lockin_samples))
     # 4. back to the device rate, limited; the primary
     dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work_z, itp.work_y)
     peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit)

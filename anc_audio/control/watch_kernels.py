@@ -1,0 +1,125 @@
+"""Compiled stages of the block kernel that watch the inputs: their faults (from the raw samples the decimator
+copied) and the lock-in sums at the health's frequencies (docs/design.md section 8). Called by
+:func:`anc_audio.control.kernels.process_block`; numba only."""
+
+import numpy as np
+from numba import float64, njit
+
+from .slots import (
+    HOLD, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, NOT_HELD, HELD_CLIPPING, HELD_FLAT, HELD_LOW,
+    IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST, IN_LOW_FROM, IN_POWER, IN_OK_FROM)
+
+_OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
+
+
+@njit(**_OPTS)
+def watch_inputs(dec, frames, k, io, watch, state, settings):
+    """Every used input's faults: clipped (a sample at or beyond `clip_level`), flat (the same sample repeated
+    for `flat_frames`: dead at zero, stuck elsewhere) or far below its expected level (every block for
+    `low_frames` under its floor). A fault of an input that the FELMS reads holds adaptation (and its cause is
+    kept). Returns how many inputs are faulty in this block.
+
+    It reads the block's raw samples where the decimator has just copied them (its history, rows of the inputs
+    side by side: one pass of two comparisons per sample over contiguous rows), and the level from the k
+    decimated samples (the level that the calibration's FRFs predict is the one in the control band)."""
+    n = io.in_cols.shape[0]
+    st, hi, lo = watch.inputs, watch.work[0], watch.work[1]
+    end = dec.state[0]
+    raw = dec.buf[end - frames:end]
+    t0 = state[DEVICE_INDEX]  # device frame of the block's first sample
+    for c in range(n):
+        hi[c] = -np.inf
+        lo[c] = np.inf
+    for i in range(frames):
+        row = raw[i]
+        for c in range(n):
+            v = row[c]
+            if v > hi[c]:
+                hi[c] = v
+            if v < lo[c]:
+                lo[c] = v
+    faulty = 0
+    for c in range(n):
+        if frames == 0:
+            break
+        newest = float64(raw[frames - 1, c])
+        if hi[c] == lo[c]:  # the whole block one value: the run goes on, or starts with the block
+            st[c, IN_FLAT] = st[c, IN_FLAT] + frames if newest == st[c, IN_LAST] else frames - 1.0
+        else:
+            j = frames - 2
+            while j >= 0 and float64(raw[j, c]) == newest:
+                j -= 1
+            st[c, IN_FLAT] = frames - 2.0 - j
+        st[c, IN_LAST] = newest
+        clipped = hi[c] >= settings.clip_level or lo[c] <= -settings.clip_level
+        if clipped:  # (rare) where in the block
+            first, last = -1, -1
+            for i in range(frames):
+                if abs(float64(raw[i, c])) >= settings.clip_level:
+                    if first < 0:
+                        first = i
+                    last = i
+            if st[c, IN_CLIP_LAST] < 0 or t0 + first - st[c, IN_CLIP_LAST] > settings.clip_gap_frames:
+                st[c, IN_CLIP_FROM] = t0 + first
+            st[c, IN_CLIP_LAST] = t0 + last
+        if k > 0:
+            ss = 0.0
+            for m in range(k):
+                ss += dec.out[m, c] * dec.out[m, c]
+            st[c, IN_POWER] = ss / k
+            if watch.floor[c] > 0.0 and st[c, IN_POWER] < watch.floor[c]:
+                if st[c, IN_LOW_FROM] < 0:
+                    st[c, IN_LOW_FROM] = t0
+            else:
+                st[c, IN_LOW_FROM] = -1.0
+        cause = NOT_HELD
+        if clipped:
+            cause = HELD_CLIPPING
+        elif st[c, IN_FLAT] >= settings.flat_frames:
+            cause = HELD_FLAT
+        elif st[c, IN_LOW_FROM] >= 0 and t0 + frames - st[c, IN_LOW_FROM] >= settings.low_frames:
+            cause = HELD_LOW
+        if cause == NOT_HELD:
+            if st[c, IN_OK_FROM] < 0:
+                st[c, IN_OK_FROM] = t0
+        else:
+            st[c, IN_OK_FROM] = -1.0
+            faulty += 1
+            if watch.freeze[c] != 0:
+                state[HOLD] = settings.hold_samples
+                state[HOLD_CAUSE] = cause
+                state[HOLD_INPUT] = c
+    return faulty
+
+
+@njit(**_OPTS)
+def lock_in(watch, k, dec_out, sig, io, n0, window):
+    """Add the block's k control samples of every input, drive and the reference, times exp(-j w n) for every
+    lock-in frequency w of ``watch.lockin_w`` (n from `n0`, the block's first control sample), to the running
+    sums; copy them to the next snapshot after every `window` control samples of the stream."""
+    acc = watch.lockin
+    n_in = io.in_cols.shape[0]
+    A = io.act_cols.shape[0]
+    ring = watch.snapshots.shape[0]
+    for n in range(k):
+        for q in range(watch.lockin_w.shape[0]):
+            ph = watch.lockin_w[q] * (n0 + n)
+            c, s = np.cos(ph), -np.sin(ph)
+            re, im = 2 * q, 2 * q + 1
+            for i in range(n_in):
+                v = dec_out[n, i]
+                acc[i, re] += v * c
+                acc[i, im] += v * s
+            for a in range(A):
+                v = sig.u[n, a]
+                acc[n_in + a, re] += v * c
+                acc[n_in + a, im] += v * s
+            v = sig.x[n, 0]
+            acc[n_in + A, re] += v * c
+            acc[n_in + A, im] += v * s
+        if (int(n0) + n + 1) % window == 0:
+            slot = watch.taken[0] % ring
+            for i in range(acc.shape[0]):
+                for q in range(acc.shape[1]):
+                    watch.snapshots[slot, i, q] = acc[i, q]
+            watch.taken[0] += 1
