@@ -240,6 +240,15 @@ def from_dict(data, source="<rig>"):
                scene=scene, calibration=calibration, path=source)
 
 
+def _defaults(d, cls):
+    """``get(key, field=key)``: the mapping's value, else the default of the dataclass `cls`'s field (one
+    source of every default: the dataclasses; a tuple default comes as a list, like YAML's)."""
+    def get(key, field=None):
+        default = cls.__dataclass_fields__[field or key].default
+        return d.get(key, list(default) if isinstance(default, tuple) else default)
+    return get
+
+
 def _name(r, value):
     name = r.string(value, "name")
     if not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
@@ -251,12 +260,13 @@ def _name(r, value):
 def _device(r, data, channels, backend):
     d = r.mapping(data or {}, "device", optional=("name", "samplerate_hz", "blocksize", "latency", "inputs",
                                                   "outputs"))
+    get = _defaults(d, Device)  # a key's value, else the dataclass's own default
     name = d.get("name")
     if isinstance(name, bool) or (name is not None and not isinstance(name, (str, int))):
         r.fail("device.name", f"{name!r} must be a name substring or a device index")
     inputs_used = channels.inner + channels.outer + ((channels.reference,) if channels.reference else ())
     outputs_used = channels.actuators + ((channels.primary,) if channels.primary else ())
-    latency = d.get("latency", "low")
+    latency = get("latency")
     if isinstance(latency, str):
         r.choice(latency, "device.latency", ("low", "high"))
     else:
@@ -269,8 +279,8 @@ def _device(r, data, channels, backend):
                 r.fail(f"device.{key}", "missing: a sound-card rig states its device's channel count")
     return Device(
         name=name,
-        samplerate_hz=r.integer(d.get("samplerate_hz", 48000), "device.samplerate_hz", "Hz", low=8000, high=384000),
-        blocksize=r.integer(d.get("blocksize", 256), "device.blocksize", "frames", low=16, high=16384),
+        samplerate_hz=r.integer(get("samplerate_hz"), "device.samplerate_hz", "Hz", low=8000, high=384000),
+        blocksize=r.integer(get("blocksize"), "device.blocksize", "frames", low=16, high=16384),
         latency=latency,
         inputs=r.integer(d.get("inputs", default_in), "device.inputs", "channels", low=1),
         outputs=r.integer(d.get("outputs", default_out), "device.outputs", "channels", low=1),
@@ -299,19 +309,20 @@ def _control(r, data, device):
     d = r.mapping(data or {}, "control", optional=("frequency_hz", "rate_hz", "taps", "step", "leakage",
                                                    "primary_level", "reference", "path_taps", "update",
                                                    "precision", "band_hz", "algorithm"))
-    rate = r.number(d.get("rate_hz", 1200.0), "control.rate_hz", "Hz", low=100.0)
+    get = _defaults(d, Control)  # a key's value, else the dataclass's own default
+    rate = r.number(get("rate_hz"), "control.rate_hz", "Hz", low=100.0)
     ratio = device.samplerate_hz / rate
     if abs(ratio - round(ratio)) > 1e-9:
         r.fail("control.rate_hz", f"{rate:g} Hz does not divide the device rate {device.samplerate_hz} Hz")
-    freq = r.number(d.get("frequency_hz", 280.0), "control.frequency_hz", "Hz", low=1.0)
+    freq = r.number(get("frequency_hz"), "control.frequency_hz", "Hz", low=1.0)
     if freq >= rate / 2:
         r.fail("control.frequency_hz", f"{freq:g} Hz is not below half the control rate ({rate / 2:g} Hz)")
-    step = d.get("step", "auto")
+    step = get("step")
     if isinstance(step, str):
         r.choice(step, "control.step", ("auto",))
     else:
         step = r.number(step, "control.step", "", low=0.0, open_low=True)
-    taps = r.integer(d.get("taps", 6), "control.taps", "taps", low=1, high=4096)
+    taps = r.integer(get("taps"), "control.taps", "taps", low=1, high=4096)
     band = None
     if d.get("band_hz") is not None:
         band = tuple(r.vector(d["band_hz"], "control.band_hz", "Hz", length=2))
@@ -319,32 +330,34 @@ def _control(r, data, device):
         if not 0 < band[0] < band[1] <= top:
             r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
                                       f"{PASS_FRACTION:g} x the control rate ({top:g} Hz), the controller's pass band")
-    algorithm = r.choice(d.get("algorithm", "auto"), "control.algorithm", ("auto", "felms", "preconditioned"))
-    if algorithm == "preconditioned" and d.get("reference", "tonal") == "broadband":
+    algorithm = r.choice(get("algorithm"), "control.algorithm", ("auto", "felms", "preconditioned"))
+    if algorithm == "preconditioned" and get("reference") == "broadband":
         r.fail("control.algorithm", "preconditioned needs a tonal reference (it inverts H at f0); for broadband "
                                     "use felms or auto")
     return Control(frequency_hz=freq, rate_hz=rate, taps=taps, algorithm=algorithm,
-                   step=step, leakage=r.number(d.get("leakage", 0.0), "control.leakage", "", low=0.0, high=1.0),
-                   primary_level=r.number(d.get("primary_level", 0.5), "control.primary_level", "full scale",
+                   step=step, leakage=r.number(get("leakage"), "control.leakage", "", low=0.0, high=1.0),
+                   primary_level=r.number(get("primary_level"), "control.primary_level", "full scale",
                                           low=0.0, high=1.0, open_low=True),
-                   reference=r.choice(d.get("reference", "tonal"), "control.reference", ("tonal", "broadband")),
+                   reference=r.choice(get("reference"), "control.reference", ("tonal", "broadband")),
                    path_taps=r.integer(d.get("path_taps", taps), "control.path_taps", "taps", low=1, high=4096),
-                   update=r.integer(d.get("update", 1), "control.update", "control samples", low=1, high=65536),
-                   precision=r.choice(d.get("precision", "float64"), "control.precision", ("float64", "float32")),
+                   update=r.integer(get("update"), "control.update", "control samples", low=1, high=65536),
+                   precision=r.choice(get("precision"), "control.precision", ("float64", "float32")),
                    band_hz=band)
 
 
 def _safety(r, data):
     d = r.mapping(data or {}, "safety", optional=("output_limit", "ramp_s"))
-    return Safety(output_limit=r.number(d.get("output_limit", 0.5), "safety.output_limit", "full scale",
+    get = _defaults(d, Safety)  # a key's value, else the dataclass's own default
+    return Safety(output_limit=r.number(get("output_limit"), "safety.output_limit", "full scale",
                                         low=0.0, high=1.0, open_low=True),
-                  ramp_s=r.number(d.get("ramp_s", 1.0), "safety.ramp_s", "s", low=0.0, high=60.0))
+                  ramp_s=r.number(get("ramp_s"), "safety.ramp_s", "s", low=0.0, high=60.0))
 
 
 def _calibration(r, data, scene, control, device):
     keys = ("band_hz", "level_dbfs", "sweep_s", "tail_s", "window_s", "frequency_step_hz", "method", "lambda",
             "retakes", "snr_min_db", "keep_raw", "temperature_c")
     d = r.mapping(data or {}, "calibration", optional=keys)
+    get = _defaults(d, Calibration)  # a key's value, else the dataclass's own default
     default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
     key = "calibration.band_hz" if "band_hz" in d else "scene.band_hz"  # the default is the scene's band
     band = r.vector(d.get("band_hz", default_band), key, "Hz", length=2)
@@ -353,23 +366,23 @@ def _calibration(r, data, scene, control, device):
                     + ("" if "band_hz" in d else " (calibration measures in it)"))
     if band[1] * 2 ** 0.5 >= device.samplerate_hz / 2:
         r.fail("calibration.band_hz", f"{band[1]:g} Hz: the sweep's half octave above it passes Nyquist")
-    lam = d.get("lambda", "auto")
+    lam = get("lambda", "lam")
     if isinstance(lam, str):
         r.choice(lam, "calibration.lambda", ("auto", "gcv", "none"))
     else:
         lam = r.number(lam, "calibration.lambda", "relative to the largest singular value", low=0.0)
-    sweep = r.number(d.get("sweep_s", 2.0), "calibration.sweep_s", "s", low=0.1, high=600.0)
+    sweep = r.number(get("sweep_s"), "calibration.sweep_s", "s", low=0.1, high=600.0)
     return Calibration(
         band_hz=tuple(band), sweep_s=sweep, lam=lam,
-        level_dbfs=r.number(d.get("level_dbfs", -12.0), "calibration.level_dbfs", "dBFS", low=-80.0, high=-3.0),
-        tail_s=r.number(d.get("tail_s", 0.5), "calibration.tail_s", "s", low=0.0, high=60.0),
-        window_s=r.number(d.get("window_s", 0.25), "calibration.window_s", "s", low=0.01, high=10.0),
-        frequency_step_hz=r.number(d.get("frequency_step_hz", 5.0), "calibration.frequency_step_hz", "Hz",
+        level_dbfs=r.number(get("level_dbfs"), "calibration.level_dbfs", "dBFS", low=-80.0, high=-3.0),
+        tail_s=r.number(get("tail_s"), "calibration.tail_s", "s", low=0.0, high=60.0),
+        window_s=r.number(get("window_s"), "calibration.window_s", "s", low=0.01, high=10.0),
+        frequency_step_hz=r.number(get("frequency_step_hz"), "calibration.frequency_step_hz", "Hz",
                                    low=0.1, high=band[1] - band[0]),
-        method=r.choice(d.get("method", "sequential"), "calibration.method", ("sequential", "interleaved")),
-        retakes=r.integer(d.get("retakes", 2), "calibration.retakes", "takes", low=0, high=10),
-        snr_min_db=r.number(d.get("snr_min_db", 10.0), "calibration.snr_min_db", "dB", low=-20.0, high=100.0),
-        keep_raw=r.boolean(d.get("keep_raw", True), "calibration.keep_raw"),
+        method=r.choice(get("method"), "calibration.method", ("sequential", "interleaved")),
+        retakes=r.integer(get("retakes"), "calibration.retakes", "takes", low=0, high=10),
+        snr_min_db=r.number(get("snr_min_db"), "calibration.snr_min_db", "dB", low=-20.0, high=100.0),
+        keep_raw=r.boolean(get("keep_raw"), "calibration.keep_raw"),
         temperature_c=None if d.get("temperature_c") is None else r.number(
             d["temperature_c"], "calibration.temperature_c", "degC", low=-50.0, high=60.0))
 
@@ -379,6 +392,7 @@ def _scene(r, data, channels):
                   optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
                             "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
                             "loudspeaker_pa_at_1m", "mic_full_scale_pa", "gain_spread_db", "seed"))
+    get = _defaults(d, Scene)  # a key's value, else the dataclass's own default
     body = _body(r, d.get("body"))
     positions = {}
     for group in ("inner", "outer", "actuators"):
@@ -389,31 +403,32 @@ def _scene(r, data, channels):
         _check_outside(r, pts, f"scene.{group}", body)
         positions[group] = pts
     primary = _primary(r, d["primary"], body)
-    band = r.vector(d.get("band_hz", [40.0, 600.0]), "scene.band_hz", "Hz", length=2)
+    band = r.vector(get("band_hz"), "scene.band_hz", "Hz", length=2)
     if not 0 < band[0] < band[1]:
         r.fail("scene.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing and positive")
-    step = r.number(d.get("frequency_step_hz", 10.0), "scene.frequency_step_hz", "Hz", low=0.1, high=band[0])
+    step = r.number(get("frequency_step_hz"), "scene.frequency_step_hz", "Hz", low=0.1, high=band[0])
     n = r.mapping(d.get("noise") or {}, "scene.noise", optional=("background_db_spl", "mic_self_db_spl"))
-    noise = Noise(*(r.number(n.get(k, v), f"scene.noise.{k}", "dB SPL", low=-200.0, high=140.0)
-                    for k, v in (("background_db_spl", 30.0), ("mic_self_db_spl", 25.0))))
-    speaker = r.vector(d.get("loudspeaker_band_hz", [60.0, 5000.0]), "scene.loudspeaker_band_hz", "Hz", length=2)
+    noise_get = _defaults(n, Noise)
+    noise = Noise(*(r.number(noise_get(k), f"scene.noise.{k}", "dB SPL", low=-200.0, high=140.0)
+                    for k in ("background_db_spl", "mic_self_db_spl")))
+    speaker = r.vector(get("loudspeaker_band_hz"), "scene.loudspeaker_band_hz", "Hz", length=2)
     if not 0 < speaker[0] < speaker[1]:
         r.fail("scene.loudspeaker_band_hz", f"[{speaker[0]:g}, {speaker[1]:g}] Hz must be increasing and positive")
     return Scene(
         body=body, primary=primary, noise=noise, band_hz=tuple(band), frequency_step_hz=step,
         loudspeaker_band_hz=tuple(speaker),
-        loudspeaker_pa_at_1m=r.number(d.get("loudspeaker_pa_at_1m", 2.0), "scene.loudspeaker_pa_at_1m", "Pa",
+        loudspeaker_pa_at_1m=r.number(get("loudspeaker_pa_at_1m"), "scene.loudspeaker_pa_at_1m", "Pa",
                                       low=0.0, open_low=True),
-        mic_full_scale_pa=r.number(d.get("mic_full_scale_pa", 10.0), "scene.mic_full_scale_pa", "Pa",
+        mic_full_scale_pa=r.number(get("mic_full_scale_pa"), "scene.mic_full_scale_pa", "Pa",
                                    low=0.0, open_low=True),
-        gain_spread_db=r.number(d.get("gain_spread_db", 1.0), "scene.gain_spread_db", "dB", low=0.0, high=20.0),
-        seed=r.integer(d.get("seed", 0), "scene.seed", "", low=0),
-        temperature_c=r.number(d.get("temperature_c", 20.0), "scene.temperature_c", "degC", low=-50.0, high=60.0),
-        density=r.number(d.get("density", 1.204), "scene.density", "kg/m^3", low=0.01, high=2000.0),
-        latency_s=r.number(d.get("latency_s", 0.003), "scene.latency_s", "s", low=0.0, high=1.0),
-        elements_per_wavelength=r.number(d.get("elements_per_wavelength", 10.0), "scene.elements_per_wavelength",
+        gain_spread_db=r.number(get("gain_spread_db"), "scene.gain_spread_db", "dB", low=0.0, high=20.0),
+        seed=r.integer(get("seed"), "scene.seed", "", low=0),
+        temperature_c=r.number(get("temperature_c"), "scene.temperature_c", "degC", low=-50.0, high=60.0),
+        density=r.number(get("density"), "scene.density", "kg/m^3", low=0.01, high=2000.0),
+        latency_s=r.number(get("latency_s"), "scene.latency_s", "s", low=0.0, high=1.0),
+        elements_per_wavelength=r.number(get("elements_per_wavelength"), "scene.elements_per_wavelength",
                                          "elements", low=3.0, high=50.0),
-        solver=r.choice(d.get("solver", "auto"), "scene.solver", ("auto", "series", "bem")),
+        solver=r.choice(get("solver"), "scene.solver", ("auto", "series", "bem")),
         **positions)
 
 
@@ -442,7 +457,8 @@ def _body(r, data):
 
 def _primary(r, data, body):
     d = r.mapping(data, "scene.primary", optional=("point", "plane_wave", "level_pa"))
-    level = r.number(d.get("level_pa", 1.0), "scene.primary.level_pa", "Pa", low=0.0, open_low=True)
+    get = _defaults(d, Primary)  # a key's value, else the dataclass's own default
+    level = r.number(get("level_pa"), "scene.primary.level_pa", "Pa", low=0.0, open_low=True)
     if ("point" in d) == ("plane_wave" in d):
         r.fail("scene.primary", "give exactly one of point or plane_wave")
     if "point" in d:

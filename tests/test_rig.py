@@ -230,3 +230,42 @@ def test_lattice_count_formula_matches_the_generator():
 
     for counts in ((5, 4, 3), (9, 8, 8), (12, 8, 5), (2, 2, 2), (1, 3, 3)):
         assert len(geometry.lattice((1.0, 1.0, 1.0), counts)) == geometry.lattice_count(counts)
+
+
+def test_the_readme_table_states_the_defaults_the_reader_uses():
+    """One source of defaults: the dataclasses. Every literal default in the README's table of rig keys is the
+    dataclass field's own, and every field of the settings dataclasses has a row."""
+    import re
+
+    from anc_audio import rig as rigs
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    rows = dict(re.findall(r"^\| `([a-z0-9_.]+)` \|[^|]*\|([^|]*)\|", readme, re.M))
+    classes = {"device": rigs.Device, "control": rigs.Control, "safety": rigs.Safety,
+               "calibration": rigs.Calibration, "scene": rigs.Scene, "scene.noise": rigs.Noise,
+               "scene.primary": rigs.Primary}
+    renamed = {("calibration", "lam"): "lambda"}
+    checked = 0
+    for section, cls in classes.items():
+        for name, f in cls.__dataclass_fields__.items():
+            key = f"{section}.{renamed.get((section, name), name)}"
+            if section == "scene" and name in ("body", "inner", "outer", "actuators", "primary", "noise"):
+                continue  # mappings of their own, with rows for their keys
+            if section == "scene.primary" and name in ("kind", "position", "direction"):
+                continue  # the generator keys point / plane_wave
+            assert key in rows, f"README: no row for {key}"
+            text, default = rows[key].strip(), f.default
+            literal = re.fullmatch(r"`?(-?[0-9.]+|true|false|\[[-0-9., ]+\]|[a-z0-9]+|\"\")`?", text)
+            if literal is None or default is None:
+                continue  # a derived default, said in words ("the scene's band", "sim: highest input used")
+            v = literal.group(1)
+            if isinstance(default, bool):
+                assert v == str(default).lower(), key
+            elif isinstance(default, (int, float)):
+                assert float(v) == float(default), (key, v, default)
+            elif isinstance(default, tuple):
+                assert [float(x) for x in v.strip("[]").split(",")] == list(default), (key, v, default)
+            else:
+                assert v == default, (key, v, default)
+            checked += 1
+    assert checked >= 40
