@@ -46,10 +46,6 @@ class Body:
         """Coordinates of scene `points` (n x 3) in the body frame."""
         return (np.asarray(points, float) - np.asarray(self.center)) @ self.rotation()
 
-    def to_scene_frame(self, points):
-        """Coordinates of body-frame `points` (n x 3) in the scene frame."""
-        return np.asarray(points, float) @ self.rotation().T + np.asarray(self.center)
-
     def distance(self, points):
         """Signed distance of `points` (n x 3) to the surface in metres, negative inside."""
         local = self.to_body_frame(np.atleast_2d(points))

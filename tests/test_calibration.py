@@ -43,7 +43,7 @@ def test_noise_free_G_equals_the_simulators_and_the_paths_match_at_f0(make_rig, 
         got = cal.firs[name].response(f[i:i + 1])[0]
         assert np.linalg.norm(got - chain * T) < 0.01 * np.linalg.norm(chain * T), name
     # and the simulator's response is the scene's (loudspeaker, gains and latency aside), within 1 %
-    tr = sim._transfer
+    tr = sim.scene_transfer
     j = int(np.searchsorted(tr.frequencies, 280.0))
     sc = rig.scene
     qdot = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density

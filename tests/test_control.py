@@ -66,7 +66,7 @@ def watch_outputs(backend):
     peaks = []
 
     def process(dac):
-        peaks.append(float(np.max(np.abs(dac[:, sim._act_cols]))) if np.all(np.isfinite(dac)) else np.nan)
+        peaks.append(float(np.max(np.abs(dac[:, sim.actuator_columns]))) if np.all(np.isfinite(dac)) else np.nan)
         return real(dac)
 
     sim.process = process
@@ -82,9 +82,9 @@ def test_a_step_100_times_too_large_is_caught_and_faded(calibrated):
     assert "estimated error rose" in res.summary["reason"] or "norm" in res.summary["reason"]
     assert np.nanmax(peaks) <= rig.safety.output_limit
     log = res.controller.log[:res.controller.block]
-    first = int(np.flatnonzero(log[:, 0] == kernels.DIVERGED)[0])
+    first = int(np.flatnonzero(log[:, kernels.LOG_MODE] == kernels.DIVERGED)[0])
     after = int(np.ceil(0.06 / res.controller.block_s))  # 50 ms fade plus the interpolation filter
-    assert np.all(log[first + after:, 4] == 0.0)
+    assert np.all(log[first + after:, kernels.LOG_PEAK] == 0.0)
     assert np.all(res.controller.W == 0.0)  # reset
 
 
@@ -115,8 +115,8 @@ def test_stop_fades_out_within_50_ms(calibrated):
     res = monitor.run(rig, backend, cal, duration_s=12.0, before_s=2.0, display=False, on_block=stop_at_8s)
     log = res.controller.log[:res.controller.block]
     stop = int(8.0 / res.controller.block_s)
-    assert log[stop - 2, 4] > 0
-    assert np.all(log[stop + int(np.ceil(0.06 / res.controller.block_s)):, 4] == 0.0)
+    assert log[stop - 2, kernels.LOG_PEAK] > 0
+    assert np.all(log[stop + int(np.ceil(0.06 / res.controller.block_s)):, kernels.LOG_PEAK] == 0.0)
     assert res.summary["state"] == "stopped"
 
 

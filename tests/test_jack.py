@@ -11,6 +11,7 @@ from anc_audio.backends import playrec
 from anc_audio.backends.simulator import Simulator
 from anc_audio.backends.soundcard import SoundcardBackend
 from anc_audio.cli import load_rig
+from anc_audio.control.slots import LOG_FIELDS
 
 pytestmark = pytest.mark.jack
 
@@ -109,7 +110,7 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
     # JACK's dummy driver misses a period now and then on this shared virtual machine (see the test
     # above: its timer thread is woken late by the host, whatever the clients do). The controller freezes
     # adaptation for those and must still match the loopback; anc-audio's own callback must be far from late.
-    xrun_blocks = np.flatnonzero(jack_run.controller.log[:jack_run.controller.block, 6])
+    xrun_blocks = np.flatnonzero(jack_run.controller.log[:jack_run.controller.block, LOG_FIELDS.index("xrun")])
     assert jack_run.summary["xruns"] <= 12 and jack_run.exit_code == 0, xrun_blocks
     assert jack_run.summary["callback"]["p99_ms"] < 0.5 * jack_run.summary["callback"]["block_ms"]
     a, b = jack_run.summary["reduction_db"]["measured_mean"], loop_run.summary["reduction_db"]["measured_mean"]

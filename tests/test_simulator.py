@@ -30,7 +30,7 @@ def expected_response(sim, f, mic, actuator, present=True):
     """What theory says the mic records per unit drive of an actuator: the scene, the loudspeaker,
     gains and the converter latency."""
     sc = sim.rig.scene
-    tr = sim._transfer
+    tr = sim.scene_transfer
     T = (tr.present if present else tr.removed)[:, mic, actuator]
     T = np.interp(f, tr.frequencies, T.real) + 1j * np.interp(f, tr.frequencies, T.imag)
     qdot = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density

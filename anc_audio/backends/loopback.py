@@ -47,11 +47,6 @@ class LoopbackBackend:
         self.inputs, self.outputs = self.simulator.inputs, self.simulator.outputs
         self.paced = bool(paced)
 
-    @property
-    def round_trip_frames(self):
-        """Frames from an output sample to the input sample of the same instant, acoustics excluded."""
-        return self.blocksize + self.simulator.latency_samples
-
     def stream(self, callback, finished_callback=None):
         """A stream (not started) that runs `callback` block by block."""
         return LoopbackStream(self, callback, finished_callback)

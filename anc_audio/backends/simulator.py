@@ -243,6 +243,16 @@ class Simulator:
         self._primary_signal = (kind, frequency_hz or self.rig.control.frequency_hz, float(level))
 
     @property
+    def scene_transfer(self):
+        """The scene's transfer matrices (present, removed) at its own frequencies, as computed (no chain)."""
+        return self._transfer
+
+    @property
+    def actuator_columns(self):
+        """0-based output columns of the actuators."""
+        return self._act_cols
+
+    @property
     def primary_internal(self):
         """True when the simulator drives the primary itself (the rig has no primary output channel)."""
         return self._primary_col is None

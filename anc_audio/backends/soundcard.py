@@ -104,11 +104,6 @@ class SoundcardBackend:
                                   f"at {self.samplerate_hz} Hz ({exc.args[0] if exc.args else exc}; its default "
                                   f"rate is {info['default_samplerate']:g} Hz)") from None
 
-    @property
-    def round_trip_frames(self):
-        """Unknown on hardware until measured (calibration takes it from the reference input)."""
-        return None
-
     def stream(self, callback, finished_callback=None):
         """A PortAudio duplex stream (not started) running `callback`."""
         sd = sounddevice()
