@@ -154,6 +154,12 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         if ctl.block >= end_block:
             raise CallbackStop
 
+    def look():
+        """The main thread's look at the kernel's watch: faults, then the health (without the faulty inputs)."""
+        inputs.poll()
+        for w in health.poll(exclude=inputs.faulty()):
+            print(warning_line(rig.name, w), file=sys.stderr, flush=True)
+
     code = EXIT_OK
     live = _Live(ctl, calibration, windows, inputs, health) if display else None
     t0 = time.perf_counter()
@@ -177,14 +183,12 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                         stopping["asked"] = True
                         code = 128 + interrupts.signum
                         stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
-                    inputs.poll()
+                    look()
                     dead.update(inputs)
                     if script.gated:
                         watchdog.touch()
                         if dead.busy is None:  # nothing (more) to identify: the stream goes on
                             script.ungate()
-                    for w in health.poll(exclude=inputs.faulty()):
-                        print(warning_line(rig.name, w), file=sys.stderr, flush=True)
                     if truth:
                         truth.pull()
                     if live:
@@ -195,9 +199,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         if live:
             live.close()
     wall = time.perf_counter() - t0
-    inputs.poll()
-    for w in health.poll(exclude=inputs.faulty()):
-        print(warning_line(rig.name, w), file=sys.stderr, flush=True)
+    look()
     if truth:
         truth.pull()
     if ctl.diverged:

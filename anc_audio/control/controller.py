@@ -202,13 +202,15 @@ class Controller:
         return self.felms.W
 
     # ------------------------------------------------------------ the step
-    def preconditioner(self):
-        """(P0, P1) of the tonal preconditioned FELMS for the current H (None for the plain FELMS)."""
+    def preconditioner(self, H_f0=None):
+        """(P0, P1) of the tonal preconditioned FELMS for H(f0) (default the current one; None for the plain
+        FELMS)."""
         if self.algorithm != "preconditioned":
             return None
-        s_max = np.linalg.svd(self.H_f0, compute_uv=False)[0]
+        H_f0 = self.H_f0 if H_f0 is None else H_f0
+        s_max = np.linalg.svd(H_f0, compute_uv=False)[0]
         w0 = 2 * np.pi * self.rig.control.frequency_hz / self.rate_hz
-        return tonal_preconditioner(self.H_f0, w0, PRECONDITION_DELTA * s_max**2)
+        return tonal_preconditioner(H_f0, w0, PRECONDITION_DELTA * s_max**2)
 
     def auto_step(self, x_power=None):
         """A stable, fast step from the calibrated H, normalised by the reference's power.
@@ -306,16 +308,14 @@ class Controller:
         the state go on. The inputs `released` (positions among the kernel's inputs: inner mics now left out
         of G) no longer hold adaptation when they are faulty. With ``step: auto`` the step follows the new H.
         """
-        GH, Hm = self.felms.layout(paths["G"], paths["H_i"], paths["H"])
-        self.G, self.H_i, self.H = paths["G"], paths["H_i"], paths["H"]
-        self.H_f0 = fir_response(self.H, self.rig.control.frequency_hz, self.rate_hz)
-        P0, P1 = self.felms.preconditioner_layout(self.preconditioner())
-        arrays = self.felms.arrays._replace(GH=GH, Hm=Hm, P0=P0, P1=P1)
+        old = self.felms.arrays
+        H_f0 = fir_response(paths["H"], self.rig.control.frequency_hz, self.rate_hz)
+        # (with_paths refuses paths of other shapes before anything changes)
+        arrays = self.felms.with_paths(paths["G"], paths["H_i"], paths["H"], self.preconditioner(H_f0))
+        self.G, self.H_i, self.H, self.H_f0 = paths["G"], paths["H_i"], paths["H"], H_f0
         for i in released:
             self.watch.freeze[i] = 0
-        args = [arrays if a is self.felms.arrays else a for a in self._args]
-        self.felms.arrays, self.felms.GH, self.felms.Hm, self.felms.P0, self.felms.P1 = arrays, GH, Hm, P0, P1
-        self._args = tuple(args)
+        self._args = tuple(arrays if a is old else a for a in self._args)
         if self.auto:
             self.set_step(self.auto_step(self._x_power))
 

@@ -70,7 +70,7 @@ class Felms:
         rows = int(max_rows)
         self.across = rows >= ACROSS_ROWS
         self.dtype = dt
-        self.GH, self.Hm = self.layout(G, H_i, H)
+        GH, Hm = self.layout(G, H_i, H)
         self.WmT = np.zeros((A, R * K), dt)
         self.GamT = np.zeros_like(self.WmT)
         self.GtT = np.zeros_like(self.WmT)
@@ -86,10 +86,27 @@ class Felms:
         self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
         self.ist[PRECONDITION] = int(precondition is not None)
         self.fprev, self.fw = np.zeros(A, dt), np.zeros(2 * rows * A, dt)
-        self.P0, self.P1 = self.preconditioner_layout(precondition)
-        self.arrays = kernels.FelmsArrays(self.GH, self.Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh,
-                                          self.work, self.uo, self.eo, self.fo, self.GtT, self.ist, self.P0, self.P1,
-                                          self.fprev, self.fw)
+        P0, P1 = self.preconditioner_layout(precondition)
+        self.arrays = kernels.FelmsArrays(GH, Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh, self.work,
+                                          self.uo, self.eo, self.fo, self.GtT, self.ist, P0, P1, self.fprev, self.fw)
+
+    @property
+    def GH(self):
+        """[G H_i] in the kernel's layout (see the module)."""
+        return self.arrays.GH
+
+    @property
+    def Hm(self):
+        """H in the kernel's layout."""
+        return self.arrays.Hm
+
+    def with_paths(self, G, H_i, H, precondition=None):
+        """New kernel arrays for the paths G, H_i, H (and preconditioner), the state (histories, W, f) kept:
+        made aside, then :attr:`arrays`; a caller hands the returned tuple to the kernel from its next call."""
+        GH, Hm = self.layout(G, H_i, H)
+        P0, P1 = self.preconditioner_layout(precondition)
+        self.arrays = self.arrays._replace(GH=GH, Hm=Hm, P0=P0, P1=P1)
+        return self.arrays
 
     def layout(self, G, H_i, H):
         """GH and Hm for the paths G, H_i, H (lag-first), in this FELMS's layout (see the module); the

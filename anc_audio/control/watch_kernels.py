@@ -39,9 +39,9 @@ def watch_inputs(dec, frames, k, io, watch, state, settings):
             if v < lo[c]:
                 lo[c] = v
     faulty = 0
+    if frames == 0:
+        return faulty
     for c in range(n):
-        if frames == 0:
-            break
         newest = float64(raw[frames - 1, c])
         if hi[c] == lo[c]:  # the whole block one value: the run goes on, or starts with the block
             st[c, IN_FLAT] = st[c, IN_FLAT] + frames if newest == st[c, IN_LAST] else frames - 1.0
