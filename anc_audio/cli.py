@@ -223,6 +223,7 @@ def _run(args, r, cal, backend):
     check_destination(out, 8 << 20, "run folder", ControlError)  # before the run, not after it
     if args.temperature is not None:
         from .calibration.paths import at_temperature
+
         from .rig import speed_of_sound
 
         measured = cal.temperature_c
@@ -353,6 +354,17 @@ def cmd_sim_jack(args):
     return 0
 
 
+def _celsius(text):
+    """An air temperature in degC, for --temperature."""
+    try:
+        t = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of degC") from None
+    if not -50.0 <= t <= 60.0:
+        raise argparse.ArgumentTypeError(f"{t:g} degC is not an air temperature (-50 to 60)")
+    return t
+
+
 def _run_args(p):
     p.add_argument("--duration", type=float, default=40.0, metavar="S", help="seconds in all (default 40)")
     p.add_argument("--before", type=float, default=5.0, metavar="S",
@@ -363,7 +375,7 @@ def _run_args(p):
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the log and the figure (default runs)")
     p.add_argument("--events", metavar="FILE", help="simulator: a YAML list of changes during the run, e.g. "
                    "[{at_s: 35, event: dead_mic, channel: 9}, {at_s: 40, event: remove_body}]")
-    p.add_argument("--temperature", type=float, default=None, metavar="C",
+    p.add_argument("--temperature", type=_celsius, default=None, metavar="C",
                    help="the air's temperature now (degC): the calibration's FRFs are warped from the temperature "
                         "they were measured at before the paths are fitted")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
@@ -447,7 +459,7 @@ def build_parser():
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
                    help="Tikhonov lambda: auto (discrepancy principle, GCV fallback), gcv, none or a number "
                         "relative to the largest singular value (default: the rig's calibration.lambda)")
-    p.add_argument("--temperature", type=float, default=None, metavar="C",
+    p.add_argument("--temperature", type=_celsius, default=None, metavar="C",
                    help="the air's temperature now, kept with the calibration for run --temperature (default: "
                         "the rig's calibration.temperature_c, else the simulator's air)")
     _backend_args(p)

@@ -74,3 +74,24 @@ def test_run_told_the_temperature_controls_as_a_calibration_measured_at_it(two_t
     assert abs(warped - matched) <= 1.0 and stale < matched - 1.0
     assert s["temperature_c"] == 40.0 and s["health"]["warnings"] == []
     assert "the speed of sound changed" in stale_summary["health"]["warnings"][0]["cause"]
+
+
+def test_a_wrong_temperature_is_refused_in_one_line(two_temperatures, capsys):
+    from anc_audio import cli
+
+    rig, c20, _, tmp = two_temperatures
+    for argv in (["run", "x", "--temperature", "500"], ["calibrate", "x", "--temperature", "hot"]):
+        with pytest.raises(SystemExit):
+            cli.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "anc-audio run: error: argument --temperature: 500 degC is not an air temperature (-50 to 60)" in err
+    assert "anc-audio calibrate: error: argument --temperature: 'hot' is not a number of degC" in err
+    meta = tmp / "c20" / "calibration.yaml"
+    text = meta.read_text()
+    meta.write_text(text.replace("temperature_c: 20.0", "temperature_c: warm"))
+    try:
+        with pytest.raises(CalibrationError, match=r"calibration.yaml: temperature_c: 'warm' is not an air "
+                                                   r"temperature in degC \(-50 to 60\): correct it, or set it to null$"):
+            store.load(tmp / "c20", rig)
+    finally:
+        meta.write_text(text)

@@ -421,6 +421,10 @@ def read_meta(folder):
         missing = [k for k in COMPLETE_KEYS if k not in meta]
     if missing:
         raise CalibrationError(f"{path}: damaged (no {', '.join(missing)}): {redo}")
+    t = meta.get("temperature_c")
+    if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not -50 <= t <= 60):
+        raise CalibrationError(f"{path}: temperature_c: {t!r} is not an air temperature in degC (-50 to 60): correct "
+                               "it, or set it to null")
     return meta
 
 
