@@ -10,8 +10,6 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from . import __version__
 from .errors import AncError, RigError
 
@@ -47,20 +45,12 @@ def write_json(path, data):
     """Write a JSON summary atomically."""
     if not path:
         return
-    from .files import describe, write_text_atomic
+    from .files import describe, plain, write_text_atomic
 
     try:
-        write_text_atomic(path, json.dumps(data, indent=2, default=_plain) + "\n")
+        write_text_atomic(path, json.dumps(plain(data), indent=2) + "\n")
     except OSError as exc:
         raise AncError(f"{path}: cannot write the --json file: {describe(exc)}") from None
-
-
-def _plain(v):
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    raise TypeError(f"not JSON serialisable: {type(v).__name__}")
 
 
 def cmd_check(args):
@@ -253,9 +243,10 @@ def cmd_run(args):
     r = load_rig(args.rig)
     _events(args, r)
     folder = Path(args.calibration) if args.calibration else Path("calibrate") / r.name
-    store.load(folder, r)  # refuse a mismatched calibration before opening any device
+    cal = store.load(folder, r)  # refuse a mismatched calibration before opening any device
     backend = _backend(args, r, paced=not args.fast)
-    return _run(args, r, store.load(folder, r, backend), backend)
+    store.check_backend(cal, backend)
+    return _run(args, r, cal, backend)
 
 
 def cmd_demo(args):

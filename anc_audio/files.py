@@ -11,9 +11,30 @@ import secrets
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from .errors import AncError
 
 MB = 1 << 20
+
+
+def plain(v):
+    """Plain data for JSON and YAML: tuples to lists, numpy arrays and scalars to Python's."""
+    if isinstance(v, dict):
+        return {k: plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return plain(v.tolist())
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def short(v):
+    """`v` as text for a one-line message: at most 60 characters."""
+    s = str(v)
+    return s if len(s) <= 60 else s[:57] + "..."
 
 
 def describe(exc):

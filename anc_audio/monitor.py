@@ -23,7 +23,7 @@ from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Interrupts, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
-from .control.health import Health, lockin_frequencies, warning_line
+from .control.health import Health, lockin_frequencies, prediction_firs, warning_line
 from .control.inputs import InputWatch, fault_lines
 from .control.swap import DeadMics
 from .files import describe
@@ -78,7 +78,7 @@ class _Truth:
             origin = self.parts[w][0][0]
             sig = np.concatenate([p for _, p in self.parts[w]])
             if self.band_hz is None:
-                out.append(lock_in(sig, self.f0, fs, 0, len(sig), origin))
+                out.append(lock_in(sig, self.f0, fs, start=0, stop=len(sig), origin=origin))
             else:
                 out.append(band_amplitude(sig, fs, self.band_hz))
         return tuple(out)
@@ -111,7 +111,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
                            f"the last {EVAL_S:g} s are the evaluation")
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step,
-                     lockin_hz=lockin_frequencies(calibration))
+                     lockin_hz=lockin_frequencies(calibration), predict=prediction_firs(calibration, rig))
     inputs = InputWatch(ctl, calibration)
     health = Health(ctl, calibration)
     dead = DeadMics(ctl, calibration)

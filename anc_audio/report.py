@@ -112,7 +112,8 @@ def print_study(results):
             est += f" ({r['subset']['inner']} inner: {100 * r['subset']['estimation_error']:.1f}%)"
         t.add_row(r["name"], f"{r['frequency_hz']:g}", f"{c['inner']}/{c['outer']}/{c['actuators']}", est,
                   f"{100 * r['control_error']:.2g}%", f"{d['error_sensors_mean']:.1f} / {d['error_sensors_min']:.1f}",
-                  f"{d['farfield_mean']:.1f} / {d['farfield_min']:.1f}", f"{d['plane_z0_mean']:.1f} / {d['plane_z0_min']:.1f}",
+                  f"{d['farfield_mean']:.1f} / {d['farfield_min']:.1f}",
+                  f"{d['plane_z0_mean']:.1f} / {d['plane_z0_min']:.1f}",
                   f"{d['plane_y0_mean']:.1f} / {d['plane_y0_min']:.1f}", f"{d['near_z0_mean']:.1f}")
     Console(width=None if sys.stdout.isatty() else 200).print(t)
     for r in results:

@@ -75,7 +75,7 @@ class Safety:
 
 
 @dataclass(frozen=True)
-class Calibration:
+class CalibrationSettings:
     """How `anc-audio calibrate` measures (sweeps, gates) and identifies."""
 
     band_hz: tuple = (40.0, 600.0)  # analysis band; the sweeps reach half an octave beyond it
@@ -151,7 +151,7 @@ class Rig:
     control: Control
     safety: Safety
     scene: object  # Scene, or None for a sound-card rig without a model
-    calibration: Calibration = Calibration()
+    calibration: CalibrationSettings = CalibrationSettings()
     path: str = ""
 
     def hash(self):
@@ -357,7 +357,7 @@ def _calibration(r, data, scene, control, device):
     keys = ("band_hz", "level_dbfs", "sweep_s", "tail_s", "window_s", "frequency_step_hz", "method", "lambda",
             "retakes", "snr_min_db", "keep_raw", "temperature_c")
     d = r.mapping(data or {}, "calibration", optional=keys)
-    get = _defaults(d, Calibration)  # a key's value, else the dataclass's own default
+    get = _defaults(d, CalibrationSettings)  # a key's value, else the dataclass's own default
     default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
     key = "calibration.band_hz" if "band_hz" in d else "scene.band_hz"  # the default is the scene's band
     band = r.vector(d.get("band_hz", default_band), key, "Hz", length=2)
@@ -372,7 +372,7 @@ def _calibration(r, data, scene, control, device):
     else:
         lam = r.number(lam, "calibration.lambda", "relative to the largest singular value", low=0.0)
     sweep = r.number(get("sweep_s"), "calibration.sweep_s", "s", low=0.1, high=600.0)
-    return Calibration(
+    return CalibrationSettings(
         band_hz=tuple(band), sweep_s=sweep, lam=lam,
         level_dbfs=r.number(get("level_dbfs"), "calibration.level_dbfs", "dBFS", low=-80.0, high=-3.0),
         tail_s=r.number(get("tail_s"), "calibration.tail_s", "s", low=0.0, high=60.0),

@@ -22,6 +22,7 @@ import numpy as np
 from .acoustics.scene import Scatterer, spec_from_rig
 from .acoustics.sources import incident
 from .calibration.identify import estimation_error, identify
+from .control.evaluate import reduction_db
 from .control.optimum import DEFAULT_EFFORT, optimal_control, residual
 from .geometry import direction
 
@@ -97,12 +98,6 @@ def spread_subset(points, count):
     return np.sort(chosen)
 
 
-def _reduction(before, after):
-    e0, e1 = np.abs(before) ** 2, np.abs(after) ** 2
-    per_point = 10 * np.log10(e0 / np.maximum(e1, 1e-300))
-    return float(10 * np.log10(e0.sum() / max(e1.sum(), 1e-300))), float(per_point.min()), per_point
-
-
 def run_case(case):
     """Evaluate one :class:`Case`; returns a plain dict (see README.md for its keys)."""
     rig, f = case.rig, float(case.frequency_hz)
@@ -132,7 +127,8 @@ def run_case(case):
 
     ident, est, est_none, e_prim, H, u = evaluate(np.arange(n_in))
     true_out = s_prim + present[n_in:, :n_act] @ u
-    red_mean, red_min, red_mic = _reduction(s_prim, true_out)
+    red_mic, red_mean = reduction_db(s_prim, true_out)
+    red_min = float(red_mic.min())
 
     def controlled(pts):
         """Scattered field of the primary, and the residual with control, at `pts` (one solve of both)."""
@@ -152,9 +148,13 @@ def run_case(case):
     for name, p in groups.items():
         fields[name] = (before[start:start + len(p)], after[start:start + len(p)])
         start += len(p)
-    reds = {name: _reduction(*fields[name]) for name in fields}
+    reds = {}  # (mean, min, per point)
+    for name, (b, a) in fields.items():
+        per, mean = reduction_db(b, a)
+        reds[name] = (mean, float(per.min()), per)
     # the minimum between the grid's directions: around its worst ones
-    fine = _reduction(*controlled(refined_directions(A, E, dirs, reds["sphere"][2], GRID_STEP_DEG) * R))[1]
+    fine = float(reduction_db(*controlled(refined_directions(A, E, dirs, reds["sphere"][2], GRID_STEP_DEG) * R))[0]
+                 .min())
     out = {
         "name": rig.name,
         "frequency_hz": f,

@@ -1,10 +1,11 @@
 """A healthy run through JACK must not warn: the calibration's health over a long run on the real PortAudio path.
 
-    .venv/bin/python benchmarks/jack_health.py [--minutes 10]
+    .venv/bin/python benchmarks/jack_health.py [--minutes 10] [--rig paper-config3-broadband]
 
 Starts its own JACK server (``jackd -n anc-audio-health -R -d dummy``, never the default one), runs
-``anc-audio sim-jack`` for paper-config3 (short sweeps, more retakes) on it, calibrates through the sound-card
-backend (the body moved by sim-jack's stdin commands when calibrate asks), then runs for `--minutes`.
+``anc-audio sim-jack`` for a bundled rig (default paper-config3; short sweeps, more retakes) on it, calibrates
+through the sound-card backend (the body moved by sim-jack's stdin commands when calibrate asks), then runs for
+`--minutes`.
 Prints the JSON's health, faults, xruns and reductions; fails (exit status 1) on a health warning, a fault,
 or a run that did not end adapting.
 """
@@ -25,6 +26,7 @@ SERVER = "anc-audio-health"
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--rig", default="paper-config3", help="a bundled rig sharing the shipped scene")
     args = ap.parse_args()
     os.environ["JACK_DEFAULT_SERVER"] = SERVER  # before PortAudio or libjack load in this process
     import yaml
@@ -38,7 +40,7 @@ def main():
     jackd = subprocess.Popen(["jackd", "-n", SERVER, "-R", "-d", "dummy", "-r", "48000", "-p", "256"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(2)
-    data = yaml.safe_load((ROOT / "rigs" / "paper-config3.yaml").read_text())
+    data = yaml.safe_load((ROOT / "rigs" / f"{args.rig}.yaml").read_text())
     data["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3, "retakes": 6}
     path = tmp / "config3-jack.yaml"
     path.write_text(yaml.safe_dump(data))

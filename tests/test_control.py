@@ -44,9 +44,9 @@ def test_felms_settles_at_the_frequency_domain_optimum(update):
         u[i:i + 1], e[i:i + 1] = fe.run(p[None], x[i:i + 1], alpha / update, 1.0)
     # the optimum at f0: the primary's estimate E_p = G(f0) P, and the path H(f0)
     Gf = np.tensordot(np.exp(-1j * w * np.arange(G.shape[0])), G, axes=(0, 0))
-    E_p = Gf @ lock_in(p_primary, f0, fc, 0, 12000)
+    E_p = Gf @ lock_in(p_primary, f0, fc, start=0, stop=12000)
     best = np.linalg.norm(E_p + Hf @ optimal_control(Hf, E_p))
-    reached = np.linalg.norm(lock_in(e, f0, fc, n - 12000, n))
+    reached = np.linalg.norm(lock_in(e, f0, fc, start=n - 12000, stop=n))
     assert abs(20 * np.log10(reached / best)) < 0.5
     assert reduction_db(E_p, reached)[1] > 3.0  # and that is a real reduction
 

@@ -19,7 +19,7 @@ from anc_audio import cli
 from anc_audio import rig as rigs
 from anc_audio.backends import open_backend
 from anc_audio.backends.stream import Watchdog
-from anc_audio.calibration import calibrate, identify_folder, measure, store
+from anc_audio.calibration import calibrate, identify_folder, matching, measure, store
 from anc_audio.control import kernels
 from anc_audio.control.controller import FADE_S
 from anc_audio.dsp.multirate import control_lowpass
@@ -149,12 +149,38 @@ def test_a_calibration_moved_aside_by_a_killed_write_is_put_back(calibrated, tmp
     assert store.load(out, rig).estimation_error == pytest.approx(cal.estimation_error)
 
 
+def test_a_stored_calibration_reads_its_raw_recordings_only_when_asked(calibrated, tmp_path, monkeypatch):
+    """A run needs the paths, not the takes (about 290 MB per stage of paper-config3 with keep_raw)."""
+    rig, backend, cal = calibrated
+    reads = []
+    real = np.lib.npyio.NpzFile.__getitem__
+
+    def spy(self, key):
+        reads.append(key)
+        return real(self, key)
+
+    monkeypatch.setattr(np.lib.npyio.NpzFile, "__getitem__", spy)
+    loaded = store.load(tmp_path / "cal", rig, backend)
+    assert reads and not [k for k in reads if k.startswith("recording:")]
+    rec = loaded.stages["present"].recordings
+    assert isinstance(rec, store.StoredRecordings) and set(rec) == set(cal.stages["present"].recordings)
+    take = next(iter(rec))
+    assert np.array_equal(rec[take], cal.stages["present"].recordings[take])
+    assert [k for k in reads if k.startswith("recording:")] == [f"recording:{take}"]
+    # the room a rewrite needs, from the file's table of contents (the arrays' headers: 128 bytes each)
+    assert 0 <= store.planned_bytes(loaded.stages) - store.planned_bytes(cal.stages) <= 2 * 128 * len(rec)
+    # and a rewrite of the folder from the loaded stages keeps every take
+    store.write(tmp_path / "again", matching.rig_key(rig), loaded.stages, loaded, figures=False)
+    again = store.load(tmp_path / "again", rig).stages["removed"].recordings
+    assert all(np.array_equal(again[t], cal.stages["removed"].recordings[t]) for t in again)
+
+
 @pytest.mark.parametrize("umask", [0o022, 0o002])
 def test_new_calibration_folders_follow_the_umask(calibrated, tmp_path, umask):
     rig, backend, cal = calibrated
     old = os.umask(umask)
     try:
-        store.write(tmp_path / "new", store.rig_key(rig), cal.stages, cal, figures=False)
+        store.write(tmp_path / "new", matching.rig_key(rig), cal.stages, cal, figures=False)
     finally:
         os.umask(old)
     assert (tmp_path / "new").stat().st_mode & 0o777 == 0o777 & ~umask

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from anc_audio.acoustics.fir import frf_to_fir, taper
+from anc_audio.dsp.fir import frf_to_fir, taper
 from anc_audio.acoustics.scene import compute, frequency_grid, transfer_at
 from anc_audio.errors import SceneError
 
@@ -66,8 +66,8 @@ def test_taper_is_flat_in_band_and_zero_at_the_top():
 def test_bad_grids_are_refused(design):
     f, response, arrival = design
     with pytest.raises(SceneError, match="not a multiple of the frequency step"):
-        frf_to_fir(f, response, 3005.0, arrival, 600.0)
+        frf_to_fir(f, response, 3005.0, arrival, band_hi=600.0)
     with pytest.raises(SceneError, match="needs the frequencies df, 2 df"):
-        frf_to_fir(f + 1.0, response, 3000.0, arrival, 600.0)
+        frf_to_fir(f + 1.0, response, 3000.0, arrival, band_hi=600.0)
     with pytest.raises(SceneError, match="arrives before t = 0"):
-        frf_to_fir(f, response, 3000.0, arrival - 1.0, 600.0)
+        frf_to_fir(f, response, 3000.0, arrival - 1.0, band_hi=600.0)

@@ -1,5 +1,6 @@
-"""The calibration's health during a run: the mics' phasors at f0 against what the calibration predicts from
-the drives and the reference; a rig that no longer matches is flagged within seconds, with its likely cause."""
+"""The calibration's health during a run: the mics' phasors at f0 (a tonal reference) or the mics predicted
+over the band (broadband) against what the calibration says from the drives and the reference; a rig that no
+longer matches is flagged within seconds, with its likely cause."""
 
 import types
 
@@ -10,7 +11,10 @@ import yaml
 from anc_audio import monitor
 from anc_audio.backends import events as ev
 from anc_audio.backends import open_backend
+from anc_audio.calibration import calibrate
+from anc_audio.control import kernels
 from anc_audio.control.health import MISMATCH_WARN_DB, Health, mismatch_db
+from anc_audio.control.watch_kernels import predict
 
 FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
 
@@ -18,6 +22,27 @@ FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
 @pytest.fixture
 def sphere(calibrated_sphere):
     return calibrated_sphere
+
+
+BROADBAND = {"control__reference": "broadband", "control__taps": 32, "control__path_taps": 32,
+             "control__band_hz": [60, 450], "calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
+
+
+@pytest.fixture(scope="module")
+def broadband_sphere(tmp_path_factory):
+    """The sphere test rig with a broadband reference, calibrated once for this module."""
+    import copy
+
+    from anc_audio import rig as rigs
+    from conftest import SPHERE_RIG
+
+    tmp = tmp_path_factory.mktemp("broadband-sphere")
+    d = copy.deepcopy(SPHERE_RIG)
+    d["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3}
+    d["control"].update(reference="broadband", taps=32, path_taps=32, band_hz=[60, 450])
+    rig = rigs.from_dict(d, str(tmp / "sphere-broadband.yaml"))
+    cal = calibrate(rig, open_backend(rig, cache_dir=tmp), tmp / "cal", figures=False, say=lambda line: None)
+    return rig, cal, tmp
 
 
 def _run(sphere, items, duration_s=14.0):
@@ -40,6 +65,51 @@ def test_a_healthy_run_reads_what_its_calibration_predicts(sphere):
     # the log carries the comparisons over time
     times = [t for t, *_ in res.health.history]
     assert np.allclose(np.diff(times), 0.5) and times[-1] == pytest.approx(14.0, abs=0.5)
+
+
+def test_the_kernel_predicts_the_mics_as_numpy_convolves_the_sources():
+    """The prediction over a broadband band: every mic the sum of its sources through FIRs after bulk delays
+    (np.convolve), its residual against the measured mics and the prediction's energy summed in the kernel."""
+    rng = np.random.default_rng(3)
+    mics, A, K, N = 4, 3, 5, 400
+    delay = rng.integers(0, 9, (mics, A + 1))
+    h = rng.standard_normal((mics, A + 1, K))
+    L = int(delay.max()) + K
+    pred = kernels.Prediction(delay, np.ascontiguousarray(h[:, :, ::-1]), np.zeros((A + 1, 2 * L)),
+                              np.zeros(1, np.int64), np.zeros((mics, 2)), np.zeros((1, mics, 2)))
+    src = rng.standard_normal((N, A + 1))  # the drives, then the reference
+    y = np.zeros((N, mics))
+    for m in range(mics):
+        for s in range(A + 1):
+            y[:, m] += np.convolve(src[:, s], np.r_[np.zeros(delay[m, s]), h[m, s]])[:N]
+    residual = 0.01 * rng.standard_normal((N, mics))
+    measured = y + residual
+    for n in range(N):
+        predict(pred, measured[n], src[n], src[n, A], A)
+    assert np.allclose(pred.sums[:, 0], np.sum(residual ** 2, axis=0), rtol=1e-9)
+    assert np.allclose(pred.sums[:, 1], np.sum(y ** 2, axis=0), rtol=1e-9)
+
+
+def test_a_healthy_broadband_run_reads_what_its_calibration_predicts_over_the_band(broadband_sphere):
+    res = _run(broadband_sphere, [])
+    h = res.summary["health"]
+    assert h["warnings"] == [] and h["windows"] >= 26
+    assert h["inner_mismatch_max_db"] < -40 and h["outer_mismatch_max_db"] < -40  # measured -49 and -54 dB
+    assert res.summary["reduction_db"]["measured_reliable"]
+
+
+@pytest.mark.parametrize("items", [
+    [{"at_s": 8.0, "event": "remove_body"}],
+    [{"at_s": 8.0, "event": "remove_body"}, {"at_s": 8.0, "event": "insert_body", "offset_m": [0.05, 0, 0]}],
+    [{"at_s": 8.0, "event": "temperature", "celsius": 30}],
+], ids=["removed", "moved 5 cm", "10 degC warmer"])
+def test_a_broadband_rig_that_no_longer_matches_is_flagged_within_5_s(broadband_sphere, items):
+    res = _run(broadband_sphere, items)
+    h = res.summary["health"]
+    first = h["warnings"][0]
+    assert 8.0 < first["time_s"] <= 8.0 + 5.0 and first["mismatch_db"] > MISMATCH_WARN_DB
+    assert first["cause"].startswith("the field at every mic changed")
+    assert res.summary["reduction_db"]["measured_reliable"] is False
 
 
 @pytest.mark.parametrize("items, cause", [
@@ -76,15 +146,21 @@ def test_the_cause_is_named_from_the_pattern():
     mics = np.arange(20)
     # every path faster by the same fraction: every mic at its level, its phase ahead by a similar amount
     warmer = P * np.exp(1j * rng.uniform(0.2, 0.35, 20))
-    assert "the speed of sound changed (the air warmer)" in h.cause(warmer, P, mics)
-    assert "the air colder" in h.cause(P * np.exp(-1j * rng.uniform(0.2, 0.35, 20)), P, mics)
+    assert "the speed of sound changed (the air warmer)" in h.cause(np.abs(warmer - P) ** 2, mics, (warmer, P))
+    colder = P * np.exp(-1j * rng.uniform(0.2, 0.35, 20))
+    assert "the air colder" in h.cause(np.abs(colder - P) ** 2, mics, (colder, P))
     # three mics moved, the others a little off
     moved = P * (1 + 0.01 * rng.standard_normal(20))
     moved[[3, 9, 15]] *= 1.8 * np.exp(1j)
-    assert h.cause(moved, P, mics) == "a few mics carry it (inner 4, inner 10, outer 16): they, or the body near " \
-                                      "them, moved"
+    assert h.cause(np.abs(moved - P) ** 2, mics, (moved, P)) == ("a few mics carry it (inner 4, inner 10, outer 16): "
+                                                                 "they, or the body near them, moved")
     # the body removed: every mic's level changes, both ways
-    assert h.cause(P * rng.uniform(0.3, 2.0, 20), P, mics).startswith("the field at every mic changed")
+    removed = P * rng.uniform(0.3, 2.0, 20)
+    assert h.cause(np.abs(removed - P) ** 2, mics, (removed, P)).startswith("the field at every mic changed")
     # of a few mics in all, three are not "a few"
-    assert h.cause(moved[:6], P[:6], mics[:6]).startswith("the field at every mic changed")
+    assert h.cause(np.abs(moved - P)[:6] ** 2, mics[:6], (moved[:6], P[:6])).startswith(
+        "the field at every mic changed")
+    # over a broadband band (energies only): a few mics, else the field, the temperature among its causes
+    assert h.cause(np.abs(moved - P) ** 2, mics).startswith("a few mics carry it (inner 4, inner 10, outer 16)")
+    assert "the primary changed, or the air's temperature" in h.cause(np.abs(removed - P) ** 2, mics)
     assert mismatch_db(P * 1.1, P) == pytest.approx(-20.0, abs=1e-9)

@@ -86,7 +86,8 @@ def _error(tmp_path, data):
 
 def test_unknown_key_is_named_with_a_suggestion(tmp_path, base):
     base["control"]["frequncy_hz"] = base["control"].pop("frequency_hz")
-    assert _error(tmp_path, base) == "x.yaml: control.frequncy_hz: unknown key 'frequncy_hz' (did you mean 'frequency_hz'?)"
+    assert _error(tmp_path, base) == ("x.yaml: control.frequncy_hz: unknown key 'frequncy_hz' (did you mean "
+                                      "'frequency_hz'?)")
 
 
 def _all_key_paths(d, prefix=()):
@@ -147,7 +148,8 @@ def test_channel_beyond_the_device(tmp_path, base):
 
 def test_channel_numbers_start_at_one(tmp_path, base):
     base["channels"]["actuators"] = [0, 1, 2]
-    assert _error(tmp_path, base) == "x.yaml: channels.actuators[0]: channel 0 does not exist: channels are numbered from 1"
+    assert _error(tmp_path, base) == ("x.yaml: channels.actuators[0]: channel 0 does not exist: channels are "
+                                      "numbered from 1")
 
 
 def test_bad_channel_range(tmp_path, base):
@@ -242,7 +244,7 @@ def test_the_readme_table_states_the_defaults_the_reader_uses():
     readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
     rows = dict(re.findall(r"^\| `([a-z0-9_.]+)` \|[^|]*\|([^|]*)\|", readme, re.M))
     classes = {"device": rigs.Device, "control": rigs.Control, "safety": rigs.Safety,
-               "calibration": rigs.Calibration, "scene": rigs.Scene, "scene.noise": rigs.Noise,
+               "calibration": rigs.CalibrationSettings, "scene": rigs.Scene, "scene.noise": rigs.Noise,
                "scene.primary": rigs.Primary}
     renamed = {("calibration", "lam"): "lambda"}
     checked = 0

@@ -18,9 +18,9 @@ def test_band_response_by_fft_equals_the_explicit_sums():
     x, y = _take([0, 100], [1.0, 0.5])
     y = y + 0.1 * np.random.default_rng(2).standard_normal(y.shape)
     f = np.arange(40.0, 600.0, 10.0)
-    H, Sxx = band_response(y, x, f, FS, 0, len(x), SEG, lag=37)
+    H, Sxx = band_response(y, x, f, FS, start=0, stop=len(x), segment=SEG, lag=37)
     # the same sums written out, at frequencies a hair off the FFT grid (the explicit branch)
-    H2, _ = band_response(y, x, f + 1e-9, FS, 0, len(x), SEG, lag=37)
+    H2, _ = band_response(y, x, f + 1e-9, FS, start=0, stop=len(x), segment=SEG, lag=37)
     w = np.hanning(SEG)
     z = np.exp(-2j * np.pi * np.outer(f, np.arange(SEG)) / FS) * w
     sxy, sxx = 0, 0
@@ -38,7 +38,7 @@ def test_aligned_response_reads_delayed_paths_without_bias():
     x, y = _take(delays, gains)
     f = np.arange(40.0, 600.0, 10.0)
     exact = np.array(gains) * np.exp(-2j * np.pi * np.outer(f, delays) / FS)
-    plain, _ = band_response(y, x, f, FS, 0, len(x), SEG)
+    plain, _ = band_response(y, x, f, FS, start=0, stop=len(x), segment=SEG)
     assert np.median(np.abs(plain[:, 0] / exact[:, 0])) < 0.9  # unaligned, 15 ms reads 14 % low
     H, _ = aligned_response(y, x, f, FS, SEG)
     assert np.abs(H / exact - 1).max() < 1e-9

@@ -91,7 +91,8 @@ def test_a_wrong_temperature_is_refused_in_one_line(two_temperatures, capsys):
     meta.write_text(text.replace("temperature_c: 20.0", "temperature_c: warm"))
     try:
         with pytest.raises(CalibrationError, match=r"calibration.yaml: temperature_c: 'warm' is not an air "
-                                                   r"temperature in degC \(-50 to 60\): correct it, or set it to null$"):
+                                                   r"temperature in degC \(-50 to 60\): correct it, or set it to "
+                                                   r"null$"):
             store.load(tmp / "c20", rig)
     finally:
         meta.write_text(text)

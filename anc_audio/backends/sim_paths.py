@@ -3,7 +3,7 @@
 :class:`PathDesign` adds what the rig puts around the acoustics (loudspeaker
 band-pass and gains, the part of the converter latency that the resampling
 does not make, a plane wave's lead so that it arrives after t = 0), fits
-causal FIRs (:func:`~anc_audio.acoustics.fir.fit_fir`), and lays them out as
+causal FIRs (:func:`~anc_audio.dsp.fir.fit_fir`), and lays them out as
 :class:`Paths`, for one matrix product per block in the simulator. Every
 source's field is fitted as incident plus scattered, each on its own: the
 scattered part, often much weaker, is then as accurate relative to itself as
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..acoustics.fir import fit_fir, frf_to_fir
+from ..dsp.fir import fit_fir, frf_to_fir
 from ..errors import SceneError
 
 # Full-scale amplitude of the primary's drive that gives the rig's level_pa at the body centre.
@@ -140,7 +140,7 @@ class PathDesign:
         arrival = self.arrival_s(ratio) + self.rest_s
 
         def design(response, cols):
-            return fit_fir(f, response * chain[:, None, cols], self.internal_rate_hz, arrival[:, cols],
+            return fit_fir(f, response * chain[:, None, cols], self.internal_rate_hz, arrival_s=arrival[:, cols],
                            band_hz=sc.band_hz[1], taps=int(np.ceil(PATH_S * self.internal_rate_hz)), lead_s=LEAD_S,
                            relative=True)
 

@@ -365,7 +365,7 @@ class Simulator:
         present : bool, optional
             Body present or removed (default: as it is now).
         """
-        from ..dsp.multirate import response
+        from ..dsp.fir import response
 
         f = np.asarray(frequencies, float)
         present = self.body_present if present is None else present

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..dsp import FADE_S
 from ..errors import DeviceError
+from ..xrun import is_xrun
 
 
 class CallbackStop(Exception):
@@ -56,12 +57,6 @@ class CallbackFlags:
         for f in fields(self):
             setattr(self, f.name, getattr(self, f.name) or bool(getattr(other, f.name, False)))
         return self
-
-
-def is_xrun(status):
-    """True when a block's status reports lost or invented samples."""
-    return bool(getattr(status, "input_overflow", False) or getattr(status, "output_underflow", False)
-                or getattr(status, "input_underflow", False) or getattr(status, "output_overflow", False))
 
 
 @dataclass

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..errors import CalibrationError
 from ..files import MB, check_destination, describe
-from . import paths, store
+from . import matching, paths, store
 from .measure import STAGES, Measurement
 
 
@@ -48,7 +48,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     Calibration or None
         None when a stage is still missing.
     """
-    key = store.rig_key(rig)
+    key = matching.rig_key(rig)
     out = Path(out)
     say = say or print
     if stage is not None and stage not in STAGES:
@@ -57,7 +57,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     have = {}
     if stage is not None and (out / "calibration.yaml").exists():
         meta = store.read_meta(out)
-        store.check_rig(meta["rig"], rig, out / "calibration.yaml")
+        matching.check_rig(meta["rig"], rig, out / "calibration.yaml")
         if meta.get("measured_with") not in (None, store.measured_with(backend)):
             raise CalibrationError(f"{out}: its other stage was measured through {meta['measured_with']}: measure "
                                    "both stages through the same backend")

@@ -12,10 +12,10 @@ group delay there.
 
 import numpy as np
 
-from ..acoustics.fir import fit_fir
+from ..dsp.fir import fit_fir, response
 from ..dsp import PASS_FRACTION
-from ..dsp.multirate import control_lowpass, response
-from ..dsp.spectral import median_group_delay_s
+from ..dsp.multirate import control_lowpass
+from ..dsp.spectral import group_delay_at_s, median_group_delay_s
 
 TONAL_HALF_WIDTH = 2  # grid steps on each side of f0 fitted with full weight
 OUT_WEIGHT = 0.03  # weight of the rest of the controller's band
@@ -33,15 +33,7 @@ def in_pass_band(frequencies, rate_hz, low_hz=0.0):
     return (frequencies >= low_hz) & (frequencies <= PASS_FRACTION * rate_hz)
 
 
-def group_delay_s(frequencies, resp, f0):
-    """Group delay (s) of every path (resp: F x R x S) at f0, from the phase across its neighbours."""
-    i = int(np.argmin(np.abs(frequencies - f0)))
-    a, b = max(i - 1, 0), min(i + 1, len(frequencies) - 1)
-    dphi = np.angle(resp[b] * np.conj(resp[a]))
-    return -dphi / (2 * np.pi * (frequencies[b] - frequencies[a]))
-
-
-def tonal_fir(frequencies, resp, rate_hz, f0, taps, bulk_delay=True):
+def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True):
     """FIRs at `rate_hz` matched at and around f0 (f0 itself heavily weighted, full weight within two
     grid steps, light weight elsewhere up to 0.4 times the rate), with `taps` taps.
 
@@ -54,13 +46,13 @@ def tonal_fir(frequencies, resp, rate_hz, f0, taps, bulk_delay=True):
     step = np.median(np.diff(f)) if len(f) > 1 else 1.0
     delay = np.zeros(r.shape[1:])
     if bulk_delay:
-        delay = np.maximum(np.round(group_delay_s(f, r, f0) * rate_hz - (taps - 1) / 2), 0) / rate_hz
+        delay = np.maximum(np.round(group_delay_at_s(f, r, f0) * rate_hz - (taps - 1) / 2), 0) / rate_hz
     band = (f0 - TONAL_HALF_WIDTH * step, f0 + TONAL_HALF_WIDTH * step)
-    return fit_fir(f, r, rate_hz, delay, band, taps, lead_s=0.0, stop_weight=OUT_WEIGHT, out_weight=OUT_WEIGHT,
-                   anchor=(f0, ANCHOR_WEIGHT))
+    return fit_fir(f, r, rate_hz, arrival_s=delay, band_hz=band, taps=taps, lead_s=0.0, stop_weight=OUT_WEIGHT,
+                   out_weight=OUT_WEIGHT, anchor=(f0, ANCHOR_WEIGHT))
 
 
-def broadband_fir(frequencies, resp, rate_hz, band_lo, taps, bulk_delay=True):
+def broadband_fir(frequencies, resp, rate_hz, *, band_lo, taps, bulk_delay=True):
     """Causal FIRs at `rate_hz` fitted by least squares over the band from `band_lo` to 0.4 times the rate
     (the controller's pass band), with `taps` taps after each path's bulk delay (its median group
     delay over the band, less a quarter of the taps; none for G)."""
@@ -71,11 +63,11 @@ def broadband_fir(frequencies, resp, rate_hz, band_lo, taps, bulk_delay=True):
         inband = f >= band_lo
         slope = median_group_delay_s(f[inband], r[inband])
         delay = np.maximum(np.round(slope * rate_hz - taps / 4), 0) / rate_hz
-    return fit_fir(f, r, rate_hz, delay, (band_lo, f[-1]), taps, lead_s=0.0, stop_weight=OUT_WEIGHT,
-                   out_weight=OUT_WEIGHT)
+    return fit_fir(f, r, rate_hz, arrival_s=delay, band_hz=(band_lo, f[-1]), taps=taps, lead_s=0.0,
+                   stop_weight=OUT_WEIGHT, out_weight=OUT_WEIGHT)
 
 
-def control_firs(frequencies, G, H_i, H_p, device_rate_hz, rate, f0, taps, reference="tonal", band_lo=None):
+def control_firs(frequencies, G, H_i, H_p, *, device_rate_hz, rate, f0, taps, reference="tonal", band_lo=None):
     """G, H_i and H_p as FIRs at the control rate `rate`.
 
     Parameters
@@ -100,18 +92,18 @@ def control_firs(frequencies, G, H_i, H_p, device_rate_hz, rate, f0, taps, refer
     chain = chain_response(frequencies, device_rate_hz, rate)[:, None, None]
     if reference == "broadband":
         lo = frequencies[0] if band_lo is None else band_lo
-        return {"G": g_fir(frequencies, G, rate, f0, taps, reference, lo),
-                "H_i": broadband_fir(frequencies, H_i * chain, rate, lo, taps),
-                "H_p": broadband_fir(frequencies, H_p * chain, rate, lo, taps)}
-    return {"G": g_fir(frequencies, G, rate, f0, taps, reference),
-            "H_i": tonal_fir(frequencies, H_i * chain, rate, f0, taps),
-            "H_p": tonal_fir(frequencies, H_p * chain, rate, f0, taps)}
+        return {"G": g_fir(frequencies, G, rate, f0=f0, taps=taps, reference=reference, band_lo=lo),
+                "H_i": broadband_fir(frequencies, H_i * chain, rate, band_lo=lo, taps=taps),
+                "H_p": broadband_fir(frequencies, H_p * chain, rate, band_lo=lo, taps=taps)}
+    return {"G": g_fir(frequencies, G, rate, f0=f0, taps=taps, reference=reference),
+            "H_i": tonal_fir(frequencies, H_i * chain, rate, f0=f0, taps=taps),
+            "H_p": tonal_fir(frequencies, H_p * chain, rate, f0=f0, taps=taps)}
 
 
-def g_fir(frequencies, G, rate, f0, taps, reference="tonal", band_lo=None):
+def g_fir(frequencies, G, rate, *, f0, taps, reference="tonal", band_lo=None):
     """G as FIRs at the control rate (no bulk delay: G maps the decimated inner mics to the estimate, both
     through the same filters), tonal or broadband as in :func:`control_firs`."""
     if reference == "broadband":
         lo = frequencies[0] if band_lo is None else band_lo
-        return broadband_fir(frequencies, G, rate, lo, taps, bulk_delay=False)
-    return tonal_fir(frequencies, G, rate, f0, taps, bulk_delay=False)
+        return broadband_fir(frequencies, G, rate, band_lo=lo, taps=taps, bulk_delay=False)
+    return tonal_fir(frequencies, G, rate, f0=f0, taps=taps, bulk_delay=False)

@@ -32,13 +32,24 @@ class Identified:
         return float(s[0] / s[-1]) if s[-1] > 0 else np.inf
 
 
+PINV_CUTOFF = 1e-12  # an unregularised inverse leaves out the singular values below this times the largest
+
+
+def filter_factors(s, lam2):
+    """The Tikhonov filter of the singular values `s` (largest first): s / (s^2 + lam2), or for lam2 = 0 the
+    pseudo-inverse's 1 / s, without the values below PINV_CUTOFF times the largest."""
+    if lam2 > 0:
+        return s / (s**2 + lam2)
+    return np.where(s > s[0] * PINV_CUTOFF, 1.0 / np.where(s > 0, s, 1.0), 0.0)
+
+
 def tikhonov(T_in, S_out, lam, svd=None):
     """Tikhonov-regularised G from the SVD of T_in (N_i x S) and S_out (M_o x S); `lam` absolute.
 
     `svd`, if given, is ``np.linalg.svd(T_in, full_matrices=False)``, computed once by the caller.
     """
     U, s, Vh = np.linalg.svd(T_in, full_matrices=False) if svd is None else svd
-    filt = s / (s**2 + lam**2) if lam > 0 else np.where(s > s[0] * 1e-14, 1.0 / np.where(s > 0, s, 1.0), 0.0)
+    filt = filter_factors(s, lam**2)
     return Identified(G=(S_out @ Vh.conj().T * filt) @ U.conj().T, lam=float(lam), singular_values=s)
 
 

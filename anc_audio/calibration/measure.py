@@ -31,8 +31,8 @@ STAGES = ("present", "removed")
 
 
 @dataclass
-class Source:
-    """A calibration source: an actuator, or the primary."""
+class Emitter:
+    """What a calibration sweeps in turn: an actuator, or the primary (its "emitters", as SOFA says)."""
 
     name: str
     output: object  # 0-based device output, or None (primary measured against the reference)
@@ -74,8 +74,8 @@ class Stage:
 def sources(rig):
     """The calibration sources of a rig: its actuators, then the primary."""
     ch = rig.channels
-    out = [Source(f"actuator {i + 1} (output {c})", c - 1) for i, c in enumerate(ch.actuators)]
-    out.append(Source("primary" + (f" (output {ch.primary})" if ch.primary else " (against the reference)"),
+    out = [Emitter(f"actuator {i + 1} (output {c})", c - 1) for i, c in enumerate(ch.actuators)]
+    out.append(Emitter("primary" + (f" (output {ch.primary})" if ch.primary else " (against the reference)"),
                       None if ch.primary is None else ch.primary - 1, primary=True))
     return out
 

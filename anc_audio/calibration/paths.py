@@ -11,11 +11,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..dsp.spectral import group_delay_at_s
 from ..errors import CalibrationError
 from ..rig import speed_of_sound
 from . import fit
 from .identify import estimation_error, identify_band, tikhonov
-from .store import Calibration
+from .result import Calibration
 
 LAMBDA_CURVE = np.logspace(-6, 0, 49)  # relative lambdas of the error-against-lambda curve
 
@@ -35,7 +36,7 @@ def from_stages(key, present, removed, lam=None, temperature_c=None):
     Parameters
     ----------
     key : dict
-        :func:`rig_key` of the rig (what a stored calibration keeps of it).
+        :func:`~anc_audio.calibration.matching.rig_key` of the rig (what a stored calibration keeps of it).
     present, removed : Stage
     lam : str or float, optional
         Default: the rig's ``calibration.lambda``.
@@ -53,8 +54,8 @@ def from_stages(key, present, removed, lam=None, temperature_c=None):
     G, lam_abs, lam_rel, cond = identify_band(T_in, S_out, lam, noise)
     H_p, H_i = T_in, removed.frf[:, n_i:, :A]
     H = G @ H_p + H_i
-    firs = fit.control_firs(f, G, H_i, H_p, key["device"]["samplerate_hz"], ctl["rate_hz"], f0, ctl["path_taps"],
-                            ctl.get("reference", "tonal"), band_hz[0])
+    firs = fit.control_firs(f, G, H_i, H_p, device_rate_hz=key["device"]["samplerate_hz"], rate=ctl["rate_hz"],
+                            f0=f0, taps=ctl["path_taps"], reference=ctl.get("reference", "tonal"), band_lo=band_hz[0])
     i = int(np.argmin(np.abs(f - f0)))
     p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
     err = estimation_error(G[i], p, s)
@@ -92,8 +93,8 @@ def without(calibration, inner=(), lam=None):
     if keep.size:
         G[:, :, keep] = identify_band(present.frf[:, keep, :A], S_out, lam, noise)[0]
     firs = dict(calibration.firs)
-    firs["G"] = fit.g_fir(f, G, ctl["rate_hz"], ctl["frequency_hz"], ctl["path_taps"], ctl.get("reference", "tonal"),
-                          key["calibration"]["band_hz"][0])
+    firs["G"] = fit.g_fir(f, G, ctl["rate_hz"], f0=ctl["frequency_hz"], taps=ctl["path_taps"],
+                          reference=ctl.get("reference", "tonal"), band_lo=key["calibration"]["band_hz"][0])
     firs["G"].taps[:, np.asarray(inner, int)] = 0.0  # exactly: a dead mic's reading must not enter e
     return firs
 
@@ -110,7 +111,7 @@ def warp(stage, ratio, f_ref):
     f = stage.frequencies
     rt = 0.0 if not np.isfinite(stage.round_trip_s) else stage.round_trip_s
     A = stage.frf * np.exp(2j * np.pi * f * rt)[:, None, None]
-    tau = fit.group_delay_s(f, A, f_ref)
+    tau = group_delay_at_s(f, A, f_ref)
     B = A * np.exp(2j * np.pi * f[:, None, None] * tau[None])
     from scipy.interpolate import CubicSpline
 

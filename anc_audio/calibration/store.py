@@ -1,4 +1,5 @@
-"""A calibration: identified from two measured stages, kept in ``calibrate/NAME/``, refused by a rig it does not fit.
+"""A calibration's files, in ``calibrate/NAME/``: written whole or not at all, read back only for a rig that
+matches it (:mod:`~anc_audio.calibration.matching`), a stage's raw recordings read from disk only when asked for.
 
 Folder layout (every write goes to a temporary folder that then replaces the
 old one, so an interrupted write loses nothing)::
@@ -17,167 +18,20 @@ import secrets
 import shutil
 import zipfile
 import zlib
-from dataclasses import dataclass, field
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from ..acoustics.fir import Fir
+from ..dsp.fir import Fir
 from ..errors import CalibrationError
-from ..files import MB, pid_alive
-from ..rig import to_dict
-from . import fit
+from ..files import MB, pid_alive, plain, short
+from .matching import check_rig, key_hash
 from .measure import STAGES, Stage
+from .result import Calibration
 
 VERSION = 1
-
-
-def rig_key(rig):
-    """The parts of a rig a calibration depends on (plain data)."""
-    d = to_dict(rig, path=False)
-    key = {"name": d["name"], "backend": d["backend"], "device": d["device"], "channels": d["channels"],
-           "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "path_taps", "reference")},
-           "calibration": {k: v for k, v in d["calibration"].items() if k != "temperature_c"}}
-    if d["scene"] is not None:
-        key["scene"] = d["scene"]
-    return key
-
-
-def _key_hash(key):
-    """SHA-256 of the calibration-relevant part of a rig."""
-    import hashlib
-    import json
-
-    return hashlib.sha256(json.dumps(_plain(key), sort_keys=True).encode()).hexdigest()
-
-
-def _flatten(d, prefix=""):
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def check_rig(key, rig, source):
-    """Raise CalibrationError naming the first key where `rig` differs from the calibration's `key`."""
-    have, want = _flatten(_plain(rig_key(rig))), _flatten(_plain(key))
-    for k in sorted(set(have) | set(want)):
-        if have.get(k) != want.get(k):
-            raise CalibrationError(f"{source}: calibrated with {k} = {_short(want.get(k))}, but rig {rig.name} "
-                                   f"has {_short(have.get(k))}: run anc-audio calibrate again")
-
-
-def _short(v):
-    s = str(v)
-    return s if len(s) <= 60 else s[:57] + "..."
-
-
-def _plain(v):
-    """YAML-safe plain data (tuples to lists, numpy scalars to Python)."""
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
-@dataclass
-class Calibration:
-    """G, H_i, H_p identified from the two stages, with how good they are.
-
-    Attributes
-    ----------
-    frequencies : ndarray (F,)
-    G : ndarray (F, M_o, N_i)
-    H_i, H_p, H : ndarray (F, M_o, A), (F, N_i, A), (F, M_o, A); H = G H_p + H_i
-    lam, lam_relative, condition : ndarray (F,)
-    firs : dict of Fir
-        'G', 'H_i', 'H_p' at the control rate.
-    """
-
-    rig: dict
-    stages: dict
-    lam_method: object
-    frequencies: np.ndarray
-    G: np.ndarray
-    H_i: np.ndarray
-    H_p: np.ndarray
-    H: np.ndarray
-    lam: np.ndarray
-    lam_relative: np.ndarray
-    condition: np.ndarray
-    firs: dict
-    estimation_error: float
-    estimation_error_unregularized: float
-    lambda_curve: np.ndarray
-    snr_db_min: float
-    notes: list = field(default_factory=list)
-    temperature_c: float = None  # the air's while the stages were measured (None: not known)
-
-    @property
-    def f0_index(self):
-        return int(np.argmin(np.abs(self.frequencies - self.rig["control"]["frequency_hz"])))
-
-    @property
-    def measurement_seconds(self):
-        return float(sum(s.measurement_seconds for s in self.stages.values()))
-
-    @property
-    def wall_seconds(self):
-        return float(sum(s.wall_seconds for s in self.stages.values()))
-
-    def scattered_primary(self):
-        """Measured and estimated scattered field of the primary at the outer mics at f0: (s, G p)."""
-        n_i = self.G.shape[2]
-        i = self.f0_index
-        pres, rem = self.stages["present"].frf[i], self.stages["removed"].frf[i]
-        s = pres[n_i:, -1] - rem[n_i:, -1]
-        return s, self.G[i] @ pres[:n_i, -1]
-
-    def fir_errors(self, indices=None):
-        """||FIR(f) - target(f)|| / ||target(f)|| of G, H_i and H_p at the control rate (Frobenius), at f0
-        or the median over the calibration frequencies `indices`."""
-        idx = [self.f0_index] if indices is None else indices
-        f = self.frequencies[idx]
-        d = self.rig["device"]["samplerate_hz"], self.rig["control"]["rate_hz"]
-        chain = fit.chain_response(f, *d)[:, None, None]
-        out = {}
-        for k, ref in (("G", self.G[idx]), ("H_i", self.H_i[idx] * chain), ("H_p", self.H_p[idx] * chain)):
-            err = np.linalg.norm(self.firs[k].response(f) - ref, axis=(1, 2)) / np.linalg.norm(ref, axis=(1, 2))
-            out[k] = float(np.median(err))
-        return out
-
-    def control_band(self):
-        """Indices of the calibration frequencies that broadband control fits (None for tonal control)."""
-        ctl = self.rig["control"]
-        if ctl.get("reference", "tonal") != "broadband":
-            return None
-        return np.flatnonzero(fit.in_pass_band(self.frequencies, ctl["rate_hz"], self.rig["calibration"]["band_hz"][0]))
-
-    def summary(self):
-        """The JSON summary of `anc-audio calibrate` and `identify`."""
-        i = self.f0_index
-        return {"name": self.rig["name"], "frequency_hz": float(self.frequencies[i]),
-                "estimation_error": self.estimation_error,
-                "estimation_error_unregularized": self.estimation_error_unregularized,
-                "lambda": {"method": self.lam_method, "absolute": float(self.lam[i]),
-                           "relative": float(self.lam_relative[i]), "condition_T_in": float(self.condition[i])},
-                "snr_db_min": self.snr_db_min,
-                "round_trip_s": float(self.stages["present"].round_trip_s),
-                "measurement_seconds": round(self.measurement_seconds, 3),
-                "wall_seconds": round(self.wall_seconds, 3),
-                "fir_error_at_f0": self.fir_errors(),
-                **({} if self.control_band() is None else
-                   {"fir_error_band_median": self.fir_errors(self.control_band())}),
-                "temperature_c": self.temperature_c, "notes": list(self.notes)}
 
 
 # ---------------------------------------------------------------- files
@@ -191,41 +45,65 @@ PATHS_HINT = "anc-audio identify {folder} rebuilds it from the stages"
 
 def save_stage(stage, raw=True):
     """npz payload of a stage (`raw`: with every take's recording)."""
-    rec = {f"recording:{k}": v for k, v in stage.recordings.items()} if raw else {}
+    rec = {f"{RECORDING}{k}": v for k, v in stage.recordings.items()} if raw else {}
     return dict(frequencies=stage.frequencies, frf=stage.frf, noise=stage.noise, levels_dbfs=stage.levels_dbfs,
                 round_trip_s=stage.round_trip_s, measurement_seconds=stage.measurement_seconds,
                 wall_seconds=stage.wall_seconds, notes=np.array(stage.notes, dtype=str), **rec)
 
 
-def _open_npz(path, hint):
-    """The arrays of an npz file (no pickled objects), or a CalibrationError naming the file and the fix."""
+def _open_npz(path, hint, names):
+    """The arrays `names` of an npz file (no pickled objects; no other array is read) and the names of all it
+    holds, or a CalibrationError naming the file and the fix."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+            missing = [n for n in names if n not in z.files]
+            if missing:
+                raise CalibrationError(f"{path}: damaged (no {', '.join(missing)}): {hint}")
+            return [z[n] for n in names], list(z.files)
     except FileNotFoundError:
         raise CalibrationError(f"{path}: missing: {hint}") from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise CalibrationError(f"{path}: damaged ({type(exc).__name__}: {_short(exc)}): {hint}") from None
+        raise CalibrationError(f"{path}: damaged ({type(exc).__name__}: {short(exc)}): {hint}") from None
 
 
-def _fields(d, path, names, hint):
-    missing = [n for n in names if n not in d]
-    if missing:
-        raise CalibrationError(f"{path}: damaged (no {', '.join(missing)}): {hint}")
-    return [d[n] for n in names]
+class StoredRecordings(Mapping):
+    """A stored stage's raw recordings by take, each read from its npz file when it is asked for (a run needs
+    none of them: about 290 MB per stage of paper-config3 with ``keep_raw``)."""
+
+    def __init__(self, path, names, hint):
+        self.path, self._names, self._hint = Path(path), list(names), hint
+
+    def __getitem__(self, take):
+        if take not in self._names:
+            raise KeyError(take)
+        return _open_npz(self.path, self._hint, [f"{RECORDING}{take}"])[0][0]
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self):
+        return len(self._names)
+
+    @property
+    def nbytes(self):
+        """The recordings' size, from the file's table of contents (nothing read)."""
+        with zipfile.ZipFile(self.path) as z:
+            return sum(i.file_size for i in z.infolist() if i.filename.startswith(RECORDING))
+
+
+RECORDING = "recording:"  # the npz names of a stage's raw recordings: recording:<take>
 
 
 def load_stage(path, name):
-    """A :class:`Stage` from its npz file."""
+    """A :class:`Stage` from its npz file (its recordings: :class:`StoredRecordings`)."""
     hint = STAGE_HINT.format(name=name)
-    z = _open_npz(path, hint)
-    f, frf, noise, levels, rt, ms, ws, notes = _fields(z, path, (
+    (f, frf, noise, levels, rt, ms, ws, notes), files = _open_npz(path, hint, (
         "frequencies", "frf", "noise", "levels_dbfs", "round_trip_s", "measurement_seconds", "wall_seconds",
-        "notes"), hint)
+        "notes"))
     if frf.ndim != 3 or frf.shape != noise.shape or frf.shape[0] != f.shape[0]:
         raise CalibrationError(f"{path}: damaged (FRFs of shape {frf.shape}, noise {noise.shape}, "
                                f"{f.shape[0]} frequencies): {hint}")
-    recs = {k.split(":", 1)[1]: v for k, v in z.items() if k.startswith("recording:")}
+    recs = StoredRecordings(path, [k[len(RECORDING):] for k in files if k.startswith(RECORDING)], hint)
     return Stage(name, f, frf, noise, levels, recs, float(rt), float(ms), float(ws), [str(x) for x in notes])
 
 
@@ -317,7 +195,7 @@ def clean_leftovers(out):
     return said
 
 
-def write(out, rig_key_, stages, calibration=None, figures=True, through=None, raw=True):
+def write(out, key, stages, calibration=None, figures=True, through=None, raw=True):
     """Write the calibration folder `out` atomically (a temporary folder replaces it).
 
     `stages` are the stages to (re)write; a stage already in `out` and not
@@ -344,16 +222,16 @@ def write(out, rig_key_, stages, calibration=None, figures=True, through=None, r
                 _write_npz(target, save_stage(stages[name], raw), compress=False)  # recordings hardly compress
             elif (out / target.name).exists():
                 shutil.copy2(out / target.name, target)
-        meta = {"written_by": WRITTEN_BY, "version": VERSION, "rig_hash": _key_hash(rig_key_),
-                "rig": _plain(rig_key_),
+        meta = {"written_by": WRITTEN_BY, "version": VERSION, "rig_hash": key_hash(key),
+                "rig": plain(key),
                 "stages": sorted(n for n in STAGES if (tmp / f"stage-{n}.npz").exists())}
         if through is None and (out / "calibration.yaml").exists():
             through = read_meta(out).get("measured_with")
         meta["measured_with"] = through
         if calibration is not None:
             _write_npz(tmp / "paths.npz", _paths_payload(calibration))
-            meta.update(_plain(calibration.summary()))
-            meta["lambda"]["method"] = _plain(calibration.lam_method)
+            meta.update(plain(calibration.summary()))
+            meta["lambda"]["method"] = plain(calibration.lam_method)
             if figures:
                 from ..figures import calibration_figures
 
@@ -379,7 +257,8 @@ def planned_bytes(stages, calibration=True, raw=True):
     for st in stages.values():
         total += st.frf.nbytes + st.noise.nbytes
         if raw:
-            total += sum(r.nbytes for r in st.recordings.values())
+            r = st.recordings
+            total += r.nbytes if isinstance(r, StoredRecordings) else sum(v.nbytes for v in r.values())
     return total
 
 
@@ -407,7 +286,7 @@ def read_meta(folder):
     try:
         meta = yaml.safe_load(path.read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise CalibrationError(f"{path}: damaged ({type(exc).__name__}: {_short(exc)}): {redo}") from None
+        raise CalibrationError(f"{path}: damaged ({type(exc).__name__}: {short(exc)}): {redo}") from None
     if not isinstance(meta, dict) or meta.get("version") != VERSION:
         raise CalibrationError(f"{path}: calibration format {meta.get('version') if isinstance(meta, dict) else '?'}"
                                f", this anc-audio reads {VERSION}: run anc-audio calibrate again")
@@ -442,29 +321,38 @@ def load_stages(folder, names=STAGES):
 
 def load(folder, rig, backend=None):
     """A stored calibration, refused if `rig` (its channels, rates, scene ...) does not match it, or if
-    it was measured through another kind of backend or device than `backend` (another round trip)."""
+    it was measured through another kind of backend or device than `backend` (given: see
+    :func:`check_backend`). The stages' raw recordings stay on disk until asked for."""
     meta = read_meta(folder)
     check_rig(meta["rig"], rig, Path(folder) / "calibration.yaml")
-    if backend is not None and meta.get("measured_with") not in (None, measured_with(backend)):
-        was, now = meta["measured_with"], measured_with(backend)
-        raise CalibrationError(f"{Path(folder) / 'calibration.yaml'}: measured through {was['backend']} "
-                               f"{was['device']!r}, now run through {now['backend']} {now['device']!r}: the round trip "
-                               "differs; calibrate again through this one")
     if "estimation_error" not in meta:
         raise CalibrationError(f"{folder}: only stages {meta.get('stages')} were measured: calibration incomplete")
     stages = load_stages(folder)
     path = Path(folder) / "paths.npz"
-    hint = PATHS_HINT.format(folder=folder)
-    z = _open_npz(path, hint)
     names = ["frequencies", "G", "H_i", "H_p", "H", "lam", "lam_relative", "condition", "lambda_curve"]
     names += [f"{k}:{f}" for k in ("G", "H_i", "H_p") for f in ("rate_hz", "delay", "taps", "error")]
-    _fields(z, path, names, hint)
+    arrays, _ = _open_npz(path, PATHS_HINT.format(folder=folder), names)
+    z = dict(zip(names, arrays))
     firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
             for k in ("G", "H_i", "H_p")}
-    return Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
-                       frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
-                       lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,
-                       estimation_error=meta["estimation_error"],
-                       estimation_error_unregularized=meta["estimation_error_unregularized"],
-                       lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
-                       notes=meta.get("notes", []), temperature_c=meta.get("temperature_c"))
+    cal = Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
+                      frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
+                      lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,
+                      estimation_error=meta["estimation_error"],
+                      estimation_error_unregularized=meta["estimation_error_unregularized"],
+                      lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
+                      notes=meta.get("notes", []), temperature_c=meta.get("temperature_c"),
+                      measured_with=meta.get("measured_with"), folder=Path(folder))
+    if backend is not None:
+        check_backend(cal, backend)
+    return cal
+
+
+def check_backend(calibration, backend):
+    """Refuse a stored calibration measured through another kind of backend or device than `backend`: the
+    round trip of its paths would differ."""
+    was, now = calibration.measured_with, measured_with(backend)
+    if was not in (None, now):
+        raise CalibrationError(f"{calibration.folder / 'calibration.yaml'}: measured through {was['backend']} "
+                               f"{was['device']!r}, now run through {now['backend']} {now['device']!r}: the round trip "
+                               "differs; calibrate again through this one")

@@ -14,8 +14,10 @@ import time
 import numpy as np
 
 from ..dsp import FADE_S  # noqa: F401 - the fade-out on divergence or stop
+from ..dsp.fir import response
 from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
+from ..xrun import is_xrun
 from . import kernels
 from .felms import Felms, tonal_preconditioner
 from .kernels import (ADAPTING, ALPHA, BASELINE, BLOCKS, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, HOLD_CAUSE, HOLD_INPUT,
@@ -63,12 +65,6 @@ def compose(G, H_p, H_i):
     return H
 
 
-def fir_response(taps, f, rate_hz):
-    """Response (R x S) at f of a lag-first FIR (L, R, S)."""
-    z = np.exp(-2j * np.pi * f * np.arange(taps.shape[0]) / rate_hz)
-    return np.tensordot(z, taps, axes=(0, 0))
-
-
 def paths(calibration, firs=None):
     """The calibration's FIRs (or `firs`, a dict like its own) as the controller's lag-first arrays: G, H_i
     and H = G * H_p + H_i."""
@@ -106,9 +102,14 @@ class Controller:
         Of the broadband drive.
     lockin_hz : sequence of float, optional
         Frequencies of the kernel's lock-in sums (the calibration's health); default f0.
+    predict : Fir, optional
+        From every actuator's drive and the reference to every inner and outer mic (mics x A + 1) at the
+        control rate, through the whole chain: the kernel predicts the mics with it (the calibration's health
+        over a broadband band, :func:`anc_audio.control.health.prediction_firs`); default none.
     """
 
-    def __init__(self, rig, paths, blocksize, record_s=120.0, step=None, band_hz=None, seed=1, lockin_hz=None):
+    def __init__(self, rig, paths, blocksize, record_s=120.0, step=None, band_hz=None, seed=1, lockin_hz=None,
+                 predict=None):
         ch, ctl = rig.channels, rig.control
         self.rig = rig
         self.fs_hz = rig.device.samplerate_hz
@@ -126,7 +127,7 @@ class Controller:
         self.broadband = ctl.reference == "broadband"
         self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else ("felms" if self.broadband else
                                                                         "preconditioned")
-        self.H_f0 = fir_response(self.H, ctl.frequency_hz, self.rate_hz)
+        self.H_f0 = response(self.H, ctl.frequency_hz, self.rate_hz)
         self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
                            precision=ctl.precision, precondition=self.preconditioner())
         # the reference: generated with the primary's drive, else read from the reference input
@@ -178,7 +179,8 @@ class Controller:
         W = len(self.lockin_hz)
         self.watch = kernels.Watch(inputs, np.zeros(n_in), freeze, np.zeros((2, n_in), np.float32),
                                    2 * np.pi * self.lockin_hz / self.rate_hz, np.zeros((n_in + A + 1, 2 * W)),
-                                   np.zeros((LOCKIN_SNAPSHOTS, n_in + A + 1, 2 * W)), np.zeros(1, np.int64))
+                                   np.zeros((LOCKIN_SNAPSHOTS, n_in + A + 1, 2 * W)), np.zeros(1, np.int64),
+                                   self._prediction(predict))
         self.fs = np.zeros(STATE_SLOTS)  # the state the main thread steers (slots kernels.MODE ...)
         self.fs[ALPHA], self.fs[GAMMA] = self.alpha, self.gamma
         n_blocks = int(record_s * self.fs_hz / self.blocksize) + 2
@@ -195,6 +197,22 @@ class Controller:
         indata = np.zeros((self.blocksize, rig.device.inputs), np.float32)
         self._kernel = kernels.entry_point(kernels.process_block, indata, indata, 0, *self._args)
         self._warm_up()
+
+    def _prediction(self, fir):
+        """The kernel's Prediction from `fir` (None: empty, nothing predicted)."""
+        n_i, m_o, A = self.counts
+        if fir is None:
+            delay, taps = np.zeros((0, A + 1), np.int64), np.zeros((0, A + 1, 0))
+        else:
+            delay, taps = np.asarray(fir.delay, np.int64), np.asarray(fir.taps, float)
+            if delay.shape != (n_i + m_o, A + 1) or abs(fir.rate_hz - self.rate_hz) > 1e-9:
+                raise ControlError(f"{self.rig.path}: the prediction's FIRs ({delay.shape} at {fir.rate_hz:g} Hz) "
+                                   f"do not match the rig's {n_i + m_o} mics and {A} actuators + reference at "
+                                   f"{self.rate_hz:g} Hz")
+        L = int(delay.max(initial=0)) + taps.shape[2]
+        return kernels.Prediction(np.ascontiguousarray(delay), np.ascontiguousarray(taps[:, :, ::-1]),
+                                  np.zeros((A + 1, 2 * L)), np.zeros(1, np.int64), np.zeros((len(delay), 2)),
+                                  np.zeros((LOCKIN_SNAPSHOTS, len(delay), 2)))
 
     @property
     def W(self):
@@ -237,7 +255,7 @@ class Controller:
             return float(AUTO_MU * (np.pi / (2 * (J + 1) + 1)) / (0.5 * K * x_power))
         if self.broadband:
             f = np.linspace(*self.band_hz, 64)
-            s_max = max(np.linalg.svd(fir_response(self.H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
+            s_max = max(np.linalg.svd(response(self.H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
             lam = s_max**2 * x_power * (self.rate_hz / 2) / (self.band_hz[1] - self.band_hz[0])
         else:
             s_max = np.linalg.svd(self.H_f0, compute_uv=False)[0]
@@ -258,7 +276,7 @@ class Controller:
     def callback(self, indata, outdata, frames, time_info, status):
         """The stream callback: one call into the compiled block kernel."""
         t0 = time.perf_counter()
-        xrun = 1 if (status.input_overflow or status.output_underflow) else 0
+        xrun = 1 if is_xrun(status) else 0
         self.xruns += xrun
         block = int(self.fs[BLOCKS])
         self._call(indata, outdata, xrun)
@@ -282,10 +300,10 @@ class Controller:
         self.rec_pos[0] = 0
 
     def _state_arrays(self):
-        d, i = self.decimator.kernel_state(), self.interpolator.kernel_state()
+        d, i, p = self.decimator.kernel_state(), self.interpolator.kernel_state(), self.watch.pred
         return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
                 self.noise.ring, self.noise.rng, self.fs, self.log, self.rec, self.watch.inputs, self.watch.lockin,
-                self.watch.snapshots, self.watch.taken)
+                self.watch.snapshots, self.watch.taken, p.hist, p.pos, p.sums, p.snapshots)
 
     # ---------------------------------------------------------- steering
     def start_control(self):
@@ -309,7 +327,7 @@ class Controller:
         of G) no longer hold adaptation when they are faulty. With ``step: auto`` the step follows the new H.
         """
         old = self.felms.arrays
-        H_f0 = fir_response(paths["H"], self.rig.control.frequency_hz, self.rate_hz)
+        H_f0 = response(paths["H"], self.rig.control.frequency_hz, self.rate_hz)
         # (with_paths refuses paths of other shapes before anything changes)
         arrays = self.felms.with_paths(paths["G"], paths["H_i"], paths["H"], self.preconditioner(H_f0))
         self.G, self.H_i, self.H, self.H_f0 = paths["G"], paths["H_i"], paths["H"], H_f0

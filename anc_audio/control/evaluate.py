@@ -16,13 +16,13 @@ the controller could reach.
 import numpy as np
 
 from ..calibration.fit import chain_response
-from ..dsp.multirate import control_lowpass, response
+from ..dsp.fir import response
+from ..dsp.multirate import control_lowpass
 from ..dsp.spectral import band_response, bulk_delay
-from .controller import fir_response
 from .optimum import DEFAULT_EFFORT, optimal_control
 
 
-def lock_in(signal, f0, rate_hz, start, stop, origin=0):
+def lock_in(signal, f0, rate_hz, *, start, stop, origin=0):
     """Complex amplitude at f0 of each column of ``signal[start:stop]``; sample i is at time (origin + i) / rate."""
     n = np.arange(start, stop)
     z = np.exp(-2j * np.pi * f0 * (n + origin) / rate_hz)
@@ -30,11 +30,16 @@ def lock_in(signal, f0, rate_hz, start, stop, origin=0):
     return 2 * (z @ (sig if sig.ndim == 2 else sig[:, None])) / max(stop - start, 1)
 
 
+def energy_db(before, after):
+    """10 log10 of the energies `before` over `after` (elementwise for arrays), dB: positive = quieter."""
+    return 10 * np.log10(np.maximum(before, 1e-300) / np.maximum(after, 1e-300))
+
+
 def reduction_db(before, after):
-    """Per point and overall (ratio of summed energies), dB, positive = quieter."""
-    per = 20 * np.log10(np.abs(before) / np.maximum(np.abs(after), 1e-300))
-    mean = 10 * np.log10(np.sum(np.abs(before) ** 2) / max(np.sum(np.abs(after) ** 2), 1e-300))
-    return per, float(mean)
+    """Per point and overall (ratio of summed energies) reduction from the amplitudes `before` to `after`, dB,
+    positive = quieter."""
+    e0, e1 = np.abs(before) ** 2, np.abs(after) ** 2
+    return energy_db(e0, e1), float(energy_db(e0.sum(), e1.sum()))
 
 
 def band_level(response, Sxx):
@@ -98,12 +103,7 @@ def optimum(calibration, indices, weights=None, effort=DEFAULT_EFFORT):
         s_a += wi * np.sum(np.abs(s + pres[n_i:, :A] @ u) ** 2)
         e_b += wi * np.sum(np.abs(e0) ** 2)
         e_a += wi * np.sum(np.abs(e0 + calibration.H[i] @ u) ** 2)
-    return _db(s_b, s_a), _db(e_b, e_a)
-
-
-def _db(before, after):
-    """Energy ratio in dB, positive = quieter."""
-    return float(10 * np.log10(before / max(after, 1e-300)))
+    return float(energy_db(s_b, s_a)), float(energy_db(e_b, e_a))
 
 
 def causality_margin_s(ctl, levels):
@@ -112,7 +112,7 @@ def causality_margin_s(ctl, levels):
     the estimate (H), both at the control rate over the band. Broadband feedforward control needs it
     positive; a negative margin leaves only what is predictable of the noise."""
     f = levels.frequencies
-    H = np.stack([fir_response(ctl.H, fi, ctl.rate_hz) for fi in f]).reshape(len(f), -1)
+    H = response(ctl.H, f, ctl.rate_hz).reshape(len(f), -1)
     return (levels.lag - bulk_delay(H, f, ctl.rate_hz)) / ctl.rate_hz
 
 
@@ -135,9 +135,11 @@ class Levels:
         fc = ctl.rate_hz
         if not ctl.broadband:
             f0 = self.frequencies[0]
-            S = lock_in(outer, f0, fc, start, stop) - self.incident[0] * lock_in(x, f0, fc, start, stop)[0]
-            return lock_in(e, f0, fc, start, stop), S, None
-        T, Sxx = band_response(np.hstack([e, outer]), x, self.frequencies, fc, start, stop, self.segment, self.lag)
+            span = dict(start=start, stop=stop)
+            S = lock_in(outer, f0, fc, **span) - self.incident[0] * lock_in(x, f0, fc, **span)[0]
+            return lock_in(e, f0, fc, **span), S, None
+        T, Sxx = band_response(np.hstack([e, outer]), x, self.frequencies, fc, start=start, stop=stop,
+                               segment=self.segment, lag=self.lag)
         T_e, T_o = T[:, :e.shape[1]], T[:, e.shape[1]:]
         return band_level(T_e, Sxx), band_level(T_o - self.incident, Sxx), Sxx
 

@@ -23,18 +23,33 @@ shifted the same way is the speed of sound (the air's temperature: every
 path's delay scales with it); a mismatch carried by a few mics is those
 mics, or the body near them, moved.
 
-Tonal references only (``health`` is null for broadband ones): over the
-band, a window's lock-in spectra of broadband signals differ from Y = T X
-by the responses that cross the window's edges, and averaging their
-cross-spectra with the reference did not bring a healthy run's mismatch
-below -19 dB on paper-config3-broadband (the kernel's lock-in takes any
-list of frequencies, ready for a comparison that does).
+Over a broadband reference's band the kernel predicts every mic in the time
+domain instead: y_m = sum over the sources of h_ms * s, the sources the
+actuators' drives as played and the reference, h_ms FIRs at the control rate
+fitted over the band to the same FRFs (through the same chain; the primary's
+times its level when anc-audio drives it) with their bulk delays
+(:func:`prediction_firs`). A window's mismatch is then the energy of the
+residual y - y_pred over that of y_pred, 10 log10 of sum |r|^2 / sum |y_pred|^2
+(the tonal mismatch is this over the phasors). Predicting in the time domain
+leaves out what a window's spectra cannot: the responses that cross the
+window's edges (compared through the kernel's lock-in at frequencies across
+the band, the mismatch of a healthy run on paper-config3-broadband did not go
+below -19 dB; predicted, it is at the FIRs' fit error). The pattern of a
+broadband mismatch is read from its energy per mic (a few mics); a change of the
+speed of sound, which only the phases at f0 tell, is named with the other
+changes of the field.
+
 """
 
 import numpy as np
 
 from ..calibration import fit
-from ..dsp.multirate import control_lowpass, response
+from ..dsp.fir import response
+from ..dsp.multirate import control_lowpass
+from .evaluate import energy_db
+
+PREDICT_TAPS = 64  # per path, after its bulk delay (fit error in band ~1 % of the path's peak on config3-broadband)
+PREDICT_BUDGET = 2_000_000  # multiply-adds per control sample the callback may spend predicting the mics
 
 MISMATCH_WARN_DB = -20.0  # a group's mismatch above this warns (healthy runs here: -50 to -65 dB)
 CLEAR_DB = 3.0  # a warning ends when the mismatch is this far back under the threshold
@@ -45,26 +60,33 @@ FEW_MICS = 0.6  # the three worst mics carry this much of the mismatch's energy:
 
 
 class Health:
-    """Predicted against measured mic phasors at f0, per window; warnings with their likely cause.
+    """Predicted against measured mics, per window (phasors at f0, or the band's residual energy); warnings
+    with their likely cause.
 
     Parameters
     ----------
     controller : Controller
+        With the lock-in at f0 (tonal) or a prediction (broadband: its ``predict``, :func:`prediction_firs`).
     calibration : Calibration
     """
 
     def __init__(self, controller, calibration):
         ctl = self.ctl = controller
-        self.available = not ctl.broadband and "present" in calibration.stages
+        n_i, m_o, A = ctl.counts
+        self.mics = n_i + m_o
+        has_present = "present" in calibration.stages
+        if ctl.broadband:
+            self.available = has_present and ctl.watch.pred.h_rev.shape[2] > 0
+        else:
+            self.available = has_present and len(ctl.lockin_hz) > 0
         self.history = []  # (time_s, inner_mismatch_db, outer_mismatch_db)
         self.warnings = []
         self.skipped = 0  # windows left out for an xrun in them
         self._open = {}
         self._seen = 0  # snapshots compared so far
         self._previous = None  # the last snapshot compared (its control sample, its sums)
-        if not self.available:
+        if not self.available or ctl.broadband:
             return
-        n_i, m_o, A = ctl.counts
         present = calibration.stages["present"]
         fs = ctl.fs_hz
         idx = [int(np.argmin(np.abs(calibration.frequencies - f))) for f in ctl.lockin_hz]
@@ -79,10 +101,9 @@ class Health:
             self.prim_gain = np.ones(len(f))
         else:  # the tone is played at the device rate, not through the interpolator
             self.prim_gain = D * ctl.primary_level
-        self.mics = n_i + m_o
 
     def phasors(self, a, b):
-        """Measured and predicted mic phasors (W frequencies x mics) between two snapshots."""
+        """Measured and predicted mic phasors (W frequencies x mics) between two snapshots (tonal)."""
         n = b[0] - a[0]
         d = b[1] - a[1]
         z = (d[:, 0::2] + 1j * d[:, 1::2]).T * (2.0 / n)  # (W, inputs + A + 1)
@@ -91,8 +112,17 @@ class Health:
         P = self.C[:, None] * np.einsum("wma,wa->wm", self.T_act, U) + (self.prim_gain * X)[:, None] * self.T_prim
         return M, P
 
+    def energies(self, a, b):
+        """Per mic, between two snapshots: the energy of the residual (measured less predicted) and of the
+        prediction, and the phasors (M, P) they come from (None over a broadband band)."""
+        if self.ctl.broadband:
+            d = b[2] - a[2]
+            return d[:, 0], d[:, 1], None
+        M, P = self.phasors(a, b)
+        return np.sum(np.abs(M - P) ** 2, axis=0), np.sum(np.abs(P) ** 2, axis=0), (M, P)
+
     def poll(self, exclude=()):
-        """Compare every lock-in window the kernel has finished since the last call (main thread), leaving out
+        """Compare every window the kernel has finished since the last call (main thread), leaving out
         the inputs `exclude` (positions in the controller's inputs: those with a fault now). Returns the new
         warnings."""
         if not self.available:
@@ -101,7 +131,7 @@ class Health:
         taken, ring, window = int(w.taken[0]), w.snapshots.shape[0], self.ctl.settings.lockin_samples
         new = []
         for i in range(max(self._seen, taken - ring + 1), taken):
-            snap = ((i + 1) * window, w.snapshots[i % ring].copy())
+            snap = ((i + 1) * window, w.snapshots[i % ring].copy(), w.pred.snapshots[i % ring].copy())
             if self._previous is not None and self._previous[0] == i * window:  # consecutive: one window
                 new += self._compare(self._previous, snap, exclude)
             self._previous = snap
@@ -123,21 +153,22 @@ class Health:
         if self._xrun_in(a[0], b[0]):
             self.skipped += 1
             return []
-        M, P = self.phasors(a, b)
-        keep = np.ones(M.shape[1], bool)
-        keep[[i for i in exclude if i < M.shape[1]]] = False
+        err, power, phasors = self.energies(a, b)
+        keep = np.ones(self.mics, bool)
+        keep[[i for i in exclude if i < self.mics]] = False
         t = b[0] / self.ctl.rate_hz
         n_i = self.ctl.counts[0]
         inner, outer = keep.copy(), keep.copy()
         inner[n_i:], outer[:n_i] = False, False
-        db = [mismatch_db(M[:, g], P[:, g]) if g.any() else np.nan for g in (inner, outer)]
+        db = [float(energy_db(err[g].sum(), power[g].sum())) if g.any() else np.nan for g in (inner, outer)]
         self.history.append((t, *db))
         new = []
         for group, value in zip(("inner", "outer"), db):
             w = self._open.get(group)
             if w is None and value > MISMATCH_WARN_DB:  # (NaN: no mic of the group left, nothing to say)
+                kept = None if phasors is None else tuple(z[:, keep] for z in phasors)
                 w = {"time_s": round(float(t), 3), "group": group, "mismatch_db": round(value, 1),
-                     "cause": self.cause(M[:, keep], P[:, keep], np.flatnonzero(keep)), "until_s": None}
+                     "cause": self.cause(err[keep], np.flatnonzero(keep), kept), "until_s": None}
                 self._open[group] = w
                 self.warnings.append(w)
                 new.append(w)
@@ -148,23 +179,27 @@ class Health:
                     del self._open[group]
         return new
 
-    def cause(self, M, P, mics):
-        """The likely cause, from the pattern of the mismatch over the `mics` compared (M, P: frequencies x
-        mics, or one frequency's mics)."""
-        M, P = np.atleast_2d(M), np.atleast_2d(P)
-        ratio = M / np.where(P == 0, 1, P)
-        level_db = 20 * np.log10(np.maximum(np.abs(ratio), 1e-300))
-        phase = np.angle(ratio)
-        if (np.max(np.abs(level_db)) <= SAME_LEVEL_DB and (np.all(phase > 0) or np.all(phase < 0))
-                and np.std(phase) <= SAME_SHIFT * abs(np.mean(phase))):
-            way = "warmer" if np.mean(phase) > 0 else "colder"  # earlier arrivals: a faster sound, warmer air
-            return (f"every mic at its level, its phase shifted the same way ({np.min(phase):+.2f} to "
-                    f"{np.max(phase):+.2f} rad): the speed of sound changed (the air {way}); calibrate again")
-        err = np.sum(np.abs(M - P) ** 2, axis=0)
+    def cause(self, err, mics, phasors=None):
+        """The likely cause, from the pattern of the mismatch over the `mics` compared: `err` their residual
+        energies; `phasors` (M, P: frequencies x mics, or one frequency's mics) where the phases are known."""
+        if phasors is not None:
+            M, P = (np.atleast_2d(z) for z in phasors)
+            ratio = M / np.where(P == 0, 1, P)
+            level_db = 20 * np.log10(np.maximum(np.abs(ratio), 1e-300))
+            phase = np.angle(ratio)
+            if (np.max(np.abs(level_db)) <= SAME_LEVEL_DB and (np.all(phase > 0) or np.all(phase < 0))
+                    and np.std(phase) <= SAME_SHIFT * abs(np.mean(phase))):
+                way = "warmer" if np.mean(phase) > 0 else "colder"  # earlier arrivals: a faster sound, warmer air
+                return (f"every mic at its level, its phase shifted the same way ({np.min(phase):+.2f} to "
+                        f"{np.max(phase):+.2f} rad): the speed of sound changed (the air {way}); calibrate again")
+        err = np.asarray(err, float)
         worst = np.argsort(err)[::-1][:3]
         if len(err) >= 9 and err[worst].sum() >= FEW_MICS * err.sum():  # (of fewer mics, three are not a few)
             names = ", ".join(self.ctl.input_name(int(mics[m])) for m in sorted(worst))
             return f"a few mics carry it ({names}): they, or the body near them, moved"
+        if phasors is None:
+            return ("the field at every mic changed: the body moved or removed, the primary changed, or the air's "
+                    "temperature")
         return "the field at every mic changed: the body moved or removed, or the primary changed"
 
     def open(self):
@@ -195,7 +230,7 @@ class Health:
 
 def mismatch_db(M, P):
     """20 log10 of ||M - P|| / ||P||: how far the measured phasors are from the predicted ones."""
-    return float(20 * np.log10(max(np.linalg.norm(M - P), 1e-300) / max(np.linalg.norm(P), 1e-300)))
+    return float(energy_db(np.sum(np.abs(M - P) ** 2), np.sum(np.abs(P) ** 2)))
 
 
 def _num(v):
@@ -214,3 +249,26 @@ def lockin_frequencies(calibration):
     if calibration.control_band() is not None:
         return []
     return [float(calibration.frequencies[calibration.f0_index])]
+
+
+def prediction_firs(calibration, rig):
+    """The kernel's prediction of every inner and outer mic over a broadband reference's band, from the
+    stage-present FRFs: a Fir (mics x A + 1) at the control rate from each actuator's drive (through the
+    interpolation and decimation) and from the reference (the generated drive: through the chain, times the
+    primary's level; a reference input: its FRF is against that input, which is decimated like the mics).
+    None for a tonal reference, without a present stage, or where the prediction would cost the callback more
+    than PREDICT_BUDGET multiply-adds per control sample."""
+    if calibration.control_band() is None or "present" not in calibration.stages:
+        return None
+    ctl, ch = rig.control, rig.channels
+    n_i, m_o, A = len(ch.inner), len(ch.outer), len(ch.actuators)
+    if (n_i + m_o) * (A + 1) * PREDICT_TAPS > PREDICT_BUDGET:
+        return None
+    f = calibration.frequencies
+    T = calibration.stages["present"].frf[:, :n_i + m_o, :].copy()  # (F, mics, A + 1)
+    C = fit.chain_response(f, rig.device.samplerate_hz, ctl.rate_hz)
+    T[:, :, :A] *= C[:, None, None]
+    if ch.primary is not None:
+        T[:, :, A] *= C[:, None] * ctl.primary_level
+    return fit.broadband_fir(f, T, ctl.rate_hz, band_lo=calibration.rig["calibration"]["band_hz"][0],
+                             taps=PREDICT_TAPS)

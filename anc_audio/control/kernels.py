@@ -62,7 +62,15 @@ block's |e|^2 in the smoothed level per control sample, the adaptation held afte
 (control samples), the primary's drive level; the input watch's thresholds: the magnitude that counts as
 clipped, the device frames of repeated samples that make an input flat and of blocks below its floor that make
 it dead, and the gap without a clipped sample that ends a clipping; the control samples per lock-in window."""
-Watch = namedtuple("Watch", "inputs floor freeze work lockin_w lockin snapshots taken")
+Prediction = namedtuple("Prediction", "delay h_rev hist pos sums snapshots")
+Prediction.__doc__ = """The mics predicted in the time domain from the drives and the reference (the health over a
+broadband reference's band): FIR `h_rev` (mics x sources x K, the taps reversed) after `delay` (mics x sources,
+control samples) from each source (the A actuators' drives as played, then the reference x) to each inner and outer
+mic through the whole chain; the sources' doubled ring `hist` (sources x 2 L, L the longest delay + K; its newest
+sample at ``pos[0]``); the running sums from the stream's start of each mic's squared residual (measured less
+predicted) and squared prediction (`sums`: mics x 2), copied into `snapshots` (S x mics x 2) with the lock-in's.
+No taps (K = 0): nothing predicted."""
+Watch = namedtuple("Watch", "inputs floor freeze work lockin_w lockin snapshots taken pred")
 Watch.__doc__ = """The input watch: per input of Ports.in_cols, its state (`inputs`, columns IN_LAST ..), the
 mean square below which a block counts as dead (`floor`, 0: no level check; set by the main thread once the
 expected levels are known) and whether its fault holds adaptation (`freeze`: the inner mics and the reference,
@@ -71,7 +79,7 @@ the stream's start, of the decimated inputs, the drives u (as played) and the re
 each of the W frequencies `lockin_w` (rad per control sample; real, imaginary), n the control sample, copied
 into the ring `snapshots` (S, inputs + A + 1, 2 W) every ``settings.lockin_samples`` control samples
 (``taken[0]`` so far): the main thread's phasors over those windows of audio, however late it looks, for the
-calibration's health (at f0, or at frequencies across the band)."""
+calibration's health at f0; `pred` the same windows' residuals of the mics predicted over the band (Prediction)."""
 Record = namedtuple("Record", "log signals position")
 Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS), the recorded control-rate
 `signals` (outer mics, estimate e, reference) and how many rows of them are filled (``position[0]``)."""
@@ -477,7 +485,9 @@ def block_types(t):
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
         itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i),
         watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1],
-                         lockin_w=float64[::1], lockin=m, snapshots=float64[:, :, ::1], taken=i))
+                         lockin_w=float64[::1], lockin=m, snapshots=float64[:, :, ::1], taken=i,
+                         pred=tuple_type(Prediction, delay=int64[:, ::1], h_rev=float64[:, :, ::1], hist=m, pos=i,
+                                         sums=m, snapshots=float64[:, :, ::1])))
 
 
 def _block_signature(t):

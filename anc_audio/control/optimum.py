@@ -6,6 +6,8 @@ with the effort weight beta relative to the largest squared singular value of H.
 
 import numpy as np
 
+from ..calibration.identify import filter_factors
+
 # Effort weight (relative to s_max(H)^2) used by the study and the run's optimum: it keeps an
 # ill-conditioned H (the paper's configuration 1) from asking for huge drives.
 DEFAULT_EFFORT = 1e-6
@@ -29,11 +31,7 @@ def optimal_control(H, e_primary, effort=0.0):
     ndarray (A,) or (A, N)
     """
     U, s, Vh = np.linalg.svd(H, full_matrices=False)
-    beta = effort * s[0] ** 2
-    if beta > 0:
-        filt = s / (s**2 + beta)
-    else:
-        filt = np.where(s > s[0] * 1e-12, 1.0 / np.where(s > 0, s, 1.0), 0.0)
+    filt = filter_factors(s, effort * s[0] ** 2)
     proj = U.conj().T @ e_primary
     return -(Vh.conj().T @ (filt[:, None] * proj if proj.ndim == 2 else filt * proj))
 

@@ -1,6 +1,6 @@
 """Compiled stages of the block kernel that watch the inputs: their faults (from the raw samples the decimator
-copied) and the lock-in sums at the health's frequencies (docs/design.md section 8). Called by
-:func:`anc_audio.control.kernels.process_block`; numba only."""
+copied), the lock-in sums at the health's frequencies and the mics predicted over the band (docs/design.md
+section 8). Called by :func:`anc_audio.control.kernels.process_block`; numba only."""
 
 import numpy as np
 from numba import float64, njit
@@ -96,11 +96,13 @@ def watch_inputs(dec, frames, k, io, watch, state, settings):
 def lock_in(watch, k, dec_out, sig, io, n0, window):
     """Add the block's k control samples of every input, drive and the reference, times exp(-j w n) for every
     lock-in frequency w of ``watch.lockin_w`` (n from `n0`, the block's first control sample), to the running
-    sums; copy them to the next snapshot after every `window` control samples of the stream."""
+    sums, and each mic's residual against its prediction (:func:`predict`) to ``watch.pred.sums``; copy both to
+    the next snapshot after every `window` control samples of the stream."""
     acc = watch.lockin
     n_in = io.in_cols.shape[0]
     A = io.act_cols.shape[0]
     ring = watch.snapshots.shape[0]
+    pred = watch.pred
     for n in range(k):
         for q in range(watch.lockin_w.shape[0]):
             ph = watch.lockin_w[q] * (n0 + n)
@@ -117,9 +119,39 @@ def lock_in(watch, k, dec_out, sig, io, n0, window):
             v = sig.x[n, 0]
             acc[n_in + A, re] += v * c
             acc[n_in + A, im] += v * s
+        if pred.h_rev.shape[2] > 0:
+            predict(pred, dec_out[n], sig.u[n], sig.x[n, 0], A)
         if (int(n0) + n + 1) % window == 0:
             slot = watch.taken[0] % ring
             for i in range(acc.shape[0]):
                 for q in range(acc.shape[1]):
                     watch.snapshots[slot, i, q] = acc[i, q]
+            for m in range(pred.sums.shape[0]):
+                pred.snapshots[slot, m, 0] = pred.sums[m, 0]
+                pred.snapshots[slot, m, 1] = pred.sums[m, 1]
             watch.taken[0] += 1
+
+
+@njit(**_OPTS)
+def predict(pred, mics, u, x, A):
+    """One control sample: the sources (the A drives `u`, the reference `x`) into the ring, every mic predicted
+    from them (y_m = sum over sources s of h_ms * s, after its delay) and its squared residual against the
+    measured `mics` and squared prediction added to ``pred.sums``."""
+    hist, h = pred.hist, pred.h_rev
+    L = hist.shape[1] // 2
+    j = (pred.pos[0] + 1) % L
+    pred.pos[0] = j
+    for s in range(A + 1):
+        v = u[s] if s < A else x
+        hist[s, j] = v
+        hist[s, j + L] = v
+    K = h.shape[2]
+    for m in range(h.shape[0]):
+        y = 0.0
+        for s in range(A + 1):
+            start = j + L - pred.delay[m, s] - K + 1  # the oldest sample its taps reach, in the doubled ring
+            for i in range(K):
+                y += h[m, s, i] * hist[s, start + i]
+        r = mics[m] - y
+        pred.sums[m, 0] += r * r
+        pred.sums[m, 1] += y * y

@@ -173,9 +173,3 @@ def control_lowpass(device_rate_hz, control_rate_hz, attenuation_db=60.0):
     """
     return lowpass(device_rate_hz, PASS_FRACTION * control_rate_hz, STOP_FRACTION * control_rate_hz,
                    attenuation_db)
-
-
-def response(h, frequencies, rate_hz):
-    """Frequency response of the FIR `h` at `frequencies` (DSP convention)."""
-    n = np.arange(len(h))
-    return np.exp(-2j * np.pi * np.outer(np.asarray(frequencies, float), n) / rate_hz) @ h

@@ -1,4 +1,4 @@
-"""Cross-spectral estimates against a reference: the H1 response and the bulk delay of a path.
+"""Cross-spectral estimates against a reference, the H1 response, and the group and bulk delays of paths.
 
 Used where a response is measured against a recorded reference rather than a
 known excitation: the primary measured against the reference input during
@@ -8,11 +8,24 @@ calibration, and the run's broadband evaluation.
 import numpy as np
 
 
-def median_group_delay_s(frequencies, resp):
-    """Each path's median group delay (s) over the frequencies, from the unwrapped phase of resp (F x ...)."""
-    phase = np.unwrap(np.angle(resp), axis=0)
+def group_delay_s(frequencies, resp):
+    """Group delay (s), -d phase / d omega, of responses `resp` (F x ...) between neighbouring frequencies:
+    (F - 1 x ...), from the phase step between each two (within +-pi: the grid must resolve the delay)."""
+    dphi = np.angle(resp[1:] * np.conj(resp[:-1]))
     df = np.diff(frequencies).reshape((-1,) + (1,) * (resp.ndim - 1))
-    return -np.median(np.diff(phase, axis=0) / (2 * np.pi * df), axis=0)
+    return -dphi / (2 * np.pi * df)
+
+
+def median_group_delay_s(frequencies, resp):
+    """Each path's median group delay (s) over the frequencies (resp: F x ...)."""
+    return np.median(group_delay_s(frequencies, resp), axis=0)
+
+
+def group_delay_at_s(frequencies, resp, f0):
+    """Each path's group delay (s) at f0, over the grid steps on either side of it (resp: F x ...)."""
+    i = int(np.argmin(np.abs(np.asarray(frequencies) - f0)))
+    a, b = max(i - 1, 0), min(i + 1, len(frequencies) - 1)
+    return group_delay_s(np.asarray(frequencies)[[a, b]], resp[[a, b]])[0]
 
 
 def _delays(response, frequencies, rate_hz):
@@ -32,7 +45,7 @@ def bulk_delay(response, frequencies, rate_hz):
     return round(float(np.median(_delays(response, frequencies, rate_hz))))
 
 
-def band_response(signal, x, frequencies, rate_hz, start, stop, segment, lag=0):
+def band_response(signal, x, frequencies, rate_hz, *, start, stop, segment, lag=0):
     """H1 estimate of each column of ``signal[start:stop]`` against the reference `x` at `frequencies`.
 
     Hann-windowed segments of `segment` samples, half overlapping; each
@@ -78,12 +91,13 @@ def aligned_response(signal, x, frequencies, rate_hz, segment, passes=2):
     """
     sig = np.asarray(signal)
     n = len(x)
-    H, Sxx = band_response(sig, x, frequencies, rate_hz, 0, n, segment)
+    H, Sxx = band_response(sig, x, frequencies, rate_hz, start=0, stop=n, segment=segment)
     used = np.zeros(sig.shape[1], int)
     for _ in range(passes):
         lags = path_delays(H, frequencies, rate_hz)
         for lag in np.unique(lags[lags != used]):  # only the columns whose alignment changes
             cols = np.flatnonzero((lags == lag) & (lags != used))
-            H[:, cols], _ = band_response(sig[:, cols], x, frequencies, rate_hz, 0, n, segment, lag)
+            H[:, cols], _ = band_response(sig[:, cols], x, frequencies, rate_hz, start=0, stop=n, segment=segment,
+                                          lag=lag)
         used = lags
     return H, Sxx

@@ -9,6 +9,8 @@ distortion pushed to negative times.
 
 import numpy as np
 
+from .fir import response
+
 
 def exponential_sweep(f1_hz, f2_hz, duration_s, rate_hz, rms_dbfs=-12.0, fade_s=0.05):
     """An exponential sweep with raised-cosine fades at both ends.
@@ -94,8 +96,7 @@ def spectra(x, frequencies, rate_hz):
         X = np.fft.rfft(x, n, axis=0)
         out[:] = X[np.round(f * n / rate_hz).astype(int)]
     else:
-        E = np.exp(-2j * np.pi * np.outer(f, np.arange(len(x))) / rate_hz)
-        out[:] = E @ x
+        out[:] = response(x, f, rate_hz)
     return out[:, 0] if flat else out
 
 

@@ -1,4 +1,4 @@
-"""From frequency responses on a grid to causal FIR filters at a sample rate.
+"""FIR filters: their frequency response, and from frequency responses on a grid to causal FIRs at a rate.
 
 Two designs. :func:`frf_to_fir` (window method) needs room before the direct
 sound for the ringing of its taper (1.5 over the taper's width); :func:`fit_fir`
@@ -46,15 +46,22 @@ class Fir:
 
     def response(self, frequencies):
         """Complex response at `frequencies` (Hz): (F, R, S)."""
-        f = np.asarray(frequencies, float)
-        n = np.arange(self.taps.shape[-1])
-        z = np.exp(-2j * np.pi * f[:, None] * n[None, :] / self.rate_hz)  # F x L
-        h = np.einsum("rsl,fl->frs", self.taps, z)
+        f = np.asarray(frequencies, float).reshape(-1)
+        h = response(np.moveaxis(self.taps, -1, 0), f, self.rate_hz)
         return h * np.exp(-2j * np.pi * f[:, None, None] * self.delay[None] / self.rate_hz)
 
     def impulse(self, r, s):
         """Full impulse response of path (r, s), bulk delay included."""
         return np.concatenate([np.zeros(self.delay[r, s]), self.taps[r, s]])
+
+
+def response(h, frequencies, rate_hz):
+    """Frequency response (DSP convention) of the FIRs `h`, lag first (L, ...), at `frequencies` (Hz): (F, ...),
+    or (...) for one frequency given as a number."""
+    f = np.asarray(frequencies, float)
+    z = np.exp(-2j * np.pi * np.outer(f.reshape(-1), np.arange(h.shape[0])) / rate_hz)  # F x L
+    out = np.tensordot(z, h, axes=(1, 0))
+    return out[0] if f.ndim == 0 else out
 
 
 def taper(frequencies, band_hi, top):
@@ -64,7 +71,7 @@ def taper(frequencies, band_hi, top):
     return 0.5 * (1 + np.cos(np.pi * x))
 
 
-def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pre_s=None, tail_db=-60.0):
+def frf_to_fir(frequencies, response, rate_hz, arrival_s, *, band_hi, taps=None, pre_s=None, tail_db=-60.0):
     """Causal FIRs from frequency responses on a uniform grid.
 
     Parameters
@@ -128,7 +135,7 @@ def frf_to_fir(frequencies, response, rate_hz, arrival_s, band_hi, taps=None, pr
                pre_arrival_db=pre_db)
 
 
-def fit_fir(frequencies, response, rate_hz, arrival_s, band_hz, taps, lead_s=0.002, stop_weight=0.03,
+def fit_fir(frequencies, response, rate_hz, *, arrival_s, band_hz, taps, lead_s=0.002, stop_weight=0.03,
             out_weight=None, anchor=None, relative=False):
     """Causal FIRs by least squares: the response in band, nothing above the grid.
 

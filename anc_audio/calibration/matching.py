@@ -1,0 +1,44 @@
+"""Which rig a calibration belongs to: the parts of a rig it depends on (its key), their hash, and the check
+that refuses a rig that differs from them, naming the first key that does."""
+
+from ..errors import CalibrationError
+from ..files import plain, short
+from ..rig import to_dict
+
+
+def rig_key(rig):
+    """The parts of a rig a calibration depends on (plain data)."""
+    d = to_dict(rig, path=False)
+    key = {"name": d["name"], "backend": d["backend"], "device": d["device"], "channels": d["channels"],
+           "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "path_taps", "reference")},
+           "calibration": {k: v for k, v in d["calibration"].items() if k != "temperature_c"}}
+    if d["scene"] is not None:
+        key["scene"] = d["scene"]
+    return key
+
+
+def key_hash(key):
+    """SHA-256 of the calibration-relevant part of a rig."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(plain(key), sort_keys=True).encode()).hexdigest()
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_rig(key, rig, source):
+    """Raise CalibrationError naming the first key where `rig` differs from the calibration's `key`."""
+    have, want = _flatten(plain(rig_key(rig))), _flatten(plain(key))
+    for k in sorted(set(have) | set(want)):
+        if have.get(k) != want.get(k):
+            raise CalibrationError(f"{source}: calibrated with {k} = {short(want.get(k))}, but rig {rig.name} "
+                                   f"has {short(have.get(k))}: run anc-audio calibrate again")
