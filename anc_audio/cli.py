@@ -13,19 +13,18 @@ from pathlib import Path
 from . import __version__
 from .errors import AncError, RigError
 
-BUNDLED_RIGS = Path(__file__).resolve().parent.parent / "rigs"
-
-
 def resolve_rig(name):
     """Path of a rig given as a file or as the name of a rig in ``rigs/``."""
     p = Path(name)
     if p.is_file():
         return p
-    for folder in (Path.cwd() / "rigs", BUNDLED_RIGS):
+    from .bundled import rigs_dir
+
+    for folder in (Path.cwd() / "rigs", rigs_dir()):
         cand = folder / f"{name}.yaml"
         if cand.is_file():
             return cand
-    known = sorted(x.stem for x in BUNDLED_RIGS.glob("*.yaml"))
+    known = sorted(x.stem for x in rigs_dir().glob("*.yaml"))
     raise RigError(f"{name}: no such rig file, and no bundled rig of that name (bundled: {', '.join(known)})")
 
 
@@ -422,7 +421,8 @@ def build_parser():
 
     p = sub.add_parser("scene", help="compute (or reuse) a simulated rig's transfer matrices")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
-    p.add_argument("--cache", metavar="DIR", help="cache folder (default: cache/ beside the rig file)")
+    p.add_argument("--cache", metavar="DIR", help="cache folder (default: cache/ beside the rig file, or the user's "
+                   "cache where that cannot be written)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_scene)
 

@@ -37,7 +37,8 @@ def _bempp():
         with contextlib.redirect_stdout(io.StringIO()):  # it prints a note when gmsh is absent
             import bempp_cl.api as bempp
     except ImportError as exc:  # pragma: no cover - depends on the installation
-        raise SceneError(f"the BEM needs bempp-cl: pip install bempp-cl ({exc})") from None
+        raise SceneError(f"a scene of this body needs the BEM, which is the extra 'bem': pip install "
+                         f"'anc-audio[bem]' (bempp-cl; {exc})") from None
     return bempp
 
 

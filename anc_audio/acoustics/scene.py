@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 import time
+import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -274,21 +275,23 @@ def cached(spec, frequencies, cache_dir, name="scene"):
 
     The file's name starts with the rig's name, but its key is the scene's:
     a rig of another name with the same scene (a copy with other control
-    settings) finds it too.
+    settings, in any folder) finds it too, in `cache_dir` or among the
+    shipped scenes (:func:`anc_audio.bundled.shipped_cache`).
     """
+    from ..bundled import shipped_cache
+
+    key = spec.key(frequencies)
     path = cache_path(spec, frequencies, cache_dir, name)
-    if not path.exists():
-        same = sorted(Path(cache_dir).glob(f"*-{spec.key(frequencies)[:16]}.npz"))
-        if not same:
-            return None
-        path = same[0]
-    try:
-        with np.load(path) as z:
-            if str(z["key"]) == spec.key(frequencies):
-                return Transfer(z["frequencies"], z["present"], z["removed"], z["elements"],
-                                cache_path=str(path), from_cache=True)
-    except (OSError, KeyError, ValueError):
-        pass
+    candidates = [path] + sorted(Path(cache_dir).glob(f"*-{key[:16]}.npz"))
+    candidates += sorted(shipped_cache().glob(f"*-{key[:16]}.npz"))
+    for p in candidates:
+        try:
+            with np.load(p) as z:
+                if str(z["key"]) == key:
+                    return Transfer(z["frequencies"], z["present"], z["removed"], z["elements"],
+                                    cache_path=str(p), from_cache=True)
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+            continue
     return None
 
 
@@ -312,5 +315,9 @@ def load_or_compute(spec, frequencies, cache_dir, name="scene", executor=None, p
 
 
 def default_cache_dir(rig):
-    """``cache/`` beside the rig file."""
-    return Path(rig.path).resolve().parent / "cache" if rig.path else Path.cwd() / "cache"
+    """``cache/`` beside the rig file, where it can be written; else the user's cache (a bundled rig of an
+    installation that cannot be written: :func:`anc_audio.bundled.user_cache`)."""
+    from ..bundled import user_cache, writable
+
+    here = Path(rig.path).resolve().parent / "cache" if rig.path else Path.cwd() / "cache"
+    return here if writable(here) else user_cache()
