@@ -125,6 +125,7 @@ class Scene:
     latency_s: float = 0.003  # converter latency, drive sample to recorded sample, acoustics excluded
     loudspeaker_band_hz: tuple = (60.0, 5000.0)  # 2nd-order high-pass and low-pass corners
     loudspeaker_pa_at_1m: float = 2.0  # peak pressure at 1 m, free field, for a full-scale drive
+    loudspeaker_thd: float = 0.0  # 2nd and 3rd harmonics of a full-scale sine, each, relative to it
     mic_full_scale_pa: float = 10.0  # peak pressure that reads full scale
     gain_spread_db: float = 1.0  # loudspeaker and mic gains differ from nominal by up to this
     seed: int = 0  # of the gains and the noise
@@ -391,7 +392,8 @@ def _scene(r, data, channels):
     d = r.mapping(data, "scene", required=("inner", "outer", "actuators", "primary"),
                   optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
                             "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
-                            "loudspeaker_pa_at_1m", "mic_full_scale_pa", "gain_spread_db", "seed"))
+                            "loudspeaker_pa_at_1m", "loudspeaker_thd", "mic_full_scale_pa", "gain_spread_db",
+                            "seed"))
     get = _defaults(d, Scene)  # a key's value, else the dataclass's own default
     body = _body(r, d.get("body"))
     positions = {}
@@ -419,6 +421,7 @@ def _scene(r, data, channels):
         loudspeaker_band_hz=tuple(speaker),
         loudspeaker_pa_at_1m=r.number(get("loudspeaker_pa_at_1m"), "scene.loudspeaker_pa_at_1m", "Pa",
                                       low=0.0, open_low=True),
+        loudspeaker_thd=r.number(get("loudspeaker_thd"), "scene.loudspeaker_thd", "", low=0.0, high=0.3),
         mic_full_scale_pa=r.number(get("mic_full_scale_pa"), "scene.mic_full_scale_pa", "Pa",
                                    low=0.0, open_low=True),
         gain_spread_db=r.number(get("gain_spread_db"), "scene.gain_spread_db", "dB", low=0.0, high=20.0),

@@ -196,3 +196,46 @@ def test_a_calibration_is_refused_through_another_backend(make_rig, scene_cache,
     with pytest.raises(CalibrationError, match=r"measured through LoopbackBackend 'loopback simulator', now run "
                                                r"through OtherCard 'Scarlett 18i20': the round trip differs"):
         store.load(out, rig, OtherCard())
+
+
+def _per_source_residual(T, ref):
+    """Per source (last axis): ||T - s ref|| / ||T|| over every frequency and mic, s the best complex gain."""
+    out = []
+    for i in range(T.shape[2]):
+        t, r = T[:, :, i].ravel(), ref[:, :, i].ravel()
+        s = np.vdot(r, t) / np.vdot(r, r)
+        out.append(np.linalg.norm(t - s * r) / np.linalg.norm(t))
+    return np.array(out)
+
+
+def test_sequential_sweeps_window_the_loudspeakers_distortion_away(make_rig, scene_cache, tmp_path):
+    """Loudspeakers with 10 % of 2nd and 3rd harmonic at full scale, swept at -6 dBFS: the deconvolved and
+    windowed FRFs are the linear rig's up to one gain per source (the fundamental's compression at that
+    level, which any linear measurement at that level reads), where the spectrum of the take over the
+    drive's carries the harmonics into them, frequency by frequency."""
+    from anc_audio.calibration.measure import Measurement
+    from anc_audio.dsp.sweep import exponential_sweep
+
+    cal = {**FAST, "calibration__level_dbfs": -6.0}
+    linear_rig, rig = make_rig(**cal), make_rig(**cal, scene__loudspeaker_thd=0.1)
+    linear = calibrate(linear_rig, open_backend(linear_rig, cache_dir=scene_cache), tmp_path / "linear",
+                       figures=False, say=lambda line: None)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    distorted = calibrate(rig, backend, tmp_path / "thd", figures=False, say=lambda line: None)
+    L, D = linear.stages["present"], distorted.stages["present"]
+    A = len(rig.channels.actuators)
+    assert not any("clipped" in note for note in distorted.notes)  # every sweep at -6 dBFS: the drive known
+    windowed = _per_source_residual(D.frf[:, :, :A + 1], L.frf[:, :, :A + 1])
+    assert windowed.max() < 0.005, windowed  # measured 0.0003-0.0004 (the noise); the ratio: 0.100
+    # the same takes as the ratio of the whole take's spectrum over the drive's (plain DTFTs)
+    m = Measurement(rig, backend, print)
+    sweep = exponential_sweep(m.f1, m.f2, rig.calibration.sweep_s, m.rate, rig.calibration.level_dbfs)
+    ratio = np.zeros_like(D.frf[:, :, :A + 1])
+    for i, src in enumerate(m.sources):
+        rec = D.recordings[src.name][:, m.mic_cols].astype(float)
+        E = np.exp(-2j * np.pi * np.outer(m.frequencies, np.arange(len(rec))) / m.rate)
+        ratio[:, :, i] = (E @ rec) / (E[:, :len(sweep)] @ sweep)[:, None]
+    plain = _per_source_residual(ratio, L.frf[:, :, :A + 1])
+    assert plain.min() > 10 * windowed.max(), (plain, windowed)
+    # G maps fields to fields: a gain per source scales T_in and S_out alike, and G does not see it
+    assert distorted.estimation_error == pytest.approx(linear.estimation_error, rel=0.1)

@@ -48,6 +48,15 @@ def loudspeaker_response(frequencies, band_hz):
     return hp * lp
 
 
+def loudspeaker_distortion(drive, thd):
+    """A loudspeaker's harmonic distortion, memoryless, on its drive (full scale 1): y = x + 2 thd x^2 -
+    4 thd x^3, so that a full-scale sine's 2nd and 3rd harmonics are each `thd` of it and, as a driver's,
+    fall with the drive (at amplitude a: thd a and thd a^2 of the fundamental), which it compresses by
+    3 thd a^2. Returns a new array of the drive's dtype."""
+    x = np.asarray(drive)
+    return (x + thd * x * x * (2.0 - 4.0 * x)).astype(x.dtype, copy=False)
+
+
 @dataclass(frozen=True)
 class Paths:
     """The acoustic FIRs at the internal rate, laid out for one matrix product per block.

@@ -8,7 +8,7 @@ it as a sound card, :mod:`anc_audio.backends.jack_sim` as a JACK client.
 
 Signal chain of every acoustic path (docs/design.md section 9)::
 
-    drive --decimate--> internal rate --loudspeaker gain, band-pass--> acoustics (FIR)
+    drive --loudspeaker distortion--> decimate--> internal rate --loudspeaker gain, band-pass--> acoustics (FIR)
           --+ background noise--> interpolate --+ mic self-noise--> mic gain --clip--> recorded
 
 The acoustics are band-limited to 1.25 times the top of the rig's band, so
@@ -34,7 +34,8 @@ from ..acoustics import scene as scenes
 from ..dsp.multirate import Decimator, Interpolator, lowpass
 from ..errors import DeviceError, SceneError
 from . import sim_kernels
-from .sim_paths import PRIMARY_DRIVE, Paths, PathDesign, internal_factor, loudspeaker_response  # noqa: F401
+from .sim_paths import (  # noqa: F401
+    PRIMARY_DRIVE, Paths, PathDesign, internal_factor, loudspeaker_distortion, loudspeaker_response)
 
 # Stop-band attenuation of the resampling filters (their pass-band ripple is the same fraction).
 RESAMPLING_ATTENUATION_DB = 60.0
@@ -416,6 +417,8 @@ class Simulator:
             primary = drive[:, -1]
         else:
             drive, primary = dac, dac[:, self._primary_col]
+        if self.rig.scene.loudspeaker_thd > 0:  # the loudspeakers', not the reference's (electric) drive
+            drive = loudspeaker_distortion(drive, self.rig.scene.loudspeaker_thd)
         z = self._decimator.process(drive)
         k = z.shape[0]
         if self._truth_start:

@@ -6,6 +6,11 @@ from ..files import plain, short
 from ..rig import to_dict
 
 
+# Keys added after calibrations were written, and their defaults: at its default such a key is left out of the
+# key, so that a calibration written before it existed still matches a rig that does not use it.
+ADDED_KEYS = {("scene", "loudspeaker_thd"): 0.0}
+
+
 def rig_key(rig):
     """The parts of a rig a calibration depends on (plain data)."""
     d = to_dict(rig, path=False)
@@ -14,6 +19,9 @@ def rig_key(rig):
            "calibration": {k: v for k, v in d["calibration"].items() if k != "temperature_c"}}
     if d["scene"] is not None:
         key["scene"] = d["scene"]
+    for (section, name), default in ADDED_KEYS.items():
+        if section in key and key[section].get(name) == default:
+            key[section] = {k: v for k, v in key[section].items() if k != name}
     return key
 
 

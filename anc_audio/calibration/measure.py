@@ -21,7 +21,7 @@ import numpy as np
 
 from ..backends.stream import playrec
 from ..dsp.spectral import aligned_response
-from ..dsp.sweep import deconvolve, exponential_sweep, spectra, spectrum
+from ..dsp.sweep import deconvolve, exponential_sweep, spectrum
 from ..errors import CalibrationError
 
 CLIP_DBFS = -1.0
@@ -151,7 +151,7 @@ class Measurement:
         # noise floor of the FRFs: a silent take, as if divided by the nominal sweep
         silence = np.zeros((len(sweep) + self.tail, self.backend.outputs), np.float32)
         rec = self._take(out, "noise", silence)
-        floor = np.abs(self._ratio(rec, sweep))
+        floor = np.abs(self._frf(rec, sweep))
         self._report(stage, 1, total, "noise")
         if cal.method == "interleaved" and len(swept) > 1:
             self._interleaved(out, swept, sweep, floor, stage, total)
@@ -159,7 +159,7 @@ class Measurement:
             for n, i in enumerate(swept):
                 src = self.sources[i]
                 rec, gain = self._swept_take(out, src.name, [src.output], sweep)
-                frf[:, :, i] = self._ratio(rec, sweep * gain)
+                frf[:, :, i] = self._frf(rec, sweep * gain)
                 noise[:, :, i] = floor / gain
                 levels[i] = cal.level_dbfs + 20 * np.log10(gain)
                 if src.primary and self.ref_col is not None:
@@ -230,11 +230,14 @@ class Measurement:
         raise CalibrationError(f"take {name!r}: xruns in all {cal.retakes + 1} attempts: raise device.blocksize or "
                                "close other audio programs")
 
-    def _ratio(self, rec, drive):
-        """FRFs of every mic: spectrum of the whole take over that of the drive (exact for a linear rig
-        whose response has died out within the take's tail)."""
-        return spectra(rec[:, self.mic_cols], self.frequencies, self.rate) / \
-            spectra(drive, self.frequencies, self.rate)[:, None]
+    def _frf(self, rec, sweep):
+        """FRFs of every mic from a take of one `sweep` (or of silence, for the noise floor): the impulse
+        responses deconvolved, then windowed (:meth:`_window_spectra`). The loudspeaker's harmonic
+        distortion lands at negative times (the k-th harmonic L ln k before the linear response, L the
+        sweep's time per e-fold of frequency) and is windowed away with the noise outside the window; the
+        spectrum of the whole take over the drive's would keep both."""
+        ir = deconvolve(rec[:, self.mic_cols], sweep, self.rate, self.f1, self.f2)
+        return self._window_spectra(ir, 0)
 
     def _window_spectra(self, ir, start):
         """FRFs at the calibration frequencies from the IR window that starts `pre` before `start`

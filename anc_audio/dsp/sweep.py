@@ -9,8 +9,6 @@ distortion pushed to negative times.
 
 import numpy as np
 
-from .fir import response
-
 
 def exponential_sweep(f1_hz, f2_hz, duration_s, rate_hz, rms_dbfs=-12.0, fade_s=0.05):
     """An exponential sweep with raised-cosine fades at both ends.
@@ -75,29 +73,6 @@ def deconvolve(recording, sweep, rate_hz, f1_hz, f2_hz):
     keep = mask > 0
     inv[keep] = mask[keep] / X[keep]
     return np.fft.irfft(np.fft.rfft(y, axis=0) * inv[:, None], n, axis=0)
-
-
-def spectra(x, frequencies, rate_hz):
-    """Exact DTFT of every column of `x` (frames x channels, or frames) at `frequencies`.
-
-    Frequencies on the grid of an FFT whose length is a multiple of
-    ``rate_hz / step`` come from one zero-padded FFT; any other from a direct sum.
-    """
-    x = np.asarray(x, float)
-    flat = x.ndim == 1
-    x = x[:, None] if flat else x
-    f = np.asarray(frequencies, float)
-    out = np.empty((len(f), x.shape[1]), complex)
-    step = np.gcd.reduce(np.round(f[f > 0] * 1e6).astype(np.int64)) / 1e6 if np.any(f > 0) else 1.0
-    base = rate_hz / step
-    if abs(base - round(base)) < 1e-9 and round(base) > 0:
-        base = int(round(base))
-        n = -(-len(x) // base) * base
-        X = np.fft.rfft(x, n, axis=0)
-        out[:] = X[np.round(f * n / rate_hz).astype(int)]
-    else:
-        out[:] = response(x, f, rate_hz)
-    return out[:, 0] if flat else out
 
 
 def spectrum(ir, start, length, frequencies, rate_hz, origin=0):
