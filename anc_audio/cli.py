@@ -5,6 +5,7 @@ one line and exit status 1; ``--debug`` shows the traceback instead.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -72,8 +73,8 @@ def cmd_scene(args):
     cache_dir = Path(args.cache) if args.cache else scene.default_cache_dir(r)
     tr = scene.cached(spec, freqs, cache_dir, r.name)
     if tr is None:
-        with progress_bar(f"scene {r.name}", len(freqs)) as advance:
-            tr = scene.load_or_compute(spec, freqs, cache_dir, r.name, progress=advance)
+        with _scheduler(args.scheduler) as executor, progress_bar(f"scene {r.name}", len(freqs)) as advance:
+            tr = scene.load_or_compute(spec, freqs, cache_dir, r.name, executor=executor, progress=advance)
     summary = {
         "name": r.name,
         "solver": spec.solver,
@@ -91,6 +92,32 @@ def cmd_scene(args):
           f"{'read from cache' if tr.from_cache else f'computed in {tr.seconds:.1f} s'}: {tr.cache_path}")
     write_json(args.json, summary)
     return 0
+
+
+@contextlib.contextmanager
+def _scheduler(address):
+    """An executor on the dask.distributed cluster whose scheduler is at `address` (None: none, the
+    command's own), closed on the way out."""
+    if not address:
+        yield None
+        return
+    try:
+        from distributed import Client
+    except ImportError:
+        raise AncError("--scheduler needs dask.distributed, the extra 'dask': pip install 'anc-audio[dask]'") from None
+    try:
+        client = Client(address, timeout=5, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise AncError(f"--scheduler {address}: no dask scheduler answers there ({type(exc).__name__}: {exc})") \
+            from None
+    try:
+        yield client.get_executor()
+    finally:
+        client.close()
+
+
+SCHEDULER_HELP = ("a dask.distributed scheduler (tcp://host:8786) whose workers compute the frequencies (scene) or "
+                  "the cases (study) instead of this machine's cores; its workers need anc-audio installed")
 
 
 def _lambda_arg(text):
@@ -121,7 +148,10 @@ def cmd_study(args):
     cases = [study.Case(r, f, lam=args.lam, effort=effort, inner_subset=args.inner_subset)
              for r in rigs for f in (args.frequency or [r.control.frequency_hz])]
     workers = min(len(cases), args.workers or os.cpu_count() or 1)
-    if workers > 1:
+    if args.scheduler:
+        with _scheduler(args.scheduler) as executor:
+            results = study.run(cases, executor)
+    elif workers > 1:
         from .acoustics.scene import process_pool
 
         with process_pool(workers) as pool:
@@ -424,6 +454,7 @@ def build_parser():
     p.add_argument("--cache", metavar="DIR", help="cache folder (default: cache/ beside the rig file, or the user's "
                    "cache where that cannot be written)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.add_argument("--scheduler", metavar="ADDRESS", help=SCHEDULER_HELP)
     p.set_defaults(func=cmd_scene)
 
     p = sub.add_parser("study", help="the paper's numerical study: estimation, optimal control, far field")
@@ -437,6 +468,7 @@ def build_parser():
     p.add_argument("--inner-subset", type=int, default=0, metavar="N",
                    help="also estimate from N inner mics spread over the set (the sensors-per-wavelength rule)")
     p.add_argument("--workers", type=int, default=0, help="parallel jobs (default: one per core)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help=SCHEDULER_HELP)
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the figures (default: runs)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_study)

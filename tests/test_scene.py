@@ -124,3 +124,43 @@ def test_a_dask_distributed_executor_works_unchanged(sphere_spec):
     with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None) as client:
         tr = scene.compute(sphere_spec, F, executor=client.get_executor())
     assert np.array_equal(tr.present, scene.compute(sphere_spec, F).present)
+
+
+def test_scene_and_study_run_on_a_dask_cluster_given_its_scheduler(sphere_rig, tmp_path, capsys):
+    """`--scheduler ADDRESS`: the scene's frequencies and the study's cases go to the cluster's workers."""
+    import json
+
+    from anc_audio.cli import main
+
+    distributed = pytest.importorskip("distributed")
+    rig_file = str(sphere_rig.path)
+    with distributed.LocalCluster(processes=False, n_workers=1, threads_per_worker=2,
+                                  dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        assert main(["scene", rig_file, "--cache", str(tmp_path / "c"), "--scheduler", address, "--json",
+                     str(tmp_path / "scene.json")]) == 0
+        assert main(["study", rig_file, "--scheduler", address, "--out", str(tmp_path), "--json",
+                     str(tmp_path / "study.json")]) == 0
+    s = json.loads((tmp_path / "scene.json").read_text())
+    assert s["from_cache"] is False
+    tr = scene.cached(scene.spec_from_rig(sphere_rig), scene.frequency_grid(sphere_rig.scene.band_hz,
+                                                                          sphere_rig.scene.frequency_step_hz),
+                      tmp_path / "c", sphere_rig.name)
+    here = scene.transfer_at(scene.spec_from_rig(sphere_rig), float(tr.frequencies[5]))[0]
+    assert np.allclose(tr.present[5], here)
+    assert main(["study", rig_file, "--workers", "1", "--out", str(tmp_path), "--json",
+                 str(tmp_path / "local.json")]) == 0
+    there, local = (json.loads((tmp_path / f).read_text()) for f in ("study.json", "local.json"))
+    assert there["reduction_db"] == local["reduction_db"] and there["estimation_error"] == local["estimation_error"]
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line(sphere_rig, tmp_path, capsys):
+    from anc_audio.cli import main
+
+    pytest.importorskip("distributed")
+    with pytest.raises(SystemExit) as exit_:
+        main(["scene", str(sphere_rig.path), "--cache", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"])
+    assert exit_.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("anc-audio: error: --scheduler tcp://127.0.0.1:9: no dask scheduler "
+                                               "answers there")
