@@ -86,7 +86,7 @@ def progress_bar(label, total):
 
 STUDY_KEYS = ("name", "frequency_hz", "counts", "elements", "lambda", "lambda_relative", "condition_T_in",
               "estimation_error", "estimation_error_unregularized", "control_error", "reduction_db", "per_mic",
-              "subset", "figure")
+              "subset", "warnings", "figure")
 
 
 def study_json(results):
@@ -117,6 +117,8 @@ def print_study(results):
                   f"{d['plane_y0_mean']:.1f} / {d['plane_y0_min']:.1f}", f"{d['near_z0_mean']:.1f}")
     Console(width=None if sys.stdout.isatty() else 200).print(t)
     for r in results:
+        for w in r.get("warnings", []):
+            print(f"warning: {r['name']} at {r['frequency_hz']:g} Hz: {w}")
         print(f"figure: {r['figure']}")
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .acoustics.scene import Scatterer, spec_from_rig
+from .acoustics.scene import Scatterer, mesh_size, spec_from_rig
 from .acoustics.sources import incident
 from .calibration.identify import estimation_error, identify
 from .control.evaluate import reduction_db
@@ -40,6 +40,39 @@ FAR_FIELD_WAVELENGTHS = 10.0
 # none, configuration (1)'s H (324 x 302) drives the actuators to 1e6 times the primary and the
 # true field up by 60 dB, because the optimum exploits the small mismatch between G H_p and the
 # true scattering of the actuators.
+
+
+CONDITION_WARN = 1e4  # T_in's weakest mode this far under its strongest (-80 dB) is below any measurement's noise
+
+
+def arrangement_warnings(rig, spec, frequency_hz, condition):
+    """One line per reason the arrangement cannot identify G well, each saying what to change: fewer
+    loudspeakers than inner mics (each row of G has more unknowns than the loudspeakers give equations), an
+    ill-conditioned T_in, a mic nearer the surface than the BEM's elements there resolve."""
+    sc = rig.scene
+    n_in, n_act = len(sc.inner), len(sc.actuators)
+    out = []
+    if n_act < n_in:
+        out.append(f"{n_act} loudspeakers for {n_in} inner mics: each row of G has {n_in} unknowns and {n_act} "
+                   f"equations, so the estimate rests on the regularisation (lambda); add loudspeakers, or use "
+                   f"at most {n_act} inner mics")
+    if condition > CONDITION_WARN:
+        out.append(f"T_in's condition number is {condition:.3g} (over {CONDITION_WARN:g}): its weakest modes are "
+                   f"below any measurement's noise; spread the loudspeakers around the body, or move the inner "
+                   f"mics where the loudspeakers' fields differ")
+    if spec.solver == "bem":
+        mics = np.concatenate([sc.inner, sc.outer])
+        h = mesh_size(spec, frequency_hz, mics)
+        d = spec.body.distance(mics)
+        near = np.flatnonzero(d < h)
+        if near.size:
+            names = [f"{'inner' if i < n_in else 'outer'} {(list(rig.channels.inner) + list(rig.channels.outer))[i]}"
+                     for i in near[:3]]
+            more = f" and {near.size - 3} more" if near.size > 3 else ""
+            out.append(f"{', '.join(names)}{more} {'is' if near.size == 1 else 'are'} {1e3 * d[near].min():.0f} mm "
+                       f"from the surface, nearer than its {1e3 * h:.0f} mm elements resolve (the mesh is capped "
+                       f"at its size): the fields there are not accurate; move them out to {1e3 * h:.0f} mm or more")
+    return out
 
 
 @dataclass(frozen=True)
@@ -183,6 +216,7 @@ def run_case(case):
         "field": {name: {"before_pa": np.abs(b), "after_pa": np.abs(a)} for name, (b, a) in fields.items()},
         "grid_deg": {"azimuth": A, "elevation": E},
         "farfield_radius_m": R,
+        "warnings": arrangement_warnings(rig, spec, f, ident.condition),
     }
     if case.inner_subset:
         rows = spread_subset(sc.inner, case.inner_subset)

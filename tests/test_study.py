@@ -11,7 +11,7 @@ from anc_audio import rig, study
 from anc_audio.cli import main
 
 
-def _sphere_rig(solver):
+def _sphere_rig(solver, actuators=None):
     data = {
         "name": f"sphere-{solver}", "backend": "sim",
         "channels": {"inner": ["1-26"], "outer": ["27-52"], "reference": 53, "actuators": ["1-26"]},
@@ -25,6 +25,9 @@ def _sphere_rig(solver):
             "solver": solver,
         },
     }
+    if actuators is not None:  # (count, arc radius)
+        data["channels"]["actuators"] = [f"1-{actuators[0]}"]
+        data["scene"]["actuators"] = {"arc": {"radius": actuators[1], "count": actuators[0]}}
     return rig.from_dict(data, f"<sphere-{solver}>")
 
 
@@ -86,3 +89,41 @@ def test_study_command_writes_json_and_figures(tmp_path, capsys):
     assert "study: scattered noise" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["study", str(path), "--inner-subset", "18"])
+
+
+def _with(r, **scene):
+    import dataclasses
+
+    return dataclasses.replace(r, scene=dataclasses.replace(r.scene, **scene))
+
+
+def test_an_arrangement_that_cannot_identify_g_well_is_told_what_to_change():
+    from anc_audio.acoustics import scene as scenes
+    from anc_audio.geometry import Body
+
+    good = _sphere_rig("series")  # 26 loudspeakers for 26 inner mics, around the body
+    res = study.run_case(study.Case(good, 280.0, lam="gcv"))
+    assert res["warnings"] == [] and res["condition_T_in"] < study.CONDITION_WARN
+    # fewer loudspeakers than inner mics
+    few = _sphere_rig("series", actuators=(8, 0.8))
+    w = study.arrangement_warnings(few, scenes.spec_from_rig(few), 280.0, 10.0)
+    assert w == ["8 loudspeakers for 26 inner mics: each row of G has 26 unknowns and 8 equations, so the estimate "
+                 "rests on the regularisation (lambda); add loudspeakers, or use at most 8 inner mics"]
+    # the loudspeakers bunched on one side: their fields at the inner mics nearly alike
+    bunched = _with(good, actuators=np.array([0.0, 0.0, 2.0]) + 0.02 * np.asarray(good.scene.actuators))
+    res = study.run_case(study.Case(bunched, 280.0, lam="gcv"))
+    assert res["condition_T_in"] > study.CONDITION_WARN
+    assert any(x.startswith("T_in's condition number is ") and x.endswith("spread the loudspeakers around the body, "
+                                                                           "or move the inner mics where the "
+                                                                           "loudspeakers' fields differ")
+               for x in res["warnings"])
+    # a box whose mesh is capped, an inner mic 5 mm from its face (no BEM solve: the mesh's size is enough)
+    box = _with(good, body=Body("box", (0.6, 0.6, 0.6)), solver="bem",
+                inner=np.vstack([[0.305, 0.0, 0.0], np.asarray(good.scene.inner)[1:] * 1.5]))
+    spec = scenes.spec_from_rig(box)
+    h = scenes.mesh_size(spec, 280.0, np.concatenate([box.scene.inner, box.scene.outer]))
+    assert h > 0.005
+    w = study.arrangement_warnings(box, spec, 280.0, 10.0)
+    assert w[-1] == (f"inner 1 is 5 mm from the surface, nearer than its {1e3 * h:.0f} mm elements resolve (the mesh "
+                     f"is capped at its size): the fields there are not accurate; move them out to {1e3 * h:.0f} mm "
+                     "or more")
