@@ -106,6 +106,12 @@ def _scheduler(address):
     except ImportError:
         raise AncError("--scheduler needs dask.distributed, the extra 'dask': pip install 'anc-audio[dask]'") from None
     try:
+        from distributed.comm import parse_address
+        from distributed.comm.addressing import parse_host_port
+
+        scheme, where = parse_address(address)
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(where)  # before a Client: a half-built one stalls the exit for its own timeout
         client = Client(address, timeout=5, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         raise AncError(f"--scheduler {address}: no dask scheduler answers there ({type(exc).__name__}: {exc})") \

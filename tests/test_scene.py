@@ -154,13 +154,14 @@ def test_scene_and_study_run_on_a_dask_cluster_given_its_scheduler(sphere_rig, t
     assert there["reduction_db"] == local["reduction_db"] and there["estimation_error"] == local["estimation_error"]
 
 
-def test_a_scheduler_that_does_not_answer_is_one_line(sphere_rig, tmp_path, capsys):
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:9", "foo"])
+def test_a_scheduler_that_does_not_answer_is_one_line(sphere_rig, tmp_path, capsys, address):
     from anc_audio.cli import main
 
     pytest.importorskip("distributed")
     with pytest.raises(SystemExit) as exit_:
-        main(["scene", str(sphere_rig.path), "--cache", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"])
+        main(["scene", str(sphere_rig.path), "--cache", str(tmp_path), "--scheduler", address])
     assert exit_.value.code == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("anc-audio: error: --scheduler tcp://127.0.0.1:9: no dask scheduler "
+    assert len(err) == 1 and err[0].startswith(f"anc-audio: error: --scheduler {address}: no dask scheduler "
                                                "answers there")
