@@ -63,7 +63,7 @@ class Control:
     update: int = 1  # control samples per W update (1: every sample; more: one matrix product per block)
     precision: str = "float64"  # of the controller's paths and filters: float64 or float32
     band_hz: tuple = None  # band of the broadband drive and evaluation; default: calibration band to 0.4 x rate
-    algorithm: str = "auto"  # 'felms', 'preconditioned' (tonal: every mode of H at one rate) or 'auto'
+    algorithm: str = "auto"  # 'felms', 'preconditioned' (every mode of H at one rate) or 'auto' (preconditioned)
 
 
 @dataclass(frozen=True)
@@ -332,9 +332,6 @@ def _control(r, data, device):
             r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
                                       f"{PASS_FRACTION:g} x the control rate ({top:g} Hz), the controller's pass band")
     algorithm = r.choice(get("algorithm"), "control.algorithm", ("auto", "felms", "preconditioned"))
-    if algorithm == "preconditioned" and get("reference") == "broadband":
-        r.fail("control.algorithm", "preconditioned needs a tonal reference (it inverts H at f0); for broadband "
-                                    "use felms or auto")
     return Control(frequency_hz=freq, rate_hz=rate, taps=taps, algorithm=algorithm,
                    step=step, leakage=r.number(get("leakage"), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(get("primary_level"), "control.primary_level", "full scale",

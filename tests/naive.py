@@ -21,8 +21,9 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1, precondition=
 
     p (N x N_i), x (N x R), G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W0 (K, A, R).
     With `update` > 1, W changes at the end of every `update` samples: leakage gamma per sample and the
-    summed gradient of those samples. With `precondition` (P0, P1), the filtered error f(n) becomes
-    P0 f(n) + P1 f(n-1) before the gradient. Returns u (N x A), e (N x M_o) and the final W.
+    summed gradient of those samples. With `precondition` (P, D), P (Lp, A, A), the filtered error f(n)
+    becomes sum_l P_l f(n - l) before the gradient, which meets x D samples later. Returns u (N x A),
+    e (N x M_o) and the final W.
     """
     W = W0.copy()
     N = len(p)
@@ -31,7 +32,8 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1, precondition=
     u = np.zeros((N, A))
     e = np.zeros((N, G.shape[1]))
     step = np.zeros_like(W)
-    f_prev = np.zeros(A)
+    fs = np.zeros((N, A))  # f before the preconditioner
+    P, D = (np.zeros((1, A, A)), 0) if precondition is None else precondition
 
     def past(sig, n, j):
         return sig[n - j] if n - j >= 0 else np.zeros(sig.shape[1])
@@ -41,11 +43,10 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1, precondition=
         e[n] = sum(G[j] @ past(p, n, j) for j in range(G.shape[0])) + \
             sum(H_i[j] @ past(u, n, j) for j in range(H_i.shape[0]))
         if adapt:
-            f = sum(H[j].T @ past(e, n, J - 1 - j) for j in range(J))
-            if precondition is not None:
-                f, f_prev = precondition[0] @ f + precondition[1] @ f_prev, f
+            fs[n] = sum(H[j].T @ past(e, n, J - 1 - j) for j in range(J))
+            f = fs[n] if precondition is None else sum(P[q] @ past(fs, n, q) for q in range(len(P)))
             for k in range(K):
-                step[k] += np.outer(f, past(x, n, J - 1 + k))
+                step[k] += np.outer(f, past(x, n, J - 1 + D + k))
         if (n + 1) % update == 0:
             W = gamma ** (update if adapt else 0) * W - alpha * step
             step[...] = 0.0

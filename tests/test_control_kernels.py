@@ -56,11 +56,13 @@ def test_felms_kernel_is_invariant_to_the_block_split(case, update, rows):
             assert np.abs(a - b).max() < 1e-12
 
 
-@pytest.mark.parametrize("update, rows", [(1, 64), (16, 64), (16, 8), (1, 4)])
-def test_preconditioned_felms_kernel_equals_numpy_for_any_split(case, update, rows):
-    """f(n) <- P0 f(n) + P1 f(n-1), carried across calls and layouts: the kernel against the NumPy form."""
+@pytest.mark.parametrize("update, rows, taps, delay", [(1, 64, 2, 0), (16, 64, 2, 0), (16, 8, 2, 0), (1, 4, 2, 0),
+                                                      (1, 64, 7, 3), (16, 8, 7, 3), (1, 4, 7, 3), (16, 64, 12, 6)])
+def test_preconditioned_felms_kernel_equals_numpy_for_any_split(case, update, rows, taps, delay):
+    """f(n) <- sum_l P_l f(n - l) (two taps: the tonal form; more, with the gradient delayed: the band's),
+    carried across calls and layouts: the kernel against the NumPy form."""
     rng = np.random.default_rng(5)
-    P = (0.5 * rng.standard_normal((A, A)), 0.5 * rng.standard_normal((A, A)))
+    P = (rng.standard_normal((taps, A, A)) / taps, delay)
     u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-3, gamma=0.9999, update=update, precondition=P)
     u, e, W = run_kernel(case, [37] * 270 + [10], update, rows=rows, precondition=P)
     assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
@@ -77,7 +79,8 @@ def test_the_tonal_preconditioner_inverts_h_at_f0_on_the_modes_it_keeps():
     s = np.array([2.0, 0.5, 1e-3])  # gains s^2: 4, 0.25, 1e-6
     H = U[:, :3] @ np.diag(s) @ V.conj().T
     w0 = 2 * np.pi * 280 / 1200
-    P0, P1 = tonal_preconditioner(H, w0, delta=1e-4 * 4)
+    (P0, P1), delay = tonal_preconditioner(H, w0, delta=1e-4 * 4)
+    assert delay == 0
     Pc = P0 + P1 * np.exp(-1j * w0)  # the two-tap filter's response at f0
     gains = V.conj().T @ Pc @ (H.conj().T @ H) @ V  # in the modes of H: 1, 1, then 0 for the weak one
     np.testing.assert_allclose(gains, np.diag([1.0, 1.0, 0.0]), atol=1e-9)
@@ -132,3 +135,26 @@ def test_the_entry_point_is_the_compiled_form_for_those_types_only(case):
     assert np.array_equal(args[6], u_entry) and np.array_equal(fe.W, W_entry)
     with pytest.raises(TypeError, match=r"^felms has no compiled form for \(array\(float32, 2d, C\), "):
         kernels.entry_point(kernels.felms, p[:64].astype(np.float32), *args[1:])
+
+
+def test_the_band_preconditioner_inverts_h_over_the_band_with_its_delay():
+    """A causal FIR P with P(w) (H^H H + delta I)(w) = exp(-j w D) I at every frequency of the band: through
+    it every mode of H at every frequency converges at one rate, D samples later."""
+    from anc_audio.control.felms import band_preconditioner
+    from anc_audio.dsp.fir import response
+
+    rng = np.random.default_rng(4)
+    H = rng.standard_normal((8, 5, 3)) * np.exp(-np.arange(8) / 3)[:, None, None]
+    band, rate = (100.0, 400.0), 1200.0
+    f = np.linspace(*band, 61)
+    Hf = response(H, f, rate)
+    s2 = np.linalg.svd(Hf, compute_uv=False) ** 2
+    delta = 1e-3 * s2.max()
+    P, D = band_preconditioner(H, band, rate, delta)
+    assert P.shape == (64, 3, 3) and D == 32 and np.isrealobj(P)
+    Pf = response(P, f, rate)
+    gain = np.einsum("fab,fbc->fac", Pf, np.conj(Hf.transpose(0, 2, 1)) @ Hf + delta * np.eye(3))
+    want = np.exp(-2j * np.pi * f * D / rate)[:, None, None] * np.eye(3)
+    err = np.abs(gain - want).max(axis=(1, 2))
+    assert err.max() < 0.1 and np.median(err) < 0.02, err  # measured 0.047 at the worst frequency (the band's
+    # edges), 0.010 in the median; the weakest mode at 1/80 of the strongest

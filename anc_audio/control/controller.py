@@ -19,7 +19,7 @@ from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from ..xrun import is_xrun
 from . import kernels
-from .felms import Felms, tonal_preconditioner
+from .felms import Felms, band_preconditioner, tonal_preconditioner
 from .kernels import (ADAPTING, ALPHA, BASELINE, BLOCKS, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, HOLD_CAUSE, HOLD_INPUT,
                       INPUT_SLOTS, LEVEL, LOG_FIELDS, LOG_PEAK, MODE, OFF, RAMPING, REASON, STATE_SLOTS, STOPPED)
 
@@ -40,6 +40,7 @@ HELD_BY = {kernels.HELD_CLIPPING: "{} clips", kernels.HELD_FLAT: "{} is flat (de
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
 PRECONDITION_DELTA = 1e-4  # modes of H(f0) weaker than this (in gain s^2 relative to the strongest) left alone
+BAND_DELTA = 1e-3  # broadband: (H^H H + delta I)^-1 with delta this times the band's largest s^2
 NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
 NOISE_TAPS = 129  # of its band-pass at the control rate
 
@@ -125,9 +126,9 @@ class Controller:
         K, R = ctl.taps, 1
         k_max = self.blocksize // self.factor + 2
         self.broadband = ctl.reference == "broadband"
-        self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else ("felms" if self.broadband else
-                                                                        "preconditioned")
+        self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else "preconditioned"
         self.H_f0 = response(self.H, ctl.frequency_hz, self.rate_hz)
+        self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
         self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
                            precision=ctl.precision, precondition=self.preconditioner())
         # the reference: generated with the primary's drive, else read from the reference input
@@ -142,7 +143,6 @@ class Controller:
             self.ref_col = kernels.REF_NOISE if self.broadband else kernels.REF_TONE
         self.primary_level = ctl.primary_level
         # the broadband drive: white noise through a band-pass at the control rate
-        self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
         self.noise_h = noise_filter(self.band_hz, self.rate_hz) if self.broadband else np.zeros(1)
         rng = np.array([np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] | np.uint64(1), 0], np.uint64)
         self.noise = kernels.Noise(self.noise_h, np.zeros(2 * len(self.noise_h)), rng)
@@ -220,12 +220,17 @@ class Controller:
         return self.felms.W
 
     # ------------------------------------------------------------ the step
-    def preconditioner(self, H_f0=None):
-        """(P0, P1) of the tonal preconditioned FELMS for H(f0) (default the current one; None for the plain
-        FELMS)."""
+    def preconditioner(self, H=None):
+        """(P, D) of the preconditioned FELMS for the path H to the estimate (lag-first; default the current
+        one): at f0 for a tonal reference, over the band for broadband; None for the plain FELMS."""
         if self.algorithm != "preconditioned":
             return None
-        H_f0 = self.H_f0 if H_f0 is None else H_f0
+        H = self.H if H is None else H
+        if self.broadband:
+            f = np.linspace(*self.band_hz, 64)
+            s_max = max(np.linalg.svd(response(H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
+            return band_preconditioner(H, self.band_hz, self.rate_hz, BAND_DELTA * s_max**2)
+        H_f0 = response(H, self.rig.control.frequency_hz, self.rate_hz)
         s_max = np.linalg.svd(H_f0, compute_uv=False)[0]
         w0 = 2 * np.pi * self.rig.control.frequency_hz / self.rate_hz
         return tonal_preconditioner(H_f0, w0, PRECONDITION_DELTA * s_max**2)
@@ -251,6 +256,10 @@ class Controller:
         K = self.rig.control.taps
         if x_power is None:
             x_power = self.reference_power()
+        if self.algorithm == "preconditioned" and self.broadband:
+            J += self.felms.delay
+            return float(AUTO_MU * (np.pi / (2 * J + 1)) / (x_power * (self.rate_hz / 2) /
+                                                             (self.band_hz[1] - self.band_hz[0])))
         if self.algorithm == "preconditioned":
             return float(AUTO_MU * (np.pi / (2 * (J + 1) + 1)) / (0.5 * K * x_power))
         if self.broadband:
@@ -329,7 +338,7 @@ class Controller:
         old = self.felms.arrays
         H_f0 = response(paths["H"], self.rig.control.frequency_hz, self.rate_hz)
         # (with_paths refuses paths of other shapes before anything changes)
-        arrays = self.felms.with_paths(paths["G"], paths["H_i"], paths["H"], self.preconditioner(H_f0))
+        arrays = self.felms.with_paths(paths["G"], paths["H_i"], paths["H"], self.preconditioner(paths["H"]))
         self.G, self.H_i, self.H, self.H_f0 = paths["G"], paths["H_i"], paths["H"], H_f0
         for i in released:
             self.watch.freeze[i] = 0

@@ -25,7 +25,8 @@ faster with them as columns.
 import numpy as np
 
 from . import kernels
-from .kernels import ACROSS, FELMS_SLOTS, FILLED, PRECONDITION, TAPS_W, UPDATE, WIN_E, WIN_Z
+from ..dsp.fir import response
+from .kernels import ACROSS, FELMS_SLOTS, FILLED, PRE_DELAY, PRECONDITION, TAPS_W, UPDATE, WIN_E, WIN_Z
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
 ACROSS_ROWS = 16  # samples per product from which the windows are columns
@@ -49,10 +50,11 @@ class Felms:
     precision : 'float64' or 'float32'
         Of the paths, filters, histories and products; float32 halves the
         memory the products stream and doubles BLAS throughput on large rigs.
-    precondition : (ndarray, ndarray), optional
-        (P0, P1), A x A: the filtered error f(n) becomes P0 f(n) + P1 f(n-1)
-        before the gradient (see :func:`tonal_preconditioner`); None: the
-        plain FELMS.
+    precondition : (ndarray, int), optional
+        (P, D): P (Lp, A, A), the filtered error f(n) becomes sum_l P_l f(n - l)
+        before the gradient, which then meets x D samples later (the filter's
+        delay; see :func:`tonal_preconditioner`, :func:`band_preconditioner`);
+        None: the plain FELMS.
     """
 
     def __init__(self, G, H_i, H, taps, references=1, update=1, max_rows=16, precision="float64",
@@ -74,7 +76,9 @@ class Felms:
         self.WmT = np.zeros((A, R * K), dt)
         self.GamT = np.zeros_like(self.WmT)
         self.GtT = np.zeros_like(self.WmT)
-        depth = max(L - 1, J + K - 2, 1)
+        P, D = self.preconditioner_layout(precondition)
+        self.delay = D
+        depth = max(L - 1, J + K - 2 + D, 1)
         self.zh = np.zeros((C, depth + rows), dt)
         self.eh = np.zeros((Mo, depth + rows), dt)
         self.xh = np.zeros((R, depth + rows), dt)
@@ -85,10 +89,10 @@ class Felms:
         self.ist[FILLED] = depth
         self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
         self.ist[PRECONDITION] = int(precondition is not None)
-        self.fprev, self.fw = np.zeros(A, dt), np.zeros(2 * rows * A, dt)
-        P0, P1 = self.preconditioner_layout(precondition)
+        self.ist[PRE_DELAY] = D
+        self.fh, self.fw = np.zeros((max(P.shape[0] - 1, 0), A), dt), np.zeros(3 * rows * A, dt)
         self.arrays = kernels.FelmsArrays(GH, Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh, self.work,
-                                          self.uo, self.eo, self.fo, self.GtT, self.ist, P0, P1, self.fprev, self.fw)
+                                          self.uo, self.eo, self.fo, self.GtT, self.ist, P, self.fh, self.fw)
 
     @property
     def GH(self):
@@ -104,8 +108,11 @@ class Felms:
         """New kernel arrays for the paths G, H_i, H (and preconditioner), the state (histories, W, f) kept:
         made aside, then :attr:`arrays`; a caller hands the returned tuple to the kernel from its next call."""
         GH, Hm = self.layout(G, H_i, H)
-        P0, P1 = self.preconditioner_layout(precondition)
-        self.arrays = self.arrays._replace(GH=GH, Hm=Hm, P0=P0, P1=P1)
+        P, D = self.preconditioner_layout(precondition)
+        if P.shape[0] - 1 != self.fh.shape[0] or D != self.delay:
+            raise ValueError(f"a preconditioner of {P.shape[0]} taps and {D} samples of delay in a FELMS built for "
+                             f"{self.fh.shape[0] + 1} and {self.delay}")
+        self.arrays = self.arrays._replace(GH=GH, Hm=Hm, P=P)
         return self.arrays
 
     def layout(self, G, H_i, H):
@@ -128,16 +135,15 @@ class Felms:
                 np.ascontiguousarray(Hm.T if self.across else Hm, self.dtype))
 
     def preconditioner_layout(self, precondition):
-        """(P0, P1) in this FELMS's layout and precision (transposed when the samples are rows); zeros for
-        None."""
+        """(P, D): the taps in this FELMS's layout and precision (each transposed when the samples are rows)
+        and the delay; one zero tap and no delay for None."""
         A = self.shape["actuators"]
         if precondition is None:
-            return np.zeros((A, A), self.dtype), np.zeros((A, A), self.dtype)
-        P0, P1 = (np.asarray(P, float) for P in precondition)
-        if P0.shape != (A, A) or P1.shape != (A, A):
-            raise ValueError(f"preconditioner {P0.shape}, {P1.shape}: expected {A} x {A}")
-        return (np.ascontiguousarray(P0 if self.across else P0.T, self.dtype),
-                np.ascontiguousarray(P1 if self.across else P1.T, self.dtype))
+            return np.zeros((1, A, A), self.dtype), 0
+        P, D = np.asarray(precondition[0], float), int(precondition[1])
+        if P.ndim != 3 or P.shape[1:] != (A, A) or D < 0:
+            raise ValueError(f"preconditioner of shape {P.shape}, delay {D}: expected taps x {A} x {A}, delay >= 0")
+        return np.ascontiguousarray(P if self.across else P.transpose(0, 2, 1), self.dtype), D
 
     def run(self, p, x, alpha, gamma, adapt=True):
         """Run the kernel over whole signals (any length: in calls of at most `max_rows`); returns u and e."""
@@ -163,23 +169,24 @@ class Felms:
 
     def state_arrays(self):
         """Everything a run changes (for saving and restoring around a warm-up)."""
-        return (self.WmT, self.GamT, self.zh, self.eh, self.xh, self.ist, self.fprev)
+        return (self.WmT, self.GamT, self.zh, self.eh, self.xh, self.ist, self.fh)
 
     def flops_per_sample(self):
         """Floating-point operations per control sample while adapting (multiply-adds count two)."""
         s = self.shape
         C = s["inner"] + s["actuators"]
-        precondition = 2 * s["actuators"] ** 2 if self.ist[PRECONDITION] else 0  # P0 f(n) + P1 f(n-1)
+        taps = self.arrays.P.shape[0] if self.ist[PRECONDITION] else 0
+        precondition = taps * s["actuators"] ** 2  # sum_l P_l f(n - l)
         return 2 * (s["L"] * C * s["outer"] + s["J"] * s["outer"] * s["actuators"]
                     + 2 * s["taps"] * s["references"] * s["actuators"] + precondition)
 
 
 def tonal_preconditioner(H_f0, w0, delta):
-    """(P0, P1), real A x A, of the two-tap filter P0 + P1 z^-1 whose response at w0 (rad per control sample)
+    """(P, 0): P (2, A, A) real, the two-tap filter P_0 + P_1 z^-1 whose response at w0 (rad per control sample)
     is the inverse of H^H H, H = H(f0) (M_o x A), on the modes of H whose gain s^2 is at least `delta`
     (absolute, in units of |H|^2), and zero on the others: the filtered error through it makes every mode kept
     converge at one rate, and leaves the weaker ones alone (they would cost much drive for little, and are
-    the least well known)."""
+    the least well known). At one frequency the phase is matched: no delay."""
     _, sv, Vh = np.linalg.svd(H_f0, full_matrices=True)
     s2 = np.zeros(Vh.shape[0])
     s2[:len(sv)] = sv**2
@@ -187,4 +194,30 @@ def tonal_preconditioner(H_f0, w0, delta):
     Pc = (Vh.conj().T * inv) @ Vh
     P1 = -Pc.imag / np.sin(w0)
     P0 = Pc.real - P1 * np.cos(w0)
-    return P0, P1
+    return np.stack([P0, P1]), 0
+
+
+BAND_TAPS = 64  # of the broadband preconditioner (53 ms at 1.2 kHz), its delay half of them
+BAND_OUT_WEIGHT = 0.03  # weight of the frequencies outside the band (the reference has no power there)
+
+
+def band_preconditioner(H, band_hz, rate_hz, delta, taps=BAND_TAPS):
+    """(P, D): P (taps, A, A) real, a causal FIR whose response over the band is (H^H H + delta I)^-1 e^{-j w D}
+    at every frequency, H the lag-first FIR (J, M_o, A) of the path to the estimate and `delta` absolute (in
+    units of |H|^2), D = taps // 2 samples: least squares on a grid of the band (and towards zero outside
+    it, lightly weighted). Through it every mode of H at every frequency of the band converges at one rate;
+    the gradient then meets the reference D samples later."""
+    A = H.shape[2]
+    D = taps // 2
+    f = np.linspace(0.0, rate_hz / 2, 8 * taps + 1)
+    inband = (f >= band_hz[0]) & (f <= band_hz[1])
+    Hf = response(H, f, rate_hz)  # (F, M_o, A)
+    target = np.zeros((len(f), A, A), complex)
+    for q in np.flatnonzero(inband):
+        target[q] = np.linalg.inv(Hf[q].conj().T @ Hf[q] + delta * np.eye(A)) * np.exp(-2j * np.pi * f[q] * D / rate_hz)
+    w = np.where(inband, 1.0, BAND_OUT_WEIGHT)
+    rows = np.exp(-2j * np.pi * np.outer(f, np.arange(taps)) / rate_hz) * w[:, None]
+    M = np.concatenate([rows.real, rows.imag])
+    rhs = (target * w[:, None, None]).reshape(len(f), A * A)
+    P = np.linalg.lstsq(M, np.concatenate([rhs.real, rhs.imag]), rcond=None)[0]
+    return P.reshape(taps, A, A), D

@@ -27,7 +27,8 @@ from numba import float32, float64, int64, njit, types, uint64
 
 from ..dsp import kernels as dsp
 from .slots import (  # noqa: F401 - the named slots, also read through this module
-    FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, FELMS_SLOTS, MODE, ALPHA, GAMMA,
+    FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, FELMS_SLOTS, MODE,
+    ALPHA, GAMMA,
     GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, BLOCKS, STATE_SLOTS,
     NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW, IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST,
     IN_LOW_FROM, IN_POWER, IN_OK_FROM, INPUT_SLOTS, LOG_FIELDS, REF_TONE, REF_NOISE, OFF, RAMPING, ADAPTING, FROZEN,
@@ -49,7 +50,7 @@ the FIR `h`, whose doubled ring is `ring` (its position ``rng[1]``)."""
 Signals = namedtuple("Signals", "x u e")
 Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
 column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
-FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P0 P1 fprev fw")
+FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P fh fw")
 FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid out by :class:`~.felms.Felms`."
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
@@ -157,42 +158,43 @@ def felms_arrays_type(t):
     """The numba type of FelmsArrays in precision `t` (float64 or float32)."""
     m, v = t[:, ::1], t[::1]
     return tuple_type(FelmsArrays, GH=m, Hm=m, WmT=m, GamT=m, zh=m, eh=m, xh=m, work=v, uo=v, eo=v, fo=v, GtT=m,
-                      ist=int64[::1], P0=m, P1=m, fprev=v, fw=v)
+                      ist=int64[::1], P=t[:, :, ::1], fh=m, fw=v)
 
 
 @njit(**_OPTS)
 def _precondition(fe, rows, across):
-    """f(n) <- P0 f(n) + P1 f(n-1) over the `rows` samples in `fo` (the previous call's last f in `fprev`):
-    the two-tap filter whose response at f0 is (H(f0)^H H(f0) + delta I)^-1, so that every mode of H
-    converges at one rate (the tonal preconditioned FELMS). `fw` holds the shifted f and P0 f. P0 and P1 are
+    """f(n) <- sum_l P_l f(n - l) over the `rows` samples in `fo`, l < Lp (the previous calls' last Lp - 1 f in
+    `fh`, newest last): a filter whose response is (H^H H + delta I)^-1 (at f0 for a tone, the tonal
+    preconditioned FELMS; over the band, delayed by ``ist[PRE_DELAY]`` samples, for broadband), so that every
+    mode of H converges at one rate. `fw` holds the shifted f, a tap's product and the sum. Each P_l is
     stored transposed when the samples are rows (like GH and Hm)."""
-    A = fe.P0.shape[0]
+    Lp, A = fe.P.shape[0], fe.P.shape[1]
     n = A * rows
-    if across:  # f is A x rows, a sample per column
-        F = fe.fo[:n].reshape((A, rows))
-        Fs = fe.fw[:n].reshape((A, rows))
-        Y = fe.fw[n:2 * n].reshape((A, rows))
-        for a in range(A):
-            Fs[a, 0] = fe.fprev[a]
-            for i in range(1, rows):
-                Fs[a, i] = F[a, i - 1]
-            fe.fprev[a] = F[a, rows - 1]
-        np.dot(fe.P0, F, Y)
-        np.dot(fe.P1, Fs, F)
-    else:  # f is rows x A, a sample per row
-        F = fe.fo[:n].reshape((rows, A))
-        Fs = fe.fw[:n].reshape((rows, A))
-        Y = fe.fw[n:2 * n].reshape((rows, A))
-        for a in range(A):
-            Fs[0, a] = fe.fprev[a]
-            fe.fprev[a] = F[rows - 1, a]
-        for i in range(1, rows):
-            for a in range(A):
-                Fs[i, a] = F[i - 1, a]
-        np.dot(F, fe.P0, Y)  # (stored transposed in this layout)
-        np.dot(Fs, fe.P1, F)
+    H = fe.fh.shape[0]  # Lp - 1
+    Fs = fe.fw[:n]
+    T = fe.fw[n:2 * n]
+    Y = fe.fw[2 * n:3 * n]
     for q in range(n):
-        fe.fo[q] += fe.fw[n + q]
+        Y[q] = 0.0
+    for lag in range(Lp):
+        for i in range(rows):  # f(n_i - lag): this call's, or the history's
+            j = i - lag
+            for a in range(A):
+                v = fe.fo[_at(j, a, A, rows, across)] if j >= 0 else fe.fh[H + j, a]
+                Fs[_at(i, a, A, rows, across)] = v
+        if across:  # f is A x rows, a sample per column
+            np.dot(fe.P[lag], Fs.reshape((A, rows)), T.reshape((A, rows)))
+        else:  # f is rows x A, a sample per row
+            np.dot(Fs.reshape((rows, A)), fe.P[lag], T.reshape((rows, A)))
+        for q in range(n):
+            Y[q] += T[q]
+    # the history: the last Lp - 1 samples of f, before f is overwritten
+    for h in range(H):
+        j = rows - H + h  # the sample of this call that becomes history row h (negative: an older row)
+        for a in range(A):
+            fe.fh[h, a] = fe.fo[_at(j, a, A, rows, across)] if j >= 0 else fe.fh[h + rows, a]
+    for q in range(n):
+        fe.fo[q] = Y[q]
 
 
 def _felms_signature(t):
@@ -284,8 +286,9 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
             _product(Hm, Ew, fo, rows, across)
             if ist[PRECONDITION] != 0:
                 _precondition(fe, rows, across)
-            # gradient sum_n f(n) x(n - J + 1 - k)^T: f and the windows x(n-J-K+2) .. x(n-J+1), as rows
-            Xd = _windows(xh, t0 - J - K + 2, K, rows, work, False)
+            # gradient sum_n f(n) x(n - J + 1 - D - k)^T, D the preconditioner's delay: f and the windows
+            # x(n-J-D-K+2) .. x(n-J-D+1), as rows
+            Xd = _windows(xh, t0 - J - ist[PRE_DELAY] - K + 2, K, rows, work, False)
             if across:
                 np.dot(fo[:A * rows].reshape((A, rows)), Xd, GtT)
             else:
