@@ -266,3 +266,26 @@ def test_paper_config3_broadband_whole_pipeline(tmp_path):
     assert red["measured_mean"] >= 10.0 and red["measured_min"] >= 5.0
     assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0
     assert red["optimum_mean"] - 2.0 <= red["measured_mean"] <= red["optimum_mean"] + 0.5
+
+
+def test_convergence_of_a_noise_reference_reads_its_level_over_seconds():
+    """One block's |e|^2 of band-limited noise wanders by more than the 1 dB tolerance: its convergence is
+    read from the level over NOISE_LEVEL_S; a tone's from the block's."""
+    from types import SimpleNamespace
+
+    from anc_audio.control import kernels
+    from anc_audio.control.evaluate import NOISE_LEVEL_S, converged_after_s
+
+    rng = np.random.default_rng(0)
+    block_s = 256 / 48000
+    t = np.arange(int(40 / block_s)) * block_s
+    level = np.where(t < 5, 1.0, 1e-3 + (1 - 1e-3) * np.exp(-(t - 5) / 0.5))  # within 1 dB 4.1 s after 5 s
+    log = np.zeros((len(t), len(kernels.LOG_FIELDS)))
+    log[:, kernels.LOG_E_POWER] = level * rng.chisquare(8, len(t)) / 8  # one block's estimate: +-3 dB
+    log[:, kernels.LOG_MODE] = kernels.ADAPTING
+    ctl = SimpleNamespace(log=log, block=len(t), block_s=block_s, broadband=True)
+    assert 4.1 <= converged_after_s(ctl, 5.0) <= 4.1 + NOISE_LEVEL_S
+    ctl.broadband = False
+    assert converged_after_s(ctl, 5.0) > 30.0  # block by block: the whole run
+    log[:, kernels.LOG_E_POWER] = level  # a tone's level is steady block by block
+    assert 4.0 <= converged_after_s(ctl, 5.0) <= 4.2

@@ -181,10 +181,15 @@ def evaluate(ctl, calibration, before, after, truth=None):
     return out, per_mic
 
 
+NOISE_LEVEL_S = 2.0  # a broadband estimate's level for convergence: |e|^2 over this much audio, not one block's
+
+
 def converged_after_s(ctl, start_s, tolerance_db=1.0):
-    """Seconds from the start of control until the block's |e|^2 stays within `tolerance_db` of its end,
-    over the blocks that adapted or could have (not those frozen: an estimate from an xrun's or a faulty
-    input's samples says nothing about convergence)."""
+    """Seconds from the start of control until the level of e stays within `tolerance_db` of its end, over
+    the blocks that adapted or could have (not those frozen: an estimate from an xrun's or a faulty input's
+    samples says nothing about convergence). The level is the block's |e|^2 for a tone; for band-limited
+    noise its mean over the last NOISE_LEVEL_S (one block's wanders by more than the tolerance: measured
+    here, a plain FELMS run of 40 s read 35 s whatever its state, and 26 s with the mean over 2 s)."""
     from .kernels import FROZEN, LOG_E_POWER, LOG_MODE
 
     log = ctl.log[: min(ctl.block, ctl.log.shape[0])]
@@ -193,7 +198,12 @@ def converged_after_s(ctl, start_s, tolerance_db=1.0):
     log, t = log[kept], t[kept]
     if len(log) < 4:
         return float("nan")
-    level = 10 * np.log10(np.maximum(log[:, LOG_E_POWER], 1e-300))
+    power = log[:, LOG_E_POWER]
+    n = int(round(NOISE_LEVEL_S / ctl.block_s)) if ctl.broadband else 1
+    if 1 < n < len(power):
+        c = np.cumsum(np.r_[0.0, power])
+        power, t = (c[n:] - c[:-n]) / n, t[n - 1:]  # trailing means
+    level = 10 * np.log10(np.maximum(power, 1e-300))
     final = np.median(level[-max(len(level) // 10, 1):])
     outside = np.flatnonzero((np.abs(level - final) > tolerance_db) & (t >= start_s))
     last = t[outside[-1]] if outside.size else start_s
