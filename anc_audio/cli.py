@@ -466,9 +466,9 @@ def build_parser():
     p = sub.add_parser("study", help="the paper's numerical study: estimation, optimal control, far field")
     p.add_argument("rig", nargs="+", help="rig files or names of bundled rigs (each needs a scene)")
     p.add_argument("--frequency", type=float, nargs="+", metavar="HZ", help="default: each rig's control frequency")
-    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="gcv",
-                   help="Tikhonov lambda for G: none, gcv (default) or a number relative to the largest "
-                        "singular value")
+    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="auto",
+                   help="Tikhonov lambda for G: auto (default: calibrate's rule, against the noise the rig's "
+                        "calibration will measure), gcv, none or a number relative to the largest singular value")
     p.add_argument("--effort", type=float, default=None,
                    help="effort weighting of the optimal control, relative to s_max(H)^2 (default 1e-6)")
     p.add_argument("--inner-subset", type=int, default=0, metavar="N",

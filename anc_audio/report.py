@@ -84,7 +84,8 @@ def progress_bar(label, total):
         yield advance
 
 
-STUDY_KEYS = ("name", "frequency_hz", "counts", "elements", "lambda", "lambda_relative", "condition_T_in",
+STUDY_KEYS = ("name", "frequency_hz", "counts", "elements", "lambda", "lambda_relative", "lambda_rule", "noise_norm",
+              "condition_T_in",
               "estimation_error", "estimation_error_unregularized", "control_error", "reduction_db", "per_mic",
               "subset", "warnings", "figure")
 

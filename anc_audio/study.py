@@ -2,7 +2,9 @@
 
 For a rig and a frequency, from the scene's exact fields:
 
-1. G identified from the actuators' fields as in section 2.2 (Tikhonov, lambda option);
+1. G identified from the actuators' fields as in section 2.2 (Tikhonov), lambda chosen as `calibrate`
+   will choose it by default: the discrepancy principle against the noise the rig's calibration will
+   measure (:mod:`anc_audio.calibration.noise`), or as asked;
 2. the estimation error of the primary's scattered field at the outer mics;
 3. the optimal control of the *estimated* scattered field e = G p + H_i u at the
    outer (error) mics, H = G H_p + H_i, with optional effort weighting;
@@ -21,7 +23,8 @@ import numpy as np
 
 from .acoustics.scene import Scatterer, mesh_size, spec_from_rig
 from .acoustics.sources import incident
-from .calibration.identify import estimation_error, identify
+from .calibration.identify import discrepancy_lambda, estimation_error, identify
+from .calibration.noise import noise_norm
 from .control.evaluate import reduction_db
 from .control.optimum import DEFAULT_EFFORT, optimal_control, residual
 from .geometry import direction
@@ -81,7 +84,7 @@ class Case:
 
     rig: object
     frequency_hz: float
-    lam: object = 1e-3  # 'none', 'gcv' or a number relative to s_max(T_in)
+    lam: object = "auto"  # 'auto' (calibrate's rule), 'none', 'gcv' or a number relative to s_max(T_in)
     effort: float = DEFAULT_EFFORT
     inner_subset: int = 0  # also evaluate with this many inner mics (0: no)
 
@@ -149,8 +152,10 @@ def run_case(case):
     H_i, H_p = removed[n_in:, :n_act], present[:n_in, :n_act]
     p_prim, s_prim = present[:n_in, n_act], scattered[n_in:, n_act]
 
+    noise = noise_norm(rig, f) if case.lam == "auto" else None  # what calibrate will measure, for its rule
+
     def evaluate(rows):
-        ident = identify(T_in[rows], S_out, case.lam)
+        ident = identify(T_in[rows], S_out, case.lam, noise)
         est = estimation_error(ident.G, p_prim[rows], s_prim)
         est_none = estimation_error(identify(T_in[rows], S_out, "none").G, p_prim[rows], s_prim)
         e_prim = ident.G @ p_prim[rows]
@@ -194,6 +199,8 @@ def run_case(case):
         "counts": {"inner": n_in, "outer": n_out, "actuators": n_act},
         "elements": body.elements,
         "lambda": ident.lam,
+        "lambda_rule": _rule(case.lam, T_in, S_out, noise),
+        "noise_norm": noise,
         "lambda_relative": ident.lam / ident.singular_values[0],
         "condition_T_in": ident.condition,
         "estimation_error": est,
@@ -224,6 +231,14 @@ def run_case(case):
         out["subset"] = {"inner": int(case.inner_subset), "estimation_error": est_sub,
                          "ratio_to_full": est_sub / est}
     return out
+
+
+def _rule(lam, T_in, S_out, noise):
+    """Which rule chose lambda: 'discrepancy' (auto, as calibrate: against the noise the rig implies), 'gcv'
+    (asked for, or auto without an answer), 'none', or 'given'."""
+    if lam == "auto":
+        return "discrepancy" if discrepancy_lambda(T_in, S_out, noise) is not None else "gcv"
+    return lam if isinstance(lam, str) else "given"
 
 
 def run(cases, executor=None):

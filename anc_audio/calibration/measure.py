@@ -145,13 +145,13 @@ class Measurement:
         levels = np.full(S, np.nan)
         out = Stage(stage, self.frequencies, frf, noise, levels)
         swept = [i for i, s in enumerate(self.sources) if s.output is not None]
-        sweep = exponential_sweep(self.f1, self.f2, cal.sweep_s, self.rate, cal.level_dbfs)
+        sweep = self.sweep()
         self._primary("off")
         total = len(swept) + 2
         # noise floor of the FRFs: a silent take, as if divided by the nominal sweep
         silence = np.zeros((len(sweep) + self.tail, self.backend.outputs), np.float32)
         rec = self._take(out, "noise", silence)
-        floor = np.abs(self._frf(rec, sweep))
+        floor = np.abs(self.frf(rec[:, self.mic_cols], sweep))
         self._report(stage, 1, total, "noise")
         if cal.method == "interleaved" and len(swept) > 1:
             self._interleaved(out, swept, sweep, floor, stage, total)
@@ -159,7 +159,7 @@ class Measurement:
             for n, i in enumerate(swept):
                 src = self.sources[i]
                 rec, gain = self._swept_take(out, src.name, [src.output], sweep)
-                frf[:, :, i] = self._frf(rec, sweep * gain)
+                frf[:, :, i] = self.frf(rec[:, self.mic_cols], sweep * gain)
                 noise[:, :, i] = floor / gain
                 levels[i] = cal.level_dbfs + 20 * np.log10(gain)
                 if src.primary and self.ref_col is not None:
@@ -230,13 +230,18 @@ class Measurement:
         raise CalibrationError(f"take {name!r}: xruns in all {cal.retakes + 1} attempts: raise device.blocksize or "
                                "close other audio programs")
 
-    def _frf(self, rec, sweep):
-        """FRFs of every mic from a take of one `sweep` (or of silence, for the noise floor): the impulse
-        responses deconvolved, then windowed (:meth:`_window_spectra`). The loudspeaker's harmonic
-        distortion lands at negative times (the k-th harmonic L ln k before the linear response, L the
-        sweep's time per e-fold of frequency) and is windowed away with the noise outside the window; the
-        spectrum of the whole take over the drive's would keep both."""
-        ir = deconvolve(rec[:, self.mic_cols], sweep, self.rate, self.f1, self.f2)
+    def sweep(self):
+        """The exponential sweep every source gets (before a retake lowers it)."""
+        cal = self.rig.calibration
+        return exponential_sweep(self.f1, self.f2, cal.sweep_s, self.rate, cal.level_dbfs)
+
+    def frf(self, y, sweep):
+        """FRFs of the mics' recordings `y` (frames x mics) from a take of one `sweep` (or of silence, for the
+        noise floor): the impulse responses deconvolved, then windowed (:meth:`_window_spectra`). The
+        loudspeaker's harmonic distortion lands at negative times (the k-th harmonic L ln k before the linear
+        response, L the sweep's time per e-fold of frequency) and is windowed away with the noise outside the
+        window; the spectrum of the whole take over the drive's would keep both."""
+        ir = deconvolve(y, sweep, self.rate, self.f1, self.f2)
         return self._window_spectra(ir, 0)
 
     def _window_spectra(self, ir, start):
