@@ -146,3 +146,42 @@ def test_the_study_predicts_the_noise_and_the_estimation_error_calibrate_finds(c
     # estimation error 12.1 % against 12.5 %
     assert abs(np.log(res["lambda_relative"] / cal.lam_relative[i])) < np.log(1.3)
     assert cal.estimation_error / 1.5 <= res["estimation_error"] <= 1.5 * cal.estimation_error
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_the_study_predicts_calibrate_and_run_on_random_arrangements(seed, tmp_path):
+    """Random spheres (anc_audio.arrangements): the study's reduction at the error mics within 3 dB of the
+    truth that calibrate + run --fast deliver, its estimation error within a factor 1.5 of calibrate's.
+    Measured: seed 2 (11 inner, 13 loudspeakers, 16 outer, 220 Hz): 11.6 against 12.0 dB, 28.6 % against
+    25.9 %; seed 3 (13 / 11 / 10, 220 Hz): 9.2 against 9.3 dB, 34.4 % against 36.5 %."""
+    from anc_audio import monitor
+    from anc_audio.arrangements import random_rig
+    from anc_audio.backends import open_backend
+    from anc_audio.calibration import calibrate
+
+    d = random_rig(seed, shape="sphere")
+    path = tmp_path / "random.yaml"
+    path.write_text(yaml.safe_dump(d))
+    r = rig.load(path)
+    s = study.run_case(study.Case(r, r.control.frequency_hz))
+    cal = calibrate(r, open_backend(r), tmp_path / "cal", figures=False, say=lambda line: None)
+    res = monitor.run(r, open_backend(r), cal, duration_s=30.0, before_s=4.0, display=False)
+    truth = res.summary["reduction_db"]["truth_mean"]
+    assert abs(s["reduction_db"]["error_sensors_mean"] - truth) <= 3.0, (s["reduction_db"], truth)
+    assert cal.estimation_error / 1.5 <= s["estimation_error"] <= 1.5 * cal.estimation_error
+
+
+def test_random_arrangements_are_rigs_with_everything_where_it_is_drawn():
+    from anc_audio.arrangements import INNER_M, LOUDSPEAKERS_M, OUTER_M, random_rig
+
+    for seed, shape in ((1, "sphere"), (4, "box"), (7, None)):
+        r = rig.from_dict(random_rig(seed, shape=shape), "<random>")
+        body = r.scene.body
+        for pts, (lo, hi) in ((r.scene.inner, INNER_M), (r.scene.actuators, LOUDSPEAKERS_M),
+                              (r.scene.outer, OUTER_M)):
+            d = body.distance(pts)
+            assert np.all((d >= lo - 1e-3) & (d <= hi + 1e-3)), d
+        assert 8 <= len(r.scene.inner) <= 40 and 6 <= len(r.scene.actuators) <= 30 and 6 <= len(r.scene.outer) <= 30
+        assert 150 <= r.control.frequency_hz <= 400
+    assert rig.from_dict(random_rig(4, shape="box"), "<b>").scene.body.shape == "box"
+    assert random_rig(3) == random_rig(3)  # the seed is the arrangement

@@ -1,0 +1,55 @@
+"""Does the study predict what calibrate and run deliver? Random arrangements (anc_audio.arrangements), each
+studied, then calibrated and run 30 s on the loopback simulator (--fast); one JSON line per case.
+
+    .venv/bin/python benchmarks/study_vs_run.py [--shape sphere|box] [--seeds 1 2 3 ...]
+
+Spheres take seconds (the exact series); a box's scene is a BEM run over the calibration grid (minutes).
+Prints, per case: the study's reduction at the error mics and estimation error (lambda by calibrate's rule)
+beside the run's truth (the scattered field at the outer mics, last 5 s) and the calibration's estimation
+error.
+"""
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shape", choices=("sphere", "box"), default="sphere")
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(range(1, 13)))
+    args = ap.parse_args()
+    from anc_audio import monitor, study
+    from anc_audio import rig as rigs
+    from anc_audio.arrangements import random_rig
+    from anc_audio.backends import open_backend
+    from anc_audio.calibration import calibrate
+
+    tmp = Path(tempfile.mkdtemp(prefix="anc-audio-study-vs-run-"))
+    for seed in args.seeds:
+        d = random_rig(seed, shape=args.shape)
+        path = tmp / f"{d['name']}.yaml"
+        path.write_text(yaml.safe_dump(d))
+        r = rigs.load(path)
+        t0 = time.perf_counter()
+        s = study.run_case(study.Case(r, r.control.frequency_hz))
+        cal = calibrate(r, open_backend(r), tmp / f"cal-{d['name']}", figures=False, say=lambda line: None)
+        res = monitor.run(r, open_backend(r), cal, duration_s=30.0, before_s=4.0, display=False)
+        red = res.summary["reduction_db"]
+        print(json.dumps({
+            "name": d["name"], "arrangement": d["description"],
+            "primary": "point" if "point" in d["scene"]["primary"] else "plane wave",
+            "study_reduction_db": round(s["reduction_db"]["error_sensors_mean"], 2),
+            "truth_reduction_db": round(red["truth_mean"], 2), "measured_reduction_db": round(red["measured_mean"], 2),
+            "study_estimation_error": round(s["estimation_error"], 4),
+            "calibrate_estimation_error": round(cal.estimation_error, 4), "lambda_rule": s["lambda_rule"],
+            "warnings": s["warnings"], "state": res.summary["state"],
+            "seconds": round(time.perf_counter() - t0, 1)}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
