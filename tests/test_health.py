@@ -67,16 +67,20 @@ def test_a_healthy_run_reads_what_its_calibration_predicts(sphere):
     assert np.allclose(np.diff(times), 0.5) and times[-1] == pytest.approx(14.0, abs=0.5)
 
 
-def test_the_kernel_predicts_the_mics_as_numpy_convolves_the_sources():
+@pytest.mark.parametrize("band_taps", [0, 9])
+def test_the_kernel_predicts_the_mics_as_numpy_convolves_the_sources(band_taps):
     """The prediction over a broadband band: every mic the sum of its sources through FIRs after bulk delays
-    (np.convolve), its residual against the measured mics and the prediction's energy summed in the kernel."""
+    (np.convolve), its residual against the measured mics and the prediction through the band-pass (none, or
+    9 taps), their energies summed in the kernel."""
     rng = np.random.default_rng(3)
     mics, A, K, N = 4, 3, 5, 400
     delay = rng.integers(0, 9, (mics, A + 1))
     h = rng.standard_normal((mics, A + 1, K))
     L = int(delay.max()) + K
+    band = rng.standard_normal(band_taps)
     pred = kernels.Prediction(delay, np.ascontiguousarray(h[:, :, ::-1]), np.zeros((A + 1, 2 * L)),
-                              np.zeros(1, np.int64), np.zeros((mics, 2)), np.zeros((1, mics, 2)))
+                              np.zeros(2, np.int64), band, np.zeros((2 * mics, 2 * band_taps)),
+                              np.zeros((mics, 2)), np.zeros((1, mics, 2)))
     src = rng.standard_normal((N, A + 1))  # the drives, then the reference
     y = np.zeros((N, mics))
     for m in range(mics):
@@ -86,6 +90,9 @@ def test_the_kernel_predicts_the_mics_as_numpy_convolves_the_sources():
     measured = y + residual
     for n in range(N):
         predict(pred, measured[n], src[n], src[n, A], A)
+    if band_taps:
+        y = np.stack([np.convolve(y[:, m], band)[:N] for m in range(mics)], axis=1)
+        residual = np.stack([np.convolve(residual[:, m], band)[:N] for m in range(mics)], axis=1)
     assert np.allclose(pred.sums[:, 0], np.sum(residual ** 2, axis=0), rtol=1e-9)
     assert np.allclose(pred.sums[:, 1], np.sum(y ** 2, axis=0), rtol=1e-9)
 
@@ -96,6 +103,28 @@ def test_a_healthy_broadband_run_reads_what_its_calibration_predicts_over_the_ba
     assert h["warnings"] == [] and h["windows"] >= 26
     assert h["inner_mismatch_max_db"] < -40 and h["outer_mismatch_max_db"] < -40  # measured -49 and -54 dB
     assert res.summary["reduction_db"]["measured_reliable"]
+
+
+def test_a_broadband_reference_input_is_compared_over_the_band_only(tmp_path):
+    """No primary output: the simulator plays white noise, wider than the control band, and the reference input
+    records it; outside the band the FIRs are not fitted, so the comparison is band-passed (without it this
+    healthy run warned at 1.0 s, mismatch -7 dB)."""
+    import copy
+
+    from anc_audio import rig as rigs
+    from conftest import SPHERE_RIG
+
+    d = copy.deepcopy(SPHERE_RIG)
+    d["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3}
+    d["control"].update(reference="broadband", taps=32, path_taps=32, band_hz=[60, 450])
+    d["channels"].pop("primary")
+    rig = rigs.from_dict(d, str(tmp_path / "sphere-reference.yaml"))
+    cal = calibrate(rig, open_backend(rig, cache_dir=tmp_path), tmp_path / "cal", figures=False,
+                    say=lambda line: None)
+    res = monitor.run(rig, open_backend(rig, cache_dir=tmp_path), cal, duration_s=16.0, before_s=4.0,
+                      display=False)
+    h = res.summary["health"]
+    assert h["warnings"] == [] and h["inner_mismatch_max_db"] < -40 and h["outer_mismatch_max_db"] < -40  # -52
 
 
 @pytest.mark.parametrize("items", [

@@ -75,11 +75,12 @@ def paths(calibration, firs=None):
 
 
 def noise_filter(band_hz, rate_hz, rms=NOISE_RMS, taps=NOISE_TAPS):
-    """Band-pass FIR at the control rate that turns unit white noise into the broadband drive (`rms`)."""
+    """Band-pass FIR at the control rate that turns unit white noise into the broadband drive (`rms`; None:
+    the filter of unit gain in the band, for the health's comparison over it)."""
     from scipy.signal import firwin
 
     h = firwin(taps, band_hz, pass_zero=False, fs=rate_hz, window=("kaiser", 8.0))
-    return h * (rms / np.sqrt(np.sum(h**2)))
+    return h if rms is None else h * (rms / np.sqrt(np.sum(h**2)))
 
 
 class Controller:
@@ -210,8 +211,10 @@ class Controller:
                                    f"do not match the rig's {n_i + m_o} mics and {A} actuators + reference at "
                                    f"{self.rate_hz:g} Hz")
         L = int(delay.max(initial=0)) + taps.shape[2]
+        band = noise_filter(self.band_hz, self.rate_hz, rms=None) if fir is not None else np.zeros(0)
         return kernels.Prediction(np.ascontiguousarray(delay), np.ascontiguousarray(taps[:, :, ::-1]),
-                                  np.zeros((A + 1, 2 * L)), np.zeros(1, np.int64), np.zeros((len(delay), 2)),
+                                  np.zeros((A + 1, 2 * L)), np.zeros(2, np.int64), band,
+                                  np.zeros((2 * len(delay), 2 * len(band))), np.zeros((len(delay), 2)),
                                   np.zeros((LOCKIN_SNAPSHOTS, len(delay), 2)))
 
     @property
@@ -312,7 +315,7 @@ class Controller:
         d, i, p = self.decimator.kernel_state(), self.interpolator.kernel_state(), self.watch.pred
         return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
                 self.noise.ring, self.noise.rng, self.fs, self.log, self.rec, self.watch.inputs, self.watch.lockin,
-                self.watch.snapshots, self.watch.taken, p.hist, p.pos, p.sums, p.snapshots)
+                self.watch.snapshots, self.watch.taken, p.hist, p.pos, p.rings, p.sums, p.snapshots)
 
     # ---------------------------------------------------------- steering
     def start_control(self):

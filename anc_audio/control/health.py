@@ -29,8 +29,10 @@ actuators' drives as played and the reference, h_ms FIRs at the control rate
 fitted over the band to the same FRFs (through the same chain; the primary's
 times its level when anc-audio drives it) with their bulk delays
 (:func:`prediction_firs`). A window's mismatch is then the energy of the
-residual y - y_pred over that of y_pred, 10 log10 of sum |r|^2 / sum |y_pred|^2
-(the tonal mismatch is this over the phasors). Predicting in the time domain
+residual y - y_pred over that of y_pred, both through the control band's
+band-pass (outside it the FIRs are not fitted, and a reference input's primary
+may play there), 10 log10 of sum |r|^2 / sum |y_pred|^2 (the tonal mismatch
+is this over the phasors). Predicting in the time domain
 leaves out what a window's spectra cannot: the responses that cross the
 window's edges (compared through the kernel's lock-in at frequencies across
 the band, the mismatch of a healthy run on paper-config3-broadband did not go

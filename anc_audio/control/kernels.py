@@ -63,14 +63,16 @@ block's |e|^2 in the smoothed level per control sample, the adaptation held afte
 (control samples), the primary's drive level; the input watch's thresholds: the magnitude that counts as
 clipped, the device frames of repeated samples that make an input flat and of blocks below its floor that make
 it dead, and the gap without a clipped sample that ends a clipping; the control samples per lock-in window."""
-Prediction = namedtuple("Prediction", "delay h_rev hist pos sums snapshots")
+Prediction = namedtuple("Prediction", "delay h_rev hist pos band rings sums snapshots")
 Prediction.__doc__ = """The mics predicted in the time domain from the drives and the reference (the health over a
 broadband reference's band): FIR `h_rev` (mics x sources x K, the taps reversed) after `delay` (mics x sources,
 control samples) from each source (the A actuators' drives as played, then the reference x) to each inner and outer
 mic through the whole chain; the sources' doubled ring `hist` (sources x 2 L, L the longest delay + K; its newest
-sample at ``pos[0]``); the running sums from the stream's start of each mic's squared residual (measured less
-predicted) and squared prediction (`sums`: mics x 2), copied into `snapshots` (S x mics x 2) with the lock-in's.
-No taps (K = 0): nothing predicted."""
+sample at ``pos[0]``, ``pos[1]`` that of `rings`); each mic's residual (measured less predicted) and prediction
+through the band-pass `band` (the control band: outside it the FIRs are not fitted, and a reference input's
+primary may play there), from their doubled rings `rings` (2 mics x 2 len(band)); the running sums from the
+stream's start of each mic's squared band-passed residual and prediction (`sums`: mics x 2), copied into
+`snapshots` (S x mics x 2) with the lock-in's. No taps (K = 0): nothing predicted; no band: not filtered."""
 Watch = namedtuple("Watch", "inputs floor freeze work lockin_w lockin snapshots taken pred")
 Watch.__doc__ = """The input watch: per input of Ports.in_cols, its state (`inputs`, columns IN_LAST ..), the
 mean square below which a block counts as dead (`floor`, 0: no level check; set by the main thread once the
@@ -490,7 +492,7 @@ def block_types(t):
         watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1],
                          lockin_w=float64[::1], lockin=m, snapshots=float64[:, :, ::1], taken=i,
                          pred=tuple_type(Prediction, delay=int64[:, ::1], h_rev=float64[:, :, ::1], hist=m, pos=i,
-                                         sums=m, snapshots=float64[:, :, ::1])))
+                                         band=float64[::1], rings=m, sums=m, snapshots=float64[:, :, ::1])))
 
 
 def _block_signature(t):

@@ -135,8 +135,8 @@ def lock_in(watch, k, dec_out, sig, io, n0, window):
 @njit(**_OPTS)
 def predict(pred, mics, u, x, A):
     """One control sample: the sources (the A drives `u`, the reference `x`) into the ring, every mic predicted
-    from them (y_m = sum over sources s of h_ms * s, after its delay) and its squared residual against the
-    measured `mics` and squared prediction added to ``pred.sums``."""
+    from them (y_m = sum over sources s of h_ms * s, after its delay), its residual against the measured `mics`
+    and the prediction through the band-pass ``pred.band``, and their squares added to ``pred.sums``."""
     hist, h = pred.hist, pred.h_rev
     L = hist.shape[1] // 2
     j = (pred.pos[0] + 1) % L
@@ -153,5 +153,27 @@ def predict(pred, mics, u, x, A):
             for i in range(K):
                 y += h[m, s, i] * hist[s, start + i]
         r = mics[m] - y
+        if pred.band.shape[0] > 0:
+            r, y = _band(pred, m, r, y, h.shape[0])
         pred.sums[m, 0] += r * r
         pred.sums[m, 1] += y * y
+
+
+@njit(**_OPTS)
+def _band(pred, m, r, y, mics):
+    """Mic m's residual `r` and prediction `y` into their rings, both returned through the band-pass (the ring
+    position advances after the last mic)."""
+    b, rings = pred.band, pred.rings
+    Lb = b.shape[0]
+    q = (pred.pos[1] + 1) % Lb
+    rings[m, q] = r
+    rings[m, q + Lb] = r
+    rings[mics + m, q] = y
+    rings[mics + m, q + Lb] = y
+    rb, yb = 0.0, 0.0
+    for i in range(Lb):  # the band's taps from the newest sample back (a linear-phase filter: any order)
+        rb += b[i] * rings[m, q + Lb - i]
+        yb += b[i] * rings[mics + m, q + Lb - i]
+    if m == mics - 1:
+        pred.pos[1] = q
+    return rb, yb
