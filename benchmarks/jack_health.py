@@ -70,7 +70,9 @@ def main():
     out = {k: s[k] for k in ("health", "faults", "xruns", "state", "reason", "reduction_db")}
     print(json.dumps(out, indent=1, default=str))
     print(sim.stdout.read().strip().splitlines()[-1])
-    bad = s["health"]["warnings"] or s["faults"] or s["state"] != "adapting"
+    # (frozen at the end by an xrun's 0.1 s hold is adapting all the same)
+    bad = s["health"]["warnings"] or s["faults"] or not (s["state"] == "adapting" or (
+        s["state"] == "frozen" and "xrun" in s["reason"]))
     jackd.terminate()
     jackd.wait(10)
     os._exit(1 if bad else 0)  # past PortAudio's clean-up, which asserts once its JACK server is gone
