@@ -44,11 +44,16 @@ def main():
             "name": d["name"], "arrangement": d["description"],
             "primary": "point" if "point" in d["scene"]["primary"] else "plane wave",
             "study_reduction_db": round(s["reduction_db"]["error_sensors_mean"], 2),
-            "truth_reduction_db": round(red["truth_mean"], 2), "measured_reduction_db": round(red["measured_mean"], 2),
+            "truth_reduction_db": _round(red.get("truth_mean")),
+            "measured_reduction_db": _round(red.get("measured_mean")),
             "study_estimation_error": round(s["estimation_error"], 4),
             "calibrate_estimation_error": round(cal.estimation_error, 4), "lambda_rule": s["lambda_rule"],
-            "warnings": s["warnings"], "state": res.summary["state"],
+            "warnings": s["warnings"], "state": res.summary["state"], "reason": res.summary["reason"],
             "seconds": round(time.perf_counter() - t0, 1)}), flush=True)
+
+
+def _round(v):
+    return None if v is None else round(v, 2)  # (no truth once the watchdog cut a diverging run)
 
 
 if __name__ == "__main__":
