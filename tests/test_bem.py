@@ -92,3 +92,17 @@ def test_no_spurious_peak_at_the_box_interior_resonance():
     # the plain direct formulation does go wrong there: this test can see a spurious peak
     cbie = roughness(response(0.0))
     assert cbie[1].max() > 3 * bm[1].max()
+
+
+def test_a_scene_computes_in_its_process_pool_after_a_bem_solve_in_this_process():
+    """The BEM starts GNU OpenMP's threads in this process; a pool that forked workers from it lost them at
+    once ("fork() called from a process already using GNU OpenMP", a study then a calibration's scene in one
+    script): the pool's workers come from a fork server."""
+    from anc_audio.acoustics import scene
+    from anc_audio.geometry import Body
+
+    spec = scene.SceneSpec(Body("box", (0.4, 0.3, 0.2)), "bem", (Source("point", (1.0, 0.2, 0.1), 1.204),),
+                           ((0.6, 0.0, 0.0), (0.0, 0.5, 0.1)), 343.0)
+    here = scene.transfer_at(spec, 150.0)[0]
+    tr = scene.compute(spec, np.array([120.0, 150.0]))  # the default pool
+    assert np.allclose(tr.present[1], here)

@@ -14,6 +14,7 @@ disk under a hash of everything they depend on.
 import dataclasses
 import hashlib
 import json
+import multiprocessing
 import os
 import time
 import zipfile
@@ -220,8 +221,11 @@ def single_thread_worker():
 
 
 def process_pool(workers=None):
-    """A process pool of `workers` (default: one per core) single-threaded workers."""
-    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, initializer=single_thread_worker)
+    """A process pool of `workers` (default: one per core) single-threaded workers, started by a fork server:
+    a worker forked from a process that has run the BEM (GNU OpenMP's threads) dies at once ("fork() called
+    from a process already using GNU OpenMP"), which a study followed by a scene in one process did."""
+    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, initializer=single_thread_worker,
+                               mp_context=multiprocessing.get_context("forkserver"))
 
 
 def _transfer_job(args):
