@@ -478,6 +478,8 @@ def test_ctrl_c_during_a_take_fades_the_sweep_out_then_ends_the_take(make_rig, s
     real, played = sim.process, []
 
     def watch(dac):
+        if not played:  # Ctrl+C 1 s after the stream's first block (not after the call: opening takes a while)
+            threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT)).start()
         played.append(dac[:, 0].copy())
         return real(dac)
 
@@ -485,7 +487,6 @@ def test_ctrl_c_during_a_take_fades_the_sweep_out_then_ends_the_take(make_rig, s
     t = np.arange(4 * 48000) / 48000
     drive = np.zeros((len(t), backend.outputs), np.float32)
     drive[:, 0] = 0.5 * np.sin(2 * np.pi * 280 * t)
-    threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT)).start()
     with pytest.raises(Interrupted) as info:
         playrec(backend, drive)
     assert info.value.signum == signal.SIGINT
