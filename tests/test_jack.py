@@ -151,17 +151,11 @@ def test_a_jack_server_that_dies_during_calibration_ends_it_in_one_line(tmp_path
         cal = subprocess.Popen([sys.executable, "-m", "anc_audio", "calibrate", "paper-config3", "--backend",
                                 "soundcard", "--device", "anc-sim-dies", "--yes", "--out", str(tmp_path / "cal")],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        import jack
-
-        # inside the first takes: once calibrate's stream is connected to the virtual interface (a kill before
-        # it opens leaves PortAudio's own assertion on stderr), then a second more
-        watcher = jack.Client("anc-audio-watch", no_start_server=True, servername=name)
-        port = watcher.get_ports("anc-sim-dies:", is_output=True)[0]  # a capture port of the virtual interface
-        deadline = time.monotonic() + 60.0
-        while not watcher.get_all_connections(port) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        watcher.close()
-        time.sleep(1.0)
+        # inside the first takes (the calibration runs for minutes): killed before its stream opens, PortAudio
+        # prints its own assertion on stderr, and a start took more than 6 s on a loaded machine. (No JACK
+        # client of this process watches for the stream: one closed here before the kill crashed a later
+        # garbage collection of the test session.)
+        time.sleep(12.0)
         server.send_signal(signal.SIGKILL)
         t0 = time.monotonic()
         out, err = cal.communicate(timeout=30)
