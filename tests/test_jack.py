@@ -132,6 +132,12 @@ def test_the_tests_run_their_own_jack_server(jack_server, sim_jack):
         client.close()
 
 
+def _connected(server, client):
+    """True when a port of `client` on the JACK server `server` is connected (jack_lsp -c indents the peers)."""
+    out = subprocess.run(["jack_lsp", "-s", server, "-c", client], capture_output=True, text=True, timeout=10)
+    return any(line.startswith(" ") for line in out.stdout.splitlines())
+
+
 def test_a_jack_server_that_dies_during_calibration_ends_it_in_one_line(tmp_path):
     """jackd killed during a take of `calibrate` through the sound-card backend: the device is reported
     within 2 s of silence, the process exits (no hang in PortAudio, no abort at exit), nothing is written."""
@@ -151,11 +157,15 @@ def test_a_jack_server_that_dies_during_calibration_ends_it_in_one_line(tmp_path
         cal = subprocess.Popen([sys.executable, "-m", "anc_audio", "calibrate", "paper-config3", "--backend",
                                 "soundcard", "--device", "anc-sim-dies", "--yes", "--out", str(tmp_path / "cal")],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        # inside the first takes (the calibration runs for minutes): killed before its stream opens, PortAudio
-        # prints its own assertion on stderr, and a start took more than 6 s on a loaded machine. (No JACK
-        # client of this process watches for the stream: one closed here before the kill crashed a later
-        # garbage collection of the test session.)
-        time.sleep(12.0)
+        # inside the first take (the calibration runs for minutes), once its stream is connected to sim-jack:
+        # killed while PortAudio opens the stream, PortAudio prints its own assertion on stderr; a fixed wait
+        # missed on a loaded machine or a cold numba cache. jack_lsp, a process of its own, watches (a JACK
+        # client of this process, closed before the kill, crashed a later garbage collection of the session).
+        deadline = time.monotonic() + 120.0
+        while not _connected(name, "anc-sim-dies"):
+            assert cal.poll() is None and time.monotonic() < deadline, cal.communicate()
+            time.sleep(0.2)
+        time.sleep(1.0)
         server.send_signal(signal.SIGKILL)
         t0 = time.monotonic()
         out, err = cal.communicate(timeout=30)

@@ -154,8 +154,9 @@ class SoundcardStream:
     """A sounddevice stream that raises the callback's errors again in the main thread.
 
     Stopping and closing never hang the caller: a device that stopped answering (a JACK server that
-    died) can leave PortAudio's close waiting for ever; after CLOSE_S the stream is left behind and
-    :func:`stuck` tells the command line to exit without PortAudio's clean-up.
+    died) can leave PortAudio's close waiting for ever, or abort the process on an assertion. A stream
+    marked ``stalled`` is never touched again, one whose stop or close takes more than CLOSE_S is left
+    behind, and :func:`stuck` tells the command line to exit without PortAudio's clean-up.
     """
 
     def __init__(self, stream, guard):
@@ -187,8 +188,12 @@ class SoundcardStream:
     def _end(self, method):
         if self._closed:
             return
-        if self.stalled:  # the device does not answer: abort, never wait for the buffers to drain
-            method = "close"
+        if self.stalled:  # the device does not answer: leave the stream to the process's exit
+            # PortAudio's abort and close talk to the device: on a JACK server that died they fail, and the
+            # close's clean-up asserts (Debian's PortAudio aborts the process: CleanUpStream, pa_jack.c).
+            self._closed = True
+            _stuck.append("stream left behind")
+            return
         calls = {"stop": lambda: self._stream.stop(ignore_errors=True),
                  "abort": lambda: self._stream.abort(ignore_errors=True),
                  "close": lambda: (self._stream.abort(ignore_errors=True), self._stream.close(ignore_errors=True))}
