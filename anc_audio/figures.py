@@ -143,13 +143,15 @@ def run_figure(result, path):
         a.set_title(f"{s['name']} at {where}: stopped before control ran long enough to evaluate", fontsize=9)
     a.grid(alpha=0.3)
     pm = result.per_mic
+    unit = "dB FS"
     if pm:
         mics = np.arange(1, len(pm["scattered_before"]) + 1)
-        b.plot(mics, 20 * np.log10(pm["scattered_before"] + 1e-12), "o-", label="without control")
-        b.plot(mics, 20 * np.log10(pm["scattered_after"] + 1e-12), "s-", label="with control")
+        unit = pm["level_unit"]
+        b.plot(mics, pm["scattered_before_level"], "o-", label="without control")
+        b.plot(mics, pm["scattered_after_level"], "s-", label="with control")
         b.legend()
     b.set_xlabel("outer mic")
-    b.set_ylabel("scattered field in the band (dB FS)" if s.get("band_hz") else "scattered field at f0 (dB FS)")
+    b.set_ylabel(f"scattered field in the band ({unit})" if s.get("band_hz") else f"scattered field at f0 ({unit})")
     b.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)

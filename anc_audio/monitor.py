@@ -27,6 +27,7 @@ from .control.health import Health, lockin_frequencies, prediction_firs, warning
 from .control.inputs import InputWatch, fault_lines
 from .control.swap import DeadMics
 from .files import describe
+from .levels import amplitude_levels
 
 EXIT_OK, EXIT_DIVERGED = 0, 3  # after SIGINT or SIGTERM: 128 + the signal's number (130, 143)
 QUIET_BLOCKS = 3  # silent blocks kept running (and logged) after the fade-out on Ctrl+C, before closing
@@ -215,12 +216,16 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if reductions:
         reductions.update(measured_reliability(inputs.faults, health.warnings, windows[0], after,
                                                dropped=dead.changes))
+    for k in ("scattered_before", "scattered_after"):  # the levels, in dB SPL where the mics' sensitivities are known
+        if k in per_mic:
+            per_mic[f"{k}_level"], unit = amplitude_levels(per_mic[k], rig, rig.channels.outer, peak=not ctl.broadband)
+            per_mic["level_unit"] = unit
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
         "band_hz": list(ctl.band_hz) if ctl.broadband else None,
         "reduction_db": reductions,
-        "per_mic": {k: np.round(v, 6).tolist() for k, v in per_mic.items()},
+        "per_mic": {k: v if isinstance(v, str) else np.round(v, 6).tolist() for k, v in per_mic.items()},
         "converged_after_s": converged_after_s(ctl, before_s),
         "xruns": int(ctl.xruns),
         "callback": {"mean_ms": float(cb.mean()) if cb.size else 0.0,
@@ -409,16 +414,19 @@ class _Live:
             if self.health.open():
                 title += " - NO LONGER MATCHES THE RIG"
         t = Table(title=title)
-        for col in ("outer mic", "estimated (dB FS)", "measured scattered (dB FS)", "reduction (dB)"):
+        outer = ctl.rig.channels.outer
+        _, unit = amplitude_levels(np.ones(len(outer)), ctl.rig, outer, peak=not ctl.broadband)
+        for col in ("outer mic", f"estimated ({unit})", f"measured scattered ({unit})", "reduction (dB)"):
             t.add_column(col, justify="right")
         lv = self._levels()
         if lv is None:
             return t
         E, S = lv
+        e_db, _ = amplitude_levels(np.abs(E) + 1e-300, ctl.rig, outer, peak=not ctl.broadband)
+        s_db, _ = amplitude_levels(np.abs(S) + 1e-300, ctl.rig, outer, peak=not ctl.broadband)
         for m in range(len(E)):
             red = ""
             if self.before is not None and ctl.block * ctl.block_s > self.windows[0][1] + 1:
                 red = f"{20 * np.log10(abs(self.before[1][m]) / max(abs(S[m]), 1e-300)):.1f}"
-            t.add_row(str(m + 1), f"{20 * np.log10(abs(E[m]) + 1e-300):.1f}",
-                      f"{20 * np.log10(abs(S[m]) + 1e-300):.1f}", red)
+            t.add_row(f"{m + 1} (input {outer[m]})", f"{e_db[m]:.1f}", f"{s_db[m]:.1f}", red)
         return t

@@ -35,6 +35,12 @@ class Device:
     latency: object = "low"  # 'low', 'high' or seconds
     inputs: int = 0  # input channels of the device
     outputs: int = 0  # output channels of the device
+    full_scale_v: object = None  # the input voltage (peak) that reads full scale, for sensitivities in V/Pa
+    mic_sensitivity: tuple = ()  # (input channel, dBFS of 94 dB SPL) pairs of the mics whose sensitivity is known
+
+    def sensitivity_dbfs(self, channel):
+        """The RMS level (dBFS) that input `channel` reads for 94 dB SPL (1 Pa RMS), or None where unknown."""
+        return dict(self.mic_sensitivity).get(channel)
 
 
 @dataclass(frozen=True)
@@ -260,7 +266,7 @@ def _name(r, value):
 
 def _device(r, data, channels, backend):
     d = r.mapping(data or {}, "device", optional=("name", "samplerate_hz", "blocksize", "latency", "inputs",
-                                                  "outputs"))
+                                                  "outputs", "full_scale_v", "mic_sensitivity"))
     get = _defaults(d, Device)  # a key's value, else the dataclass's own default
     name = d.get("name")
     if isinstance(name, bool) or (name is not None and not isinstance(name, (str, int))):
@@ -278,6 +284,9 @@ def _device(r, data, channels, backend):
         for key in ("inputs", "outputs"):
             if key not in d:
                 r.fail(f"device.{key}", "missing: a sound-card rig states its device's channel count")
+    full_scale_v = d.get("full_scale_v")
+    if full_scale_v is not None:
+        full_scale_v = r.number(full_scale_v, "device.full_scale_v", "V", low=0.0, open_low=True)
     return Device(
         name=name,
         samplerate_hz=r.integer(get("samplerate_hz"), "device.samplerate_hz", "Hz", low=8000, high=384000),
@@ -285,7 +294,56 @@ def _device(r, data, channels, backend):
         latency=latency,
         inputs=r.integer(d.get("inputs", default_in), "device.inputs", "channels", low=1),
         outputs=r.integer(d.get("outputs", default_out), "device.outputs", "channels", low=1),
+        full_scale_v=full_scale_v,
+        mic_sensitivity=_sensitivities(r, d.get("mic_sensitivity"), channels, full_scale_v),
     )
+
+
+SENSITIVITY_UNITS = {"dbfs": None, "v/pa": 1.0, "mv/pa": 1e-3}
+
+
+def _sensitivities(r, value, channels, full_scale_v):
+    """``device.mic_sensitivity``: one value for every mic, or a mapping of input channel to value; each a
+    number (the dBFS that 94 dB SPL reads) or text with its unit ("-26 dBFS", "12.5 mV/Pa", "0.05 V/Pa": a
+    voltage needs ``device.full_scale_v``). Returns sorted (channel, dBFS of 94 dB SPL) pairs."""
+    key = "device.mic_sensitivity"
+    mics = channels.inner + channels.outer
+    if value is None:
+        return ()
+    if isinstance(value, dict):
+        items = []
+        for ch, v in value.items():
+            k = f"{key}[{ch}]"
+            if isinstance(ch, bool) or not isinstance(ch, int) or ch not in mics:
+                r.fail(k, f"{ch!r} is not the input channel of a mic (inner or outer) of this rig")
+            items.append((ch, v, k))
+    else:
+        items = [(ch, value, key) for ch in mics]
+    out = []
+    for ch, v, k in items:
+        if isinstance(v, str):
+            num, _, unit = v.strip().partition(" ")
+            try:
+                number = float(num)
+            except ValueError:
+                number = None
+            if number is None or unit.strip().lower() not in SENSITIVITY_UNITS or not np.isfinite(number):
+                r.fail(k, f"{v!r}: expected a number with its unit: dBFS (the level 94 dB SPL reads), V/Pa or mV/Pa")
+            scale = SENSITIVITY_UNITS[unit.strip().lower()]
+            if scale is not None:
+                if number <= 0:
+                    r.fail(k, f"{v!r}: a sensitivity in {unit.strip()} must be above 0")
+                if full_scale_v is None:
+                    r.fail(k, f"{v!r}: a sensitivity in {unit.strip()} needs device.full_scale_v (the input "
+                              "voltage, peak, that reads full scale) to be read in dBFS")
+                number = float(20 * np.log10(number * scale / full_scale_v))
+        else:
+            number = r.number(v, k, "dBFS")
+        if number >= 0:
+            r.fail(k, f"{number:g} dBFS: 94 dB SPL would read at or above full scale; give the level in dBFS "
+                      "(below 0) or the sensitivity in V/Pa or mV/Pa")
+        out.append((int(ch), round(number, 3)))
+    return tuple(sorted(out))
 
 
 def _check_channels(r, ch, device):
