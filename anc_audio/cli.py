@@ -210,6 +210,32 @@ def cmd_calibrate(args):
     return 0
 
 
+def cmd_probe(args):
+    from .probe import probe
+    from .report import print_probe, progress_bar
+
+    r = load_rig(args.rig)
+    backend = _backend(args, r)
+
+    def prompt(message):
+        if args.yes:
+            print(f"{message}: --yes, going on")
+            return None
+        return input(f"{message} ")
+
+    with progress_bar("probe", 1) as bar:
+        summary = probe(r, backend, prompt=prompt, progress=lambda done, total, _: bar(done, total),
+                        calibrator_db=args.calibrator,
+                        calibrator_hz=args.calibrator_hz)
+    print_probe(summary)
+    write_json(args.json, summary)
+    problems = len(summary["mismatches"]) + len(summary["faults"])
+    if problems:
+        raise AncError(f"probe: {len(summary['mismatches'])} wiring mismatch(es) and {len(summary['faults'])} "
+                       "input fault(s), listed above: fix them (or the rig file) before calibrating")
+    return 0
+
+
 def cmd_identify(args):
     from .calibration import identify_folder
     from .report import print_calibration
@@ -422,6 +448,7 @@ A rig file (YAML) describes the interface's channels, or a simulated rig that re
 EPILOG = """typical session:
   anc-audio demo                      calibrate and run the bundled simulated rig (paper-config3)
   anc-audio check RIG                 validate a rig file (anything a later command would refuse)
+  anc-audio probe RIG                 pre-flight: input levels, which inputs hear each output, wiring mismatches
   anc-audio calibrate RIG             sweeps with the body in place and removed -> calibrate/NAME/
   anc-audio run RIG                   the controller, live levels; Ctrl+C fades out and stops
   anc-audio study RIG                 what the arrangement can achieve, from the physics alone
@@ -494,6 +521,18 @@ def build_parser():
     _backend_args(p)
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("probe", help="pre-flight: every input's level and state, which inputs hear each output "
+                                     "(delay, polarity), mismatches with the rig's channel map")
+    p.add_argument("rig", help="rig file, or the name of a bundled rig")
+    p.add_argument("--yes", action="store_true", help="answer the prompts for scripts")
+    p.add_argument("--calibrator", type=float, metavar="DB", help="then read a sound calibrator of DB dB SPL "
+                   "(e.g. 94) held on one mic at a time: each mic's sensitivity, for device.mic_sensitivity")
+    p.add_argument("--calibrator-hz", type=float, default=1000.0, metavar="HZ",
+                   help="the calibrator's frequency (default 1000)")
+    _backend_args(p)
+    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.set_defaults(func=cmd_probe)
 
     p = sub.add_parser("identify", help="identify again from the FRFs stored in a calibration folder")
     p.add_argument("folder", help="calibration folder (e.g. calibrate/paper-config3)")

@@ -78,8 +78,8 @@ def progress_bar(label, total):
                   transient=False) as prog:
         task = prog.add_task(label, total=total)
 
-        def advance(done, _total):
-            prog.update(task, completed=done)
+        def advance(done, total):
+            prog.update(task, completed=done, total=total)
 
         yield advance
 
@@ -249,3 +249,52 @@ def print_bench(res):
         s = res["simulator"]
         print(f"loopback simulator ({s['rig']}, block {s['blocksize']}): real-time factor {s['median']:.1f} "
               f"(median of {len(s['runs'])}), {s['us_per_block']:.0f} us per block")
+
+
+def print_probe(s):
+    """The probe's tables: every input's level and state, then each output's first inputs, then what is wrong."""
+    from rich.console import Console
+    from rich.table import Table
+
+    def db(v):
+        return "silent" if v is None else f"{v:.1f}"
+
+    spl = any(e["rms_db_spl"] is not None for e in s["inputs"])
+    t = Table(title=f"probe of {s['rig']}: inputs, {s['samplerate_hz']} Hz (dBFS: RMS re full scale)")
+    cols = ("input", "role", "RMS dBFS", "peak dBFS", "band floor dBFS") + (("dB SPL",) if spl else ()) + ("state",)
+    for col in cols:
+        t.add_column(col, justify="right")
+    for e in s["inputs"]:
+        row = [str(e["input"]), e["role"], db(e["rms_dbfs"]), db(e["peak_dbfs"]), db(e["floor_dbfs"])]
+        if spl:
+            row.append("" if e["rms_db_spl"] is None else f"{e['rms_db_spl']:.1f}")
+        t.add_row(*row, e["state"] if e["state"] == "ok" else f"[bold red]{e['state']}[/]")
+    w = Table(title="wiring: the input that hears each output first (delay, polarity), the next ones (ms)")
+    for col in ("output", "role", "heard first at", "as early", "next"):
+        w.add_column(col, justify="left")
+    for o in s["wiring"]:
+        h = o["heard"]
+        n = len(o["first"])
+        first = (f"input {h[0]['input']} ({h[0]['role']}) {1e3 * h[0]['delay_s']:.2f} ms "
+                 f"{'+' if h[0]['polarity'] > 0 else '-'}") if h else "[bold red]no input[/]"
+        w.add_row(str(o["output"]), o["role"], first, ", ".join(str(x["input"]) for x in h[1:n]),
+                  ", ".join(f"{x['input']} ({1e3 * x['delay_s']:.2f})" for x in h[n:n + 2]))
+    console = Console()
+    console.print(t)
+    console.print(w)
+    trip = s["round_trip_s"]
+    console.print("round trip: " + ("unknown" if trip is None else f"{1e3 * trip:.2f} ms")
+                  + f" ({s['round_trip_from']})")
+    for line in s["mismatches"]:
+        console.print(f"[bold red]mismatch:[/] {line}")
+    for f in s["faults"]:
+        console.print(f"[bold red]fault:[/] input {f['channel']} ({f['role']}) {f['kind']}")
+    if not s["mismatches"] and not s["faults"]:
+        console.print("wiring and inputs as the rig says")
+    sens = s.get("sensitivity")
+    if sens:
+        for line in sens["notes"]:
+            console.print(f"calibrator: {line}")
+        if sens["mic_sensitivity"]:
+            console.print("for the rig file (dBFS that 94 dB SPL reads):\n  device:\n    mic_sensitivity: {"
+                          + ", ".join(f"{c}: {v:g}" for c, v in sens["mic_sensitivity"].items()) + "}")

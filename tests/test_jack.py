@@ -186,3 +186,39 @@ def test_a_jack_server_that_dies_during_calibration_ends_it_in_one_line(tmp_path
 
         for f in Path("/dev/shm").glob(f"jack*_{name}_*"):  # what the killed server left of its own
             f.unlink(missing_ok=True)
+
+
+def test_probe_through_jack_names_the_cables_swapped_against_the_rig_file(jack_server, tmp_path):
+    """sim-jack runs the rig as it is really wired (loudspeaker cables 1 and 3 swapped); `probe` reads its
+    interface through PortAudio with the rig's file and names both outputs, exit status 1."""
+    import json
+
+    import yaml
+
+    from conftest import SPHERE_RIG
+
+    rig_file, wired_file = tmp_path / "sphere-test.yaml", tmp_path / "wired" / "sphere-test.yaml"
+    wired_file.parent.mkdir()
+    rig_file.write_text(yaml.safe_dump(SPHERE_RIG))
+    wired = json.loads(json.dumps(SPHERE_RIG))
+    wired["channels"]["actuators"] = [3, 2, 1]
+    wired_file.write_text(yaml.safe_dump(wired))
+    sim = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", str(wired_file), "--name", "anc-sim-wired"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert "ready" in sim.stdout.readline()
+        out = subprocess.run([sys.executable, "-m", "anc_audio", "probe", str(rig_file), "--backend", "soundcard",
+                              "--device", "anc-sim-wired", "--yes", "--json", str(tmp_path / "p.json")],
+                             capture_output=True, text=True, timeout=300)
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    assert out.returncode == 1, (out.stdout[-2000:], out.stderr)
+    assert out.stderr == ("anc-audio: error: probe: 2 wiring mismatch(es) and 0 input fault(s), listed above: fix "
+                          "them (or the rig file) before calibrating\n")
+    s = json.loads((tmp_path / "p.json").read_text())
+    assert [m.split(";")[0] for m in s["mismatches"]] == ["output 1 is heard first at input 3",
+                                                         "output 3 is heard first at input 1"]
+    assert all("(it sounds like actuator" in m for m in s["mismatches"])
+    # JACK's graph adds whole periods to the loopback's round trip, never less than it
+    assert s["round_trip_s"] >= 0.003 + 256 / 48000 and s["wiring"][3]["first"] == [8]

@@ -164,6 +164,7 @@ class Simulator:
         self._rng_hiss = np.random.default_rng(7)
         self._scale = self.mic_scale.copy()  # full scale per Pa of each mic, faults included
         self._xruns_pending = 0
+        self._calibrator = None  # (mic, amplitude in Pa, radians per sample, first sample) while one is held
         self._truth_on = False
         self._truth = collections.deque()
         self._primary_signal = ("tone", rig.control.frequency_hz, PRIMARY_DRIVE)
@@ -288,6 +289,18 @@ class Simulator:
         else:
             self._overdrive[mics] = 10 ** (gain_db / 20)
         self._scale = self.mic_scale * self._overdrive[:-1] * ~self._dead[:-1]
+
+    def hold_calibrator(self, channel, spl_db=94.0, frequency_hz=1000.0):
+        """A sound calibrator held on the mic of input `channel` (1-based): a tone of `spl_db` dB SPL (RMS) at
+        `frequency_hz` at its capsule, on top of what it hears, until :meth:`release_calibrator`."""
+        m = self._mic_index(channel)
+        if m == self.mics:
+            raise DeviceError(f"input channel {channel} is the reference, not a mic")
+        amplitude = np.sqrt(2) * P_REF * 10 ** (spl_db / 20)
+        self._calibrator = (m, amplitude, 2 * np.pi * frequency_hz / self.rate_hz, self.samples)
+
+    def release_calibrator(self):
+        self._calibrator = None
 
     def clear_faults(self):
         """Every mic works again."""
@@ -434,6 +447,10 @@ class Simulator:
         if self.noise:
             acoustic += self._noise_sigma * self._rng_noise.standard_normal((k, self.mics))
         pressure = self._interpolator.process(acoustic, frames)
+        held = self._calibrator
+        if held is not None:
+            m, amplitude, w, start = held
+            pressure[:, m] += amplitude * np.sin(w * (self.samples - start + np.arange(frames)))
         if self._truth_on:
             parts = np.concatenate([incident, scattered, act], axis=1).astype(float)
             self._truth.append((self.samples, self._truth_interpolator.process(parts, frames).copy()))
