@@ -236,12 +236,32 @@ def cmd_probe(args):
     return 0
 
 
+def cmd_export(args):
+    from .calibration.exchange import export
+
+    if args.sofa is None and args.wav is None:
+        raise AncError("export: give --sofa FILE, --wav DIR or both")
+    for path in export(args.folder, sofa=args.sofa, wav=args.wav):
+        print(f"wrote {path}")
+    return 0
+
+
 def cmd_identify(args):
-    from .calibration import identify_folder
+    from .calibration import identify_folder, identify_from
     from .report import print_calibration
 
-    cal = identify_folder(args.folder, lam=args.lam)
-    summary = {**cal.summary(), "folder": str(args.folder)}
+    if args.source is not None:
+        if args.rig is None or args.folder is not None:
+            raise AncError("identify --from FILE needs --rig RIG (and --out DIR, not a folder to identify again)")
+        r = load_rig(args.rig)
+        folder = Path(args.out) if args.out else Path("calibrate") / r.name
+        cal = identify_from(args.source, r, folder, lam=args.lam)
+    else:
+        if args.folder is None or args.rig is not None or args.out is not None:
+            raise AncError("identify FOLDER identifies a calibration folder again; --rig and --out go with --from")
+        folder = args.folder
+        cal = identify_folder(folder, lam=args.lam)
+    summary = {**cal.summary(), "folder": str(folder)}
     print_calibration(summary)
     write_json(args.json, summary)
     return 0
@@ -449,6 +469,7 @@ EPILOG = """typical session:
   anc-audio demo                      calibrate and run the bundled simulated rig (paper-config3)
   anc-audio check RIG                 validate a rig file (anything a later command would refuse)
   anc-audio probe RIG                 pre-flight: input levels, which inputs hear each output, wiring mismatches
+  anc-audio export DIR --sofa F.sofa  a calibration's FRFs and impulse responses for other tools (SOFA, WAV)
   anc-audio calibrate RIG             sweeps with the body in place and removed -> calibrate/NAME/
   anc-audio run RIG                   the controller, live levels; Ctrl+C fades out and stops
   anc-audio study RIG                 what the arrangement can achieve, from the physics alone
@@ -534,12 +555,25 @@ def build_parser():
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_probe)
 
-    p = sub.add_parser("identify", help="identify again from the FRFs stored in a calibration folder")
-    p.add_argument("folder", help="calibration folder (e.g. calibrate/paper-config3)")
+    p = sub.add_parser("identify", help="identify again from the FRFs stored in a calibration folder, or build a "
+                                        "calibration from another tool's measurements (--from)")
+    p.add_argument("folder", nargs="?", help="calibration folder (e.g. calibrate/paper-config3)")
+    p.add_argument("--from", dest="source", metavar="FILE", help="measurements made elsewhere: a SOFA file "
+                   "(GeneralTF-E or GeneralFIR-E) or a folder of WAV impulse responses with its map.yaml")
+    p.add_argument("--rig", help="with --from: the rig the measurements are of")
+    p.add_argument("--out", metavar="DIR", help="with --from: the calibration folder (default: calibrate/NAME)")
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
                    help="as for calibrate (default: the stored rig's calibration.lambda)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("export", help="write a calibration's measurements for other tools: SOFA (AES69), WAV "
+                                      "impulse responses")
+    p.add_argument("folder", help="calibration folder (e.g. calibrate/paper-config3)")
+    p.add_argument("--sofa", metavar="FILE", help="FILE (GeneralTF-E: the FRFs) and FILE-ir.sofa (GeneralFIR-E)")
+    p.add_argument("--wav", metavar="DIR", help="one multichannel WAV impulse response per stage and source, and "
+                   "map.yaml")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("run", help="run the controller: FELMS on the scattered-error estimate, live levels")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")

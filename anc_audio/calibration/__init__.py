@@ -2,6 +2,8 @@
 
 :func:`calibrate` runs the stages on a backend and writes ``calibrate/NAME/``;
 :func:`identify_folder` recomputes the identification from the stored FRFs;
+:func:`identify_from` builds a calibration from another tool's measurements
+(:mod:`~anc_audio.calibration.exchange`: SOFA, WAV impulse responses);
 :func:`~anc_audio.calibration.store.load` reads a calibration back for a rig
 and refuses it when the rig no longer matches.
 """
@@ -131,6 +133,29 @@ def identify_folder(folder, lam=None, figures=True, say=None):
     except OSError as exc:
         raise CalibrationError(f"{folder}: cannot write the identified paths ({describe(exc)}): the folder is "
                                "as it was") from None
+    for line in said:
+        (say or print)(line)
+    return cal
+
+
+def identify_from(path, rig, out, lam=None, figures=True, say=None):
+    """A calibration of `rig` in `out` from measurements made elsewhere: a SOFA file (GeneralTF-E or
+    GeneralFIR-E) or a folder of WAV impulse responses with its map.yaml (see
+    :mod:`~anc_audio.calibration.exchange`). Refuses an `out` that anc-audio did not write."""
+    from . import exchange
+
+    key = matching.rig_key(rig)
+    out = Path(out)
+    store.check_out(out)
+    stages = exchange.read_stages(path, rig)
+    cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
+                            temperature_c=rig.calibration.temperature_c)
+    cal.notes.append(f"imported from {path}: no noise floors unless the file carries them (lambda auto then "
+                     "falls back to GCV)")
+    try:
+        said = store.write(out, key, stages, cal, figures=figures, through={})  # {}: through what, not known
+    except OSError as exc:
+        raise CalibrationError(f"{out}: cannot write the calibration ({describe(exc)})") from None
     for line in said:
         (say or print)(line)
     return cal

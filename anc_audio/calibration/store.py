@@ -352,7 +352,7 @@ def check_backend(calibration, backend):
     """Refuse a stored calibration measured through another kind of backend or device than `backend`: the
     round trip of its paths would differ."""
     was, now = calibration.measured_with, measured_with(backend)
-    if was not in (None, now):
+    if was and was != now:  # None or {}: not known (an import of another tool's measurements)
         raise CalibrationError(f"{calibration.folder / 'calibration.yaml'}: measured through {was['backend']} "
                                f"{was['device']!r}, now run through {now['backend']} {now['device']!r}: the round trip "
                                "differs; calibrate again through this one")

@@ -1,0 +1,366 @@
+"""A calibration's measurements out to other tools, and measurements of other tools in (docs/design.md 5).
+
+Out (``anc-audio export``): the FRFs of both stages as SOFA (AES69) GeneralTF-E:
+measurements M = (body present, body removed), receivers R = the mics (inner,
+then outer, in the rig's order), emitters E = the loudspeakers (actuators, then
+the primary), N = the calibration frequencies; the noise floors ride along as
+the custom variable ``NoiseFloor`` (MRNE), so that ``lambda: auto`` chooses the
+same lambda again. The impulse responses as GeneralFIR-E and as WAV files (one
+multichannel file per stage and source, a column per mic, with ``map.yaml``):
+the impulse response of :func:`impulse_responses`, whose DFT is the FRFs on the
+calibration grid and zero outside the calibration band (band-limited: it rings
+at the band's edges; what a calibration measured, nothing invented).
+
+In (``anc-audio identify --from``): a GeneralTF-E or GeneralFIR-E file, or a
+folder of WAV impulse responses with its ``map.yaml``, checked against the
+rig's mics, sources and band, become the two stages of a calibration, and the
+identification runs on them as on a measurement of anc-audio's own.
+"""
+
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import AncError, CalibrationError
+from ..files import describe, plain
+from .measure import STAGES, Stage, frequency_grid, sources
+
+MAP = "map.yaml"
+WRITTEN_BY = "anc-audio"
+
+
+def _sofar():
+    try:
+        import sofar
+    except ImportError:
+        raise AncError("SOFA files need sofar, the extra 'exchange': pip install 'anc-audio[exchange]'") from None
+    return sofar
+
+
+def _soundfile():
+    try:
+        import soundfile
+    except (ImportError, OSError):
+        raise AncError("WAV files need soundfile (and libsndfile), the extra 'exchange': pip install "
+                       "'anc-audio[exchange]'") from None
+    return soundfile
+
+
+# ------------------------------------------------------------------ the transforms
+def impulse_responses(frequencies, frf, rate_hz):
+    """The impulse responses (N x ...) whose DFT bins are `frf` (F x ...) on the calibration grid.
+
+    N = rate / (the grid's step), rounded; each bin inside the grid's span takes the FRF linearly interpolated
+    there (exact where the grid's frequencies are bins: a step that divides the rate), every other bin zero.
+    """
+    f = np.asarray(frequencies, float)
+    step = float(np.median(np.diff(f))) if f.size > 1 else float(f[0])
+    n = int(round(rate_hz / step))
+    bins = np.arange(n // 2 + 1) * rate_hz / n
+    inside = (bins >= f[0] - 1e-9) & (bins <= f[-1] + 1e-9)
+    flat = frf.reshape(len(f), -1)
+    spec = np.zeros((len(bins), flat.shape[1]), complex)
+    for j in range(flat.shape[1]):
+        spec[inside, j] = np.interp(bins[inside], f, flat[:, j].real) + 1j * np.interp(bins[inside], f, flat[:, j].imag)
+    return np.fft.irfft(spec, n, axis=0).reshape((n,) + frf.shape[1:])
+
+
+def frequency_responses(ir, rate_hz, frequencies):
+    """FRFs (F x ...) at `frequencies` of impulse responses (N x ...), time zero at their first sample
+    (H(f) = sum_n h[n] exp(-j 2 pi f n / fs), the project's convention)."""
+    n = np.arange(ir.shape[0])
+    E = np.exp(-2j * np.pi * np.outer(np.asarray(frequencies, float), n) / rate_hz)
+    return (E @ ir.reshape(ir.shape[0], -1)).reshape((len(frequencies),) + ir.shape[1:])
+
+
+# ------------------------------------------------------------------ names and places
+def _labels(key):
+    """(receiver labels, emitter labels) of a rig key: 'input 3 (inner)', 'actuator 2 (output 2)', ..."""
+    ch = key["channels"]
+    mics = [f"input {c} (inner)" for c in ch["inner"]] + [f"input {c} (outer)" for c in ch["outer"]]
+    emitters = [f"actuator {i + 1} (output {c})" for i, c in enumerate(ch["actuators"])]
+    emitters.append("primary" + (f" (output {ch['primary']})" if ch.get("primary") else " (against the reference)"))
+    return mics, emitters
+
+
+def _positions(key):
+    """(receiver, emitter) positions in m from the rig's scene; zeros where it has none (a plane wave's
+    primary: the unit vector towards where it comes from)."""
+    ch = key["channels"]
+    R, E = len(ch["inner"]) + len(ch["outer"]), len(ch["actuators"]) + 1
+    sc = key.get("scene")
+    if not sc:
+        return np.zeros((R, 3)), np.zeros((E, 3))
+    rec = np.asarray(sc["inner"] + sc["outer"], float)
+    pr = sc["primary"]
+    prim = pr["position"] if pr.get("kind") == "point" else pr.get("direction") or [0.0, 0.0, 0.0]
+    return rec, np.vstack([np.asarray(sc["actuators"], float), np.asarray(prim, float)[None]])
+
+
+# ------------------------------------------------------------------ out
+def export(folder, sofa=None, wav=None):
+    """Write the calibration in `folder` as SOFA (`sofa`: FILE.sofa, GeneralTF-E, and FILE-ir.sofa,
+    GeneralFIR-E) and/or WAV impulse responses (`wav`: a folder). Returns the paths written."""
+    from . import store
+
+    meta = store.read_meta(folder)
+    stages = store.load_stages(folder)
+    key = meta["rig"]
+    rate = key["device"]["samplerate_hz"]
+    written = []
+    if sofa is not None:
+        sofa = Path(sofa)
+        ir_path = sofa.with_name(sofa.stem + "-ir" + (sofa.suffix or ".sofa"))
+        for path in (sofa, ir_path):
+            _check_file(path)
+        tf = _sofa_object(key, meta, "GeneralTF-E")
+        tf.N = stages["present"].frequencies
+        frf = np.stack([stages[s].frf.transpose(1, 0, 2) for s in STAGES])  # M R N E
+        tf.Data_Real, tf.Data_Imag = frf.real, frf.imag
+        noise = np.stack([stages[s].noise.transpose(1, 0, 2) for s in STAGES])
+        tf.add_variable("NoiseFloor", np.nan_to_num(noise, nan=-1.0), "double", "MRNE")
+        _write_sofa(tf, sofa)
+        fir = _sofa_object(key, meta, "GeneralFIR-E")
+        ir = np.stack([impulse_responses(stages[s].frequencies, stages[s].frf, rate).transpose(1, 0, 2)
+                       for s in STAGES])  # M R N E
+        fir.Data_IR = ir
+        fir.Data_SamplingRate = float(rate)
+        fir.Data_Delay = np.zeros((1, len(ir[0]), ir.shape[3]))
+        _write_sofa(fir, ir_path)
+        written += [sofa, ir_path]
+    if wav is not None:
+        written.append(_export_wav(key, stages, Path(wav), rate))
+    return written
+
+
+def _sofa_object(key, meta, convention):
+    sofar = _sofar()
+    s = sofar.Sofa(convention)
+    receivers, emitters = _labels(key)
+    rec, emi = _positions(key)
+    s.ReceiverPosition, s.EmitterPosition = rec, emi
+    s.SourcePosition, s.SourcePosition_Type, s.SourcePosition_Units = [0.0, 0.0, 0.0], "cartesian", "metre"
+    s.GLOBAL_Title = f"anc-audio calibration of {key['name']}"
+    s.GLOBAL_Comment = ("measurements: body present, body removed; receivers: " + ", ".join(receivers)
+                        + "; emitters: " + ", ".join(emitters) + "; recorded full scale per full scale of drive")
+    s.GLOBAL_ApplicationName = "anc-audio"
+    s.add_attribute("GLOBAL_ANCAudioMeasurements", ", ".join(STAGES))
+    s.add_attribute("GLOBAL_ANCAudioRig", key["name"])
+    s.add_attribute("GLOBAL_ANCAudioRigHash", meta["rig_hash"])
+    return s
+
+
+def _check_file(path):
+    if path.is_dir():
+        raise AncError(f"{path}: is a folder, not a file to write")
+    if not path.parent.is_dir():
+        raise AncError(f"{path.parent}: no such folder")
+
+
+def _write_sofa(s, path):
+    """Through a temporary file that then replaces `path`: a file half written is never left."""
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.sofa")  # sofar adds .sofa to a name without it
+    try:
+        _sofar().write_sofa(str(tmp), s, compression=4)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise AncError(f"{path}: cannot write the SOFA file: {describe(exc)}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _export_wav(key, stages, out, rate):
+    """A WAV file per stage and source, a column per mic (float32, full scale per full scale), and map.yaml."""
+    import shutil
+
+    sf = _soundfile()
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not _is_ours(out))):
+        raise AncError(f"{out}: exists and is not a WAV export of anc-audio (no {MAP} of ours): give a new or empty "
+                       "folder")
+    receivers, emitters = _labels(key)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        files = {}
+        for s in STAGES:
+            (tmp / s).mkdir(parents=True)
+            ir = impulse_responses(stages[s].frequencies, stages[s].frf, rate)
+            files[s] = {}
+            for e, label in enumerate(emitters):
+                name = f"{s}/{_file_name(label)}.wav"
+                sf.write(tmp / name, ir[:, :, e].astype(np.float32), rate, subtype="FLOAT")
+                files[s][label.split(" (")[0]] = name
+        mapping = {"written_by": WRITTEN_BY, "rig": key["name"], "samplerate_hz": rate,
+                   "mics": list(key["channels"]["inner"]) + list(key["channels"]["outer"]), "stages": files}
+        (tmp / MAP).write_text("# impulse responses (one column per mic, in the order of `mics`), time zero at the\n"
+                               "# drive's first sample; full scale recorded per full scale of drive\n"
+                               + yaml.safe_dump(plain(mapping), sort_keys=False))
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise AncError(f"{out}: cannot write the WAV files: {describe(exc)}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def _file_name(label):
+    """'actuator 3 (output 3)' -> 'actuator-03', 'primary (...)' -> 'primary'."""
+    name = label.split(" (")[0]
+    return f"actuator-{int(name.split()[1]):02d}" if name.startswith("actuator") else name
+
+
+def _is_ours(folder):
+    try:
+        return yaml.safe_load((folder / MAP).read_text()).get("written_by") == WRITTEN_BY
+    except (OSError, yaml.YAMLError, AttributeError):
+        return False
+
+
+# ------------------------------------------------------------------ in
+def read_stages(path, rig):
+    """The two stages (present, removed) that the measurements at `path` describe, on `rig`'s calibration grid:
+    a .sofa file (GeneralTF-E or GeneralFIR-E) or a folder with a map.yaml of WAV impulse responses."""
+    path = Path(path)
+    if path.is_dir():
+        return _read_wav(path, rig)
+    if not path.is_file():
+        raise CalibrationError(f"{path}: no such file or folder")
+    return _read_sofa(path, rig)
+
+
+def _expect(rig):
+    ch = rig.channels
+    return len(ch.inner) + len(ch.outer), len(sources(rig))
+
+
+def _read_sofa(path, rig):
+    sofar = _sofar()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "SOFA file contained custom entries": ours
+            s = sofar.read_sofa(str(path), verbose=False)
+    except Exception as exc:  # noqa: BLE001 - netCDF4 and sofar raise many kinds for a damaged file
+        raise CalibrationError(f"{path}: not a SOFA file anc-audio can read ({type(exc).__name__}: {exc})") from None
+    conv = s.GLOBAL_SOFAConventions
+    R, E = _expect(rig)
+    grid = frequency_grid(rig)
+    if conv == "GeneralTF-E":
+        data = np.asarray(s.Data_Real) + 1j * np.asarray(s.Data_Imag)  # M R N E
+        _check_shape(path, data.shape, R, E, rig)
+        f = np.atleast_1d(np.asarray(s.N, float))
+        _check_band(path, f, grid)
+        frf = [_on_grid(f, data[m].transpose(1, 0, 2), grid) for m in range(2)]
+        noise = [np.full(frf[0].shape, np.nan)] * 2
+        if hasattr(s, "NoiseFloor") and np.shape(s.NoiseFloor) == data.shape and np.array_equal(f, grid):
+            nf = np.asarray(s.NoiseFloor, float)
+            noise = [np.where(nf[m] < 0, np.nan, nf[m]).transpose(1, 0, 2) for m in range(2)]
+    elif conv == "GeneralFIR-E":
+        ir = np.asarray(s.Data_IR, float)  # M R N E
+        _check_shape(path, ir.shape, R, E, rig)
+        rate = float(np.atleast_1d(s.Data_SamplingRate)[0])
+        _check_band(path, np.array([0.0, rate / 2]), grid)
+        frf = [frequency_responses(ir[m].transpose(1, 0, 2), rate, grid) for m in range(2)]
+        noise = [np.full(frf[0].shape, np.nan)] * 2
+    else:
+        raise CalibrationError(f"{path}: SOFA convention {conv}: anc-audio reads GeneralTF-E and GeneralFIR-E")
+    order = _stage_order(getattr(s, "GLOBAL_ANCAudioMeasurements", None), path)
+    return {name: _stage(name, grid, frf[i], noise[i], path) for i, name in enumerate(order)}
+
+
+def _stage_order(attribute, path):
+    if attribute is None:
+        return STAGES  # another tool's file: the measurements in anc-audio's order, as README.md says
+    order = tuple(x.strip() for x in str(attribute).split(","))
+    if sorted(order) != sorted(STAGES):
+        raise CalibrationError(f"{path}: GLOBAL_ANCAudioMeasurements {attribute!r}: expected the two stages "
+                               f"{', '.join(STAGES)} in some order")
+    return order
+
+
+def _check_shape(path, shape, R, E, rig):
+    M, r, _, e = shape
+    if M != 2:
+        raise CalibrationError(f"{path}: {M} measurements: anc-audio needs 2, the body present and removed")
+    if r != R:
+        raise CalibrationError(f"{path}: {r} receivers, rig {rig.name} has {R} mics (inner and outer)")
+    if e != E:
+        raise CalibrationError(f"{path}: {e} emitters, rig {rig.name} has {E} sources (the actuators and the primary)")
+
+
+def _check_band(path, f, grid):
+    if f.min() > grid[0] + 1e-6 or f.max() < grid[-1] - 1e-6:
+        raise CalibrationError(f"{path}: frequencies {f.min():g}-{f.max():g} Hz do not cover the rig's calibration "
+                               f"band {grid[0]:g}-{grid[-1]:g} Hz")
+
+
+def _on_grid(f, frf, grid):
+    """FRFs (F' x ...) at frequencies `f` on the rig's `grid`: taken where the grid's frequencies are in `f`,
+    else interpolated linearly in real and imaginary parts after each path's bulk delay is taken out."""
+    from ..dsp.spectral import bulk_delay
+
+    idx = np.searchsorted(f, grid)
+    idx = np.clip(idx, 0, len(f) - 1)
+    if np.allclose(f[idx], grid, atol=1e-6):
+        return frf[idx]
+    flat = frf.reshape(len(f), -1)
+    out = np.empty((len(grid), flat.shape[1]), complex)
+    for j in range(flat.shape[1]):
+        d = bulk_delay(flat[:, [j]], f, 1.0e4)  # in samples at 10 kHz: only to flatten the phase
+        spin, back = np.exp(2j * np.pi * f * d / 1.0e4), np.exp(-2j * np.pi * grid * d / 1.0e4)
+        y = flat[:, j] * spin
+        out[:, j] = (np.interp(grid, f, y.real) + 1j * np.interp(grid, f, y.imag)) * back
+    return out.reshape((len(grid),) + frf.shape[1:])
+
+
+def _stage(name, grid, frf, noise, path):
+    st = Stage(name, grid, frf, noise, np.full(frf.shape[2], np.nan))
+    st.notes.append(f"{name}: imported from {path}")
+    return st
+
+
+def _read_wav(folder, rig):
+    sf = _soundfile()
+    map_path = folder / MAP
+    try:
+        mapping = yaml.safe_load(map_path.read_text())
+    except FileNotFoundError:
+        raise CalibrationError(f"{folder}: no {MAP}: a folder of WAV impulse responses needs one (see README.md)") \
+            from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise CalibrationError(f"{map_path}: damaged ({type(exc).__name__}: {exc})") from None
+    if not isinstance(mapping, dict) or not isinstance(mapping.get("stages"), dict):
+        raise CalibrationError(f"{map_path}: stages: missing: a mapping of present and removed to the WAV files")
+    ch = rig.channels
+    mics = list(ch.inner + ch.outer)
+    order = mapping.get("mics", mics)
+    if not isinstance(order, list) or sorted(order) != sorted(mics):
+        raise CalibrationError(f"{map_path}: mics: {order!r} must list the rig's {len(mics)} mic inputs "
+                               f"({', '.join(map(str, mics))}) in the files' column order")
+    cols = [order.index(c) for c in mics]
+    names = [e.name.split(" (")[0] for e in sources(rig)]
+    grid = frequency_grid(rig)
+    out = {}
+    for s in STAGES:
+        files = mapping["stages"].get(s)
+        if not isinstance(files, dict):
+            raise CalibrationError(f"{map_path}: stages.{s}: missing: a mapping of each source to its WAV file")
+        frf = np.zeros((len(grid), len(mics), len(names)), complex)
+        for e, name in enumerate(names):
+            if name not in files:
+                raise CalibrationError(f"{map_path}: stages.{s}.{name}: missing (sources: {', '.join(names)})")
+            wav = folder / str(files[name])
+            try:
+                ir, rate = sf.read(str(wav), dtype="float64", always_2d=True)
+            except Exception as exc:  # noqa: BLE001 - libsndfile's errors come as several kinds
+                raise CalibrationError(f"{wav}: cannot read the WAV file ({type(exc).__name__}: {exc})") from None
+            if ir.shape[1] != len(mics):
+                raise CalibrationError(f"{wav}: {ir.shape[1]} channels, rig {rig.name} has {len(mics)} mics")
+            _check_band(wav, np.array([0.0, rate / 2]), grid)
+            frf[:, :, e] = frequency_responses(ir[:, cols], rate, grid)
+        out[s] = _stage(s, grid, frf, np.full(frf.shape, np.nan), folder)
+    return out
