@@ -157,3 +157,21 @@ def test_probe_command_prints_the_tables_and_writes_json(tmp_path):
     s = json.loads((tmp_path / "p.json").read_text())
     assert [w["output"] for w in s["wiring"]] == [1, 2, 3, 4] and s["mismatches"] == []
     assert len(s["inputs"]) == 8 and all(isinstance(w["heard"][0]["delay_s"], float) for w in s["wiring"])
+
+
+def test_a_run_reads_its_levels_in_db_spl_with_the_rigs_sensitivities(calibrated_sphere):
+    """The same calibration (its key leaves the sensitivities out) run on the rig with them: per_mic's levels
+    are the amplitudes' dBFS (RMS: a tone's peak less 3 dB) plus 94 dB less each mic's sensitivity."""
+    from anc_audio import monitor
+
+    rig, cal, folder = calibrated_sphere
+    sens = {5: -20.0, 6: -26.0, 7: -32.0}
+    with_spl = dataclasses.replace(rig, device=dataclasses.replace(rig.device, mic_sensitivity=tuple(sens.items())))
+    res = monitor.run(with_spl, open_backend(with_spl, cache_dir=folder), cal, duration_s=8.0, before_s=2.0,
+                      display=False)
+    pm = res.summary["per_mic"]
+    assert pm["level_unit"] == "dB SPL"
+    want = 20 * np.log10(np.asarray(pm["scattered_before"]) / np.sqrt(2)) + 94 - np.array(list(sens.values()))
+    assert np.allclose(pm["scattered_before_level"], want, atol=1e-4)
+    res = monitor.run(rig, open_backend(rig, cache_dir=folder), cal, duration_s=8.0, before_s=2.0, display=False)
+    assert res.summary["per_mic"]["level_unit"] == "dB FS"
