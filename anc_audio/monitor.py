@@ -48,7 +48,7 @@ class RunResult:
 
 class _Truth:
     """The simulator's true residual (scattered + actuators) at the outer mics, per window: its lock-in at
-    f0, or its amplitude in the band (the square root of its power there)."""
+    f0 (several tones: at each), or its amplitude in the band (the square root of its power there)."""
 
     def __init__(self, sim, windows, f0, band_hz=None):
         self.sim, self.windows, self.f0, self.band_hz = sim, windows, f0, band_hz
@@ -78,8 +78,10 @@ class _Truth:
                 return None
             origin = self.parts[w][0][0]
             sig = np.concatenate([p for _, p in self.parts[w]])
-            if self.band_hz is None:
-                out.append(lock_in(sig, self.f0, fs, start=0, stop=len(sig), origin=origin))
+            if self.band_hz is None and len(self.f0) > 1:  # several tones: a lock-in at each (tones x mics)
+                out.append(np.stack([lock_in(sig, f, fs, start=0, stop=len(sig), origin=origin) for f in self.f0]))
+            elif self.band_hz is None:
+                out.append(lock_in(sig, self.f0[0], fs, start=0, stop=len(sig), origin=origin))
             else:
                 out.append(band_amplitude(sig, fs, self.band_hz))
         return tuple(out)
@@ -131,8 +133,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             if ctl.broadband:  # white noise of the generated drive's RMS (peaks within full scale)
                 sim.set_primary("noise", level=PRIMARY_DRIVE * NOISE_RMS)
             else:
-                sim.set_primary("tone", rig.control.frequency_hz)
-        truth = _Truth(sim, windows, rig.control.frequency_hz, ctl.band_hz if ctl.broadband else None)
+                sim.set_primary("tone", rig.control.frequencies)
+        truth = _Truth(sim, windows, rig.control.frequencies, ctl.band_hz if ctl.broadband else None)
     if events and (sim is None or not isinstance(backend, LoopbackBackend)):
         raise ControlError("--events: scripted changes need the loopback simulator (backend sim)")
     script = _Script(events, sim, fs, backend.blocksize)
@@ -224,7 +226,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
         "band_hz": list(ctl.band_hz) if ctl.broadband else None,
-        "reduction_db": reductions,
+        "reduction_db": {k: v for k, v in reductions.items() if k != "tones"},
+        "tones": reductions.get("tones"),  # several tones: {frequency_hz, measured_mean, ...} each
         "per_mic": {k: v if isinstance(v, str) else np.round(v, 6).tolist() for k, v in per_mic.items()},
         "converged_after_s": converged_after_s(ctl, before_s),
         "xruns": int(ctl.xruns),

@@ -15,6 +15,7 @@ def check_summary(rig):
         "name": rig.name,
         "backend": rig.backend,
         "frequency_hz": rig.control.frequency_hz,
+        "tones": list(rig.control.frequencies),
         "control_rate_hz": rig.control.rate_hz,
         "samplerate_hz": rig.device.samplerate_hz,
         "channels": {"inner": list(rig.channels.inner), "outer": list(rig.channels.outer),
@@ -58,7 +59,7 @@ def print_check(rig, summary):
     console.print(t)
     c = rig.control
     what = (f"broadband {c.band_hz[0]:g}-{c.band_hz[1]:g} Hz" if c.reference == "broadband"
-            else f"{c.frequency_hz:g} Hz")
+            else ", ".join(f"{f:g}" for f in c.frequencies) + " Hz")
     console.print(f"device {rig.device.samplerate_hz} Hz, block {rig.device.blocksize}; control {what} at "
                   f"{c.rate_hz:g} Hz, {c.taps} taps (paths {c.path_taps}), W updated every {c.update} sample(s), "
                   f"{c.precision}, step {c.step}")
@@ -187,14 +188,19 @@ def print_run(s):
     from rich.table import Table
 
     red = s["reduction_db"]
+    tones = s.get("tones") or []
     where = (f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz (broadband)" if s.get("band_hz")
-             else f"{s['frequency_hz']:g} Hz")
+             else ", ".join(f"{x['frequency_hz']:g}" for x in tones) + " Hz" if tones else f"{s['frequency_hz']:g} Hz")
     t = Table(title=f"run of {s['name']} at {where} ({s['backend']}): scattered noise at the outer mics, "
                     "dB quieter")
-    for col in ("measured mean", "measured min", "estimated mean", "truth mean", "optimum mean"):
-        t.add_column(col, justify="right")
-    t.add_row(*(f"{red[k]:.1f}" if k in red else "-" for k in
-                ("measured_mean", "measured_min", "estimated_mean", "truth_mean", "optimum_mean")))
+    keys = ("measured_mean", "measured_min", "estimated_mean", "truth_mean", "optimum_mean")
+    if tones:
+        t.add_column("tone", justify="right")
+    for col in keys:
+        t.add_column(col.replace("_", " "), justify="right")
+    for x in tones:  # a row per tone, then all of them together
+        t.add_row(f"{x['frequency_hz']:g} Hz", *(f"{x[k]:.1f}" if k in x else "-" for k in keys))
+    t.add_row(*(["all"] if tones else []), *(f"{red[k]:.1f}" if k in red else "-" for k in keys))
     Console().print(t)
     margin = red.get("causality_margin_ms")
     if margin is not None and margin < 0:

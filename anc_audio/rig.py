@@ -70,6 +70,12 @@ class Control:
     precision: str = "float64"  # of the controller's paths and filters: float64 or float32
     band_hz: tuple = None  # band of the broadband drive and evaluation; default: calibration band to 0.4 x rate
     algorithm: str = "auto"  # 'felms', 'preconditioned' (every mode of H at one rate) or 'auto' (preconditioned)
+    tones: tuple = ()  # every tone of a frequency_hz list (the first is frequency_hz); () for one tone
+
+    @property
+    def frequencies(self):
+        """The tones the controller cancels: (frequency_hz,), or the list it was given."""
+        return self.tones or (self.frequency_hz,)
 
 
 @dataclass(frozen=True)
@@ -373,9 +379,8 @@ def _control(r, data, device):
     ratio = device.samplerate_hz / rate
     if abs(ratio - round(ratio)) > 1e-9:
         r.fail("control.rate_hz", f"{rate:g} Hz does not divide the device rate {device.samplerate_hz} Hz")
-    freq = r.number(get("frequency_hz"), "control.frequency_hz", "Hz", low=1.0)
-    if freq >= rate / 2:
-        r.fail("control.frequency_hz", f"{freq:g} Hz is not below half the control rate ({rate / 2:g} Hz)")
+    tones = _tones(r, get("frequency_hz"), rate)
+    freq = tones[0]
     step = get("step")
     if isinstance(step, str):
         r.choice(step, "control.step", ("auto",))
@@ -390,15 +395,48 @@ def _control(r, data, device):
             r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
                                       f"{PASS_FRACTION:g} x the control rate ({top:g} Hz), the controller's pass band")
     algorithm = r.choice(get("algorithm"), "control.algorithm", ("auto", "felms", "preconditioned"))
+    reference = r.choice(get("reference"), "control.reference", ("tonal", "broadband"))
+    path_taps = r.integer(d.get("path_taps", taps), "control.path_taps", "taps", low=1, high=4096)
+    if len(tones) > 1:
+        if reference != "tonal":
+            r.fail("control.frequency_hz", "a list of tones needs control.reference: tonal")
+        for key, n in (("control.taps", taps), ("control.path_taps", path_taps)):
+            if n < 2 * len(tones):
+                r.fail(key, f"{n} taps cannot match {len(tones)} tones: give at least 2 per tone ({2 * len(tones)})")
     return Control(frequency_hz=freq, rate_hz=rate, taps=taps, algorithm=algorithm,
+                   tones=tuple(tones) if len(tones) > 1 else (),
                    step=step, leakage=r.number(get("leakage"), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(get("primary_level"), "control.primary_level", "full scale",
                                           low=0.0, high=1.0, open_low=True),
-                   reference=r.choice(get("reference"), "control.reference", ("tonal", "broadband")),
-                   path_taps=r.integer(d.get("path_taps", taps), "control.path_taps", "taps", low=1, high=4096),
+                   reference=reference, path_taps=path_taps,
                    update=r.integer(get("update"), "control.update", "control samples", low=1, high=65536),
                    precision=r.choice(get("precision"), "control.precision", ("float64", "float32")),
                    band_hz=band)
+
+
+MAX_TONES = 8
+
+
+def _tones(r, value, rate):
+    """``control.frequency_hz``: one tone, or a list of 2 to MAX_TONES distinct tones (a machine's harmonics),
+    each in the controller's pass band (0.4 x the control rate; one tone: below half of it)."""
+    key = "control.frequency_hz"
+    if not isinstance(value, list):
+        freq = r.number(value, key, "Hz", low=1.0)
+        if freq >= rate / 2:
+            r.fail(key, f"{freq:g} Hz is not below half the control rate ({rate / 2:g} Hz)")
+        return [freq]
+    if not 2 <= len(value) <= MAX_TONES:
+        r.fail(key, f"a list of {len(value)} tones: give 2 to {MAX_TONES}, or one number")
+    tones = [r.number(v, f"{key}[{i}]", "Hz", low=1.0) for i, v in enumerate(value)]
+    top = PASS_FRACTION * rate
+    for i, f in enumerate(tones):
+        if f > top:
+            r.fail(f"{key}[{i}]", f"{f:g} Hz is above the controller's pass band ({PASS_FRACTION:g} x the control "
+                                  f"rate: {top:g} Hz)")
+    if len(set(tones)) != len(tones):
+        r.fail(key, f"{tones}: the tones must differ")
+    return tones
 
 
 def _safety(r, data):
@@ -417,9 +455,10 @@ def _calibration(r, data, scene, control, device):
     default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
     key = "calibration.band_hz" if "band_hz" in d else "scene.band_hz"  # the default is the scene's band
     band = r.vector(d.get("band_hz", default_band), key, "Hz", length=2)
-    if not 0 < band[0] < control.frequency_hz < band[1]:
-        r.fail(key, f"[{band[0]:g}, {band[1]:g}] Hz must contain the control frequency {control.frequency_hz:g} Hz"
-                    + ("" if "band_hz" in d else " (calibration measures in it)"))
+    for f in control.frequencies:
+        if not 0 < band[0] < f < band[1]:
+            r.fail(key, f"[{band[0]:g}, {band[1]:g}] Hz must contain the control frequency {f:g} Hz"
+                        + ("" if "band_hz" in d else " (calibration measures in it)"))
     if band[1] * 2 ** 0.5 >= device.samplerate_hz / 2:
         r.fail("calibration.band_hz", f"{band[1]:g} Hz: the sweep's half octave above it passes Nyquist")
     lam = get("lambda", "lam")

@@ -283,7 +283,7 @@ def test_convergence_of_a_noise_reference_reads_its_level_over_seconds():
     log = np.zeros((len(t), len(kernels.LOG_FIELDS)))
     log[:, kernels.LOG_E_POWER] = level * rng.chisquare(8, len(t)) / 8  # one block's estimate: +-3 dB
     log[:, kernels.LOG_MODE] = kernels.ADAPTING
-    ctl = SimpleNamespace(log=log, block=len(t), block_s=block_s, broadband=True)
+    ctl = SimpleNamespace(log=log, block=len(t), block_s=block_s, broadband=True, tones=np.array([280.0]))
     assert 4.1 <= converged_after_s(ctl, 5.0) <= 4.1 + NOISE_LEVEL_S
     ctl.broadband = False
     assert converged_after_s(ctl, 5.0) > 30.0  # block by block: the whole run

@@ -255,6 +255,8 @@ def test_the_readme_table_states_the_defaults_the_reader_uses():
                 continue  # mappings of their own, with rows for their keys
             if section == "scene.primary" and name in ("kind", "position", "direction"):
                 continue  # the generator keys point / plane_wave
+            if (section, name) == ("control", "tones"):
+                continue  # control.frequency_hz given as a list
             assert key in rows, f"README: no row for {key}"
             text, default = rows[key].strip(), f.default
             literal = re.fullmatch(r"`?(-?[0-9.]+|true|false|\[[-0-9., ]+\]|[a-z0-9]+|\"\")`?", text)

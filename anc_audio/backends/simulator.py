@@ -167,7 +167,7 @@ class Simulator:
         self._calibrator = None  # (mic, amplitude in Pa, radians per sample, first sample) while one is held
         self._truth_on = False
         self._truth = collections.deque()
-        self._primary_signal = ("tone", rig.control.frequency_hz, PRIMARY_DRIVE)
+        self._primary_signal = ("tone", np.asarray(rig.control.frequencies, float), PRIMARY_DRIVE)
         # the primary's noise, band-limited to where the paths are modelled (4th-order Butterworth), unit RMS
         self._noise_sos = butter(4, self.frequencies[-1], fs=self.rate_hz, output="sos")
         self._noise_zi = np.zeros((self._noise_sos.shape[0], 2))
@@ -235,14 +235,17 @@ class Simulator:
         ----------
         kind : {'tone', 'noise', 'off'}
             'noise': Gaussian noise band-limited to the simulated band (the top of the scene's frequencies).
-        frequency_hz : float, optional
-            Of the tone (default: the rig's control frequency).
+        frequency_hz : float or sequence of float, optional
+            Of the tone, or the tones (default: the rig's control tones); several play as the level times the
+            mean of their sines, as the controller plays them.
         level : float
             Peak (tone) or RMS (noise) of the electric drive, full scale.
         """
         if kind not in ("tone", "noise", "off"):
             raise ValueError(f"primary signal {kind!r}: expected 'tone', 'noise' or 'off'")
-        self._primary_signal = (kind, frequency_hz or self.rig.control.frequency_hz, float(level))
+        tones = np.atleast_1d(np.asarray(self.rig.control.frequencies if frequency_hz is None else frequency_hz,
+                                         float))
+        self._primary_signal = (kind, tones, float(level))
 
     @property
     def scene_transfer(self):
@@ -399,10 +402,10 @@ class Simulator:
 
     # ----------------------------------------------------------- the signal
     def _primary_drive(self, frames):
-        kind, f0, level = self._primary_signal
+        kind, tones, level = self._primary_signal
         n = self.samples + np.arange(frames)
         if kind == "tone":
-            return level * np.sin(2 * np.pi * f0 * n / self.rate_hz)
+            return level * np.mean(np.sin(2 * np.pi * tones[:, None] * n / self.rate_hz), axis=0)
         if kind == "noise":
             white = self._rng_primary.standard_normal(frames)
             out, self._noise_zi = sosfilt(self._noise_sos, white, zi=self._noise_zi)

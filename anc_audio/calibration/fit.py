@@ -35,21 +35,27 @@ def in_pass_band(frequencies, rate_hz, low_hz=0.0):
 
 def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True):
     """FIRs at `rate_hz` matched at and around f0 (f0 itself heavily weighted, full weight within two
-    grid steps, light weight elsewhere up to 0.4 times the rate), with `taps` taps.
+    grid steps, light weight elsewhere up to 0.4 times the rate), with `taps` taps. Several tones (`f0` a
+    sequence): each heavily weighted, full weight from two steps under the lowest to two over the highest.
 
     With `bulk_delay` the taps follow a delay centred on each path's group
-    delay at f0 (a physical path); without, they start at lag 0 (G, whose
-    entries are not paths and whose group delays mean nothing).
+    delay at f0 (a physical path; several tones: its median over them); without, they start at lag 0 (G,
+    whose entries are not paths and whose group delays mean nothing).
     """
     keep = in_pass_band(frequencies, rate_hz)
     f, r = frequencies[keep], resp[keep]
     step = np.median(np.diff(f)) if len(f) > 1 else 1.0
+    tones = np.atleast_1d(np.asarray(f0, float))
     delay = np.zeros(r.shape[1:])
     if bulk_delay:
-        delay = np.maximum(np.round(group_delay_at_s(f, r, f0) * rate_hz - (taps - 1) / 2), 0) / rate_hz
-    band = (f0 - TONAL_HALF_WIDTH * step, f0 + TONAL_HALF_WIDTH * step)
+        gd = np.median([group_delay_at_s(f, r, t) for t in tones], axis=0)
+        delay = np.maximum(np.round(gd * rate_hz - (taps - 1) / 2), 0) / rate_hz
+    band = (tones.min() - TONAL_HALF_WIDTH * step, tones.max() + TONAL_HALF_WIDTH * step)
+    # the tones weigh against the band as one tone does against its five steps (a wider band: more weight)
+    weight = ANCHOR_WEIGHT * np.sqrt(max(np.sum((f >= band[0]) & (f <= band[1])) / (2 * TONAL_HALF_WIDTH + 1), 1.0))
+    f0 = tones if len(tones) > 1 else float(tones[0])
     return fit_fir(f, r, rate_hz, arrival_s=delay, band_hz=band, taps=taps, lead_s=0.0, stop_weight=OUT_WEIGHT,
-                   out_weight=OUT_WEIGHT, anchor=(f0, ANCHOR_WEIGHT))
+                   out_weight=OUT_WEIGHT, anchor=(f0, weight))
 
 
 def broadband_fir(frequencies, resp, rate_hz, *, band_lo, taps, bulk_delay=True):
@@ -77,8 +83,8 @@ def control_firs(frequencies, G, H_i, H_p, *, device_rate_hz, rate, f0, taps, re
     H_i : ndarray (F, M_o, A), measured at the device rate
     H_p : ndarray (F, N_i, A), measured at the device rate
     device_rate_hz, rate : float
-    f0 : float
-        Control frequency.
+    f0 : float or sequence of float
+        Control frequency, or the tones (tonal: matched at each).
     taps : int
     reference : {'tonal', 'broadband'}
         Tonal: matched at and around f0. Broadband: least squares over the band from `band_lo`.

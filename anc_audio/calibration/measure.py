@@ -81,11 +81,11 @@ def sources(rig):
 
 
 def frequency_grid(rig):
-    """Calibration frequencies: the band on a grid of ``calibration.frequency_step_hz``, control tone included."""
+    """Calibration frequencies: the band on a grid of ``calibration.frequency_step_hz``, the control tones included."""
     cal = rig.calibration
     step = cal.frequency_step_hz
     grid = np.arange(np.ceil(cal.band_hz[0] / step), np.floor(cal.band_hz[1] / step) + 1) * step
-    return np.unique(np.r_[grid, rig.control.frequency_hz])
+    return np.unique(np.r_[grid, list(rig.control.frequencies)])
 
 
 class Measurement:

@@ -30,6 +30,12 @@ def _s_out(present, removed, n_i, A, outer=None):
     return S_out, noise
 
 
+def tones(key):
+    """The control tones of a rig key: [frequency_hz], or its list of tones (the paths are fitted at each)."""
+    ctl = key["control"]
+    return list(ctl.get("tones") or []) or [ctl["frequency_hz"]]
+
+
 def from_stages(key, present, removed, lam=None, temperature_c=None):
     """Identify G, H_i, H_p from the two stages (docs/design.md section 5).
 
@@ -55,7 +61,8 @@ def from_stages(key, present, removed, lam=None, temperature_c=None):
     H_p, H_i = T_in, removed.frf[:, n_i:, :A]
     H = G @ H_p + H_i
     firs = fit.control_firs(f, G, H_i, H_p, device_rate_hz=key["device"]["samplerate_hz"], rate=ctl["rate_hz"],
-                            f0=f0, taps=ctl["path_taps"], reference=ctl.get("reference", "tonal"), band_lo=band_hz[0])
+                            f0=tones(key), taps=ctl["path_taps"], reference=ctl.get("reference", "tonal"),
+                            band_lo=band_hz[0])
     i = int(np.argmin(np.abs(f - f0)))
     p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
     err = estimation_error(G[i], p, s)
@@ -93,7 +100,7 @@ def without(calibration, inner=(), lam=None):
     if keep.size:
         G[:, :, keep] = identify_band(present.frf[:, keep, :A], S_out, lam, noise)[0]
     firs = dict(calibration.firs)
-    firs["G"] = fit.g_fir(f, G, ctl["rate_hz"], f0=ctl["frequency_hz"], taps=ctl["path_taps"],
+    firs["G"] = fit.g_fir(f, G, ctl["rate_hz"], f0=tones(key), taps=ctl["path_taps"],
                           reference=ctl.get("reference", "tonal"), band_lo=key["calibration"]["band_hz"][0])
     firs["G"].taps[:, np.asarray(inner, int)] = 0.0  # exactly: a dead mic's reading must not enter e
     return firs

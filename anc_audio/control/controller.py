@@ -146,7 +146,8 @@ class Controller:
         # the broadband drive: white noise through a band-pass at the control rate
         self.noise_h = noise_filter(self.band_hz, self.rate_hz) if self.broadband else np.zeros(1)
         rng = np.array([np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] | np.uint64(1), 0], np.uint64)
-        self.noise = kernels.Noise(self.noise_h, np.zeros(2 * len(self.noise_h)), rng)
+        self.tones = np.asarray(ctl.frequencies, float)
+        self.noise = kernels.Noise(self.noise_h, np.zeros(2 * len(self.noise_h)), rng, self.tones)
         # multirate front-end, with the calibration's own chain: the dsp classes hold the state, the block
         # kernel calls their kernels on it; the interpolator's last channel carries the broadband drive
         h = control_lowpass(self.fs_hz, self.rate_hz)
@@ -161,7 +162,7 @@ class Controller:
         self.gamma = 1.0 - self.alpha * ctl.leakage
         w_max = 10 * rig.safety.output_limit * np.sqrt(A * K) / (self.primary_level if self.generated else 0.1)
         self.settings = kernels.Settings(
-            f0_hz=float(f0), rate_hz=float(self.rate_hz), ramp_s=float(max(rig.safety.ramp_s, 1e-3)),
+            rate_hz=float(self.rate_hz), ramp_s=float(max(rig.safety.ramp_s, 1e-3)),
             fade_s=float(FADE_S), w_max=float(w_max), error_rise=float(ERROR_RISE),
             output_limit=float(rig.safety.output_limit), smoothing=1.0 / (SMOOTHING_S * self.rate_hz),
             hold_samples=float(XRUN_FREEZE_S * self.rate_hz), primary_level=float(self.primary_level),
@@ -233,10 +234,10 @@ class Controller:
             f = np.linspace(*self.band_hz, 64)
             s_max = max(np.linalg.svd(response(H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
             return band_preconditioner(H, self.band_hz, self.rate_hz, BAND_DELTA * s_max**2)
-        H_f0 = response(H, self.rig.control.frequency_hz, self.rate_hz)
-        s_max = np.linalg.svd(H_f0, compute_uv=False)[0]
-        w0 = 2 * np.pi * self.rig.control.frequency_hz / self.rate_hz
-        return tonal_preconditioner(H_f0, w0, PRECONDITION_DELTA * s_max**2)
+        H_t = np.stack([response(H, f, self.rate_hz) for f in self.rig.control.frequencies])
+        s_max = max(np.linalg.svd(h, compute_uv=False)[0] for h in H_t)
+        return tonal_preconditioner(H_t, 2 * np.pi * np.asarray(self.rig.control.frequencies) / self.rate_hz,
+                                    PRECONDITION_DELTA * s_max**2)
 
     def auto_step(self, x_power=None):
         """A stable, fast step from the calibrated H, normalised by the reference's power.
@@ -263,23 +264,26 @@ class Controller:
             J += self.felms.delay
             return float(AUTO_MU * (np.pi / (2 * J + 1)) / (x_power * (self.rate_hz / 2) /
                                                              (self.band_hz[1] - self.band_hz[0])))
-        if self.algorithm == "preconditioned":
-            return float(AUTO_MU * (np.pi / (2 * (J + 1) + 1)) / (0.5 * K * x_power))
+        if self.algorithm == "preconditioned":  # its taps after the first delay the gradient (one tone: 1)
+            J += self.felms.arrays.P.shape[0] - 1
+            return float(AUTO_MU * (np.pi / (2 * J + 1)) / (0.5 * K * x_power))
         if self.broadband:
             f = np.linspace(*self.band_hz, 64)
             s_max = max(np.linalg.svd(response(self.H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
             lam = s_max**2 * x_power * (self.rate_hz / 2) / (self.band_hz[1] - self.band_hz[0])
-        else:
-            s_max = np.linalg.svd(self.H_f0, compute_uv=False)[0]
+        else:  # the strongest mode of H at any tone
+            s_max = max(np.linalg.svd(response(self.H, f, self.rate_hz), compute_uv=False)[0]
+                        for f in self.rig.control.frequencies)
             lam = s_max**2 * 0.5 * K * x_power
         return float(AUTO_MU * (np.pi / (2 * J + 1)) / lam)
 
     def reference_power(self):
         """Mean square of the reference: of the generated tone or noise, else of a tone at the primary level
         (until :meth:`start_control` measures the reference input)."""
+        tones = len(self.rig.control.frequencies)  # the mean of that many unit sines
         if self.generated:
-            return NOISE_RMS**2 if self.broadband else 0.5
-        return 0.5 * self.primary_level**2
+            return NOISE_RMS**2 if self.broadband else 0.5 / tones
+        return 0.5 * self.primary_level**2 / tones
 
     # ---------------------------------------------------------- callback
     def _call(self, indata, outdata, xrun):

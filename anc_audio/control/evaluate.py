@@ -120,9 +120,9 @@ class Levels:
     """Estimate e and measured scattered field (outer mics minus the incident primary field, scaled by the
     reference) of a run's windows, at f0 (complex amplitudes) or over the band (amplitudes)."""
 
-    def __init__(self, ctl, calibration):
+    def __init__(self, ctl, calibration, indices=None):
         self.ctl = ctl
-        self.indices = evaluation_indices(calibration, ctl)
+        self.indices = evaluation_indices(calibration, ctl) if indices is None else np.asarray(indices)
         self.frequencies = calibration.frequencies[self.indices]
         self.incident = primary_incident(calibration, ctl, self.indices)
         self.segment = int(ctl.rate_hz)  # 1 s: resolves the calibration grid
@@ -161,8 +161,51 @@ def evaluate(ctl, calibration, before, after, truth=None):
     -------
     dict
     """
+    if len(ctl.tones) > 1:
+        return _evaluate_tones(ctl, calibration, before, after, truth)
+    return _evaluate(ctl, calibration, before, after, truth)
+
+
+def tone_indices(calibration, ctl):
+    """The calibration frequencies nearest each of the controller's tones."""
+    f = calibration.frequencies
+    return [int(np.argmin(np.abs(f - t))) for t in ctl.tones]
+
+
+def _evaluate_tones(ctl, calibration, before, after, truth):
+    """Several tones: each evaluated on its own (its lock-in), and all together (the energies summed over the
+    tones, mic by mic), with a row per tone in ``tones``."""
+    rows, parts = [], []
+    for t, i in enumerate(tone_indices(calibration, ctl)):
+        out, pm = _evaluate(ctl, calibration, before, after, None if truth is None else (truth[0][t], truth[1][t]),
+                            indices=[i])
+        row = {"frequency_hz": float(calibration.frequencies[i])}
+        row.update({k: out[k] for k in ("measured_mean", "measured_min", "truth_mean", "optimum_mean") if k in out})
+        rows.append(row)
+        parts.append(pm)
+    Sb = np.sqrt(sum(pm["scattered_before"] ** 2 for pm in parts))
+    Sa = np.sqrt(sum(pm["scattered_after"] ** 2 for pm in parts))
+    per, mean = reduction_db(Sb, Sa)
     fc = ctl.rate_hz
-    levels = Levels(ctl, calibration)
+    est = [Levels(ctl, calibration, [i]) for i in tone_indices(calibration, ctl)]
+    Eb = np.sqrt(sum(np.abs(lv.window(*(int(round(x * fc)) for x in before))[0]) ** 2 for lv in est))
+    Ea = np.sqrt(sum(np.abs(lv.window(*(int(round(x * fc)) for x in after))[0]) ** 2 for lv in est))
+    opt_measured, opt_estimated = optimum(calibration, tone_indices(calibration, ctl))
+    out = {"measured_mean": mean, "measured_min": float(per.min()), "estimated_mean": reduction_db(Eb, Ea)[1],
+           "optimum_mean": opt_measured, "optimum_estimated_mean": opt_estimated, "tones": rows}
+    per_mic = {"scattered_before": Sb, "scattered_after": Sa, "reduction_db": per}
+    if truth is not None:
+        tb = np.sqrt(np.sum(np.abs(np.asarray(truth[0])) ** 2, axis=0))
+        ta = np.sqrt(np.sum(np.abs(np.asarray(truth[1])) ** 2, axis=0))
+        t_per, out["truth_mean"] = reduction_db(tb, ta)
+        out["truth_min"] = float(t_per.min())
+        per_mic["truth_reduction_db"] = t_per
+    return out, per_mic
+
+
+def _evaluate(ctl, calibration, before, after, truth=None, indices=None):
+    fc = ctl.rate_hz
+    levels = Levels(ctl, calibration, indices)
     Eb, Sb, Sxx = levels.window(*(int(round(t * fc)) for t in before))
     Ea, Sa, _ = levels.window(*(int(round(t * fc)) for t in after))
     per, mean = reduction_db(Sb, Sa)
@@ -182,6 +225,7 @@ def evaluate(ctl, calibration, before, after, truth=None):
 
 
 NOISE_LEVEL_S = 2.0  # a broadband estimate's level for convergence: |e|^2 over this much audio, not one block's
+TONES_LEVEL_S = 0.25  # several tones beat within a block (140 Hz apart: 7 ms): their level over this much
 
 
 def converged_after_s(ctl, start_s, tolerance_db=1.0):
@@ -199,7 +243,8 @@ def converged_after_s(ctl, start_s, tolerance_db=1.0):
     if len(log) < 4:
         return float("nan")
     power = log[:, LOG_E_POWER]
-    n = int(round(NOISE_LEVEL_S / ctl.block_s)) if ctl.broadband else 1
+    span = NOISE_LEVEL_S if ctl.broadband else TONES_LEVEL_S if len(ctl.tones) > 1 else 0.0
+    n = max(int(round(span / ctl.block_s)), 1)
     if 1 < n < len(power):
         c = np.cumsum(np.r_[0.0, power])
         power, t = (c[n:] - c[:-n]) / n, t[n - 1:]  # trailing means

@@ -181,20 +181,37 @@ class Felms:
                     + 2 * s["taps"] * s["references"] * s["actuators"] + precondition)
 
 
+TONE_TAPS = 4  # taps of the preconditioner per tone, for several tones
+
+
 def tonal_preconditioner(H_f0, w0, delta):
-    """(P, 0): P (2, A, A) real, the two-tap filter P_0 + P_1 z^-1 whose response at w0 (rad per control sample)
-    is the inverse of H^H H, H = H(f0) (M_o x A), on the modes of H whose gain s^2 is at least `delta`
-    (absolute, in units of |H|^2), and zero on the others: the filtered error through it makes every mode kept
-    converge at one rate, and leaves the weaker ones alone (they would cost much drive for little, and are
-    the least well known). At one frequency the phase is matched: no delay."""
-    _, sv, Vh = np.linalg.svd(H_f0, full_matrices=True)
-    s2 = np.zeros(Vh.shape[0])
-    s2[:len(sv)] = sv**2
-    inv = np.where(s2 >= delta, 1.0 / np.maximum(s2, 1e-300), 0.0)  # modes weaker than delta: left alone
-    Pc = (Vh.conj().T * inv) @ Vh
-    P1 = -Pc.imag / np.sin(w0)
-    P0 = Pc.real - P1 * np.cos(w0)
-    return np.stack([P0, P1]), 0
+    """(P, 0): P (L, A, A) real, the filter P_0 + P_1 z^-1 + ... + P_{L-1} z^{-(L-1)} whose response at each
+    tone w0[t] (rad per control sample; one tone: a number, then L = 2) is the inverse of H^H H, H = H_f0[t]
+    (M_o x A) there, on the modes of H whose gain s^2 is at least `delta` (absolute, in units of |H|^2), and zero
+    on the others: the filtered error through it makes every mode kept converge at one rate, and leaves the
+    weaker ones alone (they would cost much drive for little, and are the least well known). At the tones the
+    phase is matched: no delay (between them the reference has no power)."""
+    H_f0 = np.asarray(H_f0)
+    ws = np.atleast_1d(np.asarray(w0, float))
+    stack = H_f0[None] if H_f0.ndim == 2 else H_f0
+    T, A = len(ws), stack.shape[2]
+    targets = []
+    for H in stack:
+        _, sv, Vh = np.linalg.svd(H, full_matrices=True)
+        s2 = np.zeros(Vh.shape[0])
+        s2[:len(sv)] = sv**2
+        inv = np.where(s2 >= delta, 1.0 / np.maximum(s2, 1e-300), 0.0)  # modes weaker than delta: left alone
+        targets.append((Vh.conj().T * inv) @ Vh)
+    # sum_l P_l exp(-j w_t l) = target_t for every tone: 2T real equations for the L taps of each entry. One
+    # tone: L = 2, exact. Several: L = TONE_TAPS per tone, the least-norm taps (2T taps solve it too, with
+    # gains between the tones so large that the noise through them made paper-config3's harmonics diverge at
+    # twice the auto step; with 4 per tone three times it converges)
+    L = 2 if T == 1 else TONE_TAPS * T
+    E = np.exp(-1j * np.outer(ws, np.arange(L)))
+    M = np.concatenate([E.real, E.imag])
+    rhs = np.stack(targets).reshape(T, A * A)
+    P = np.linalg.lstsq(M, np.concatenate([rhs.real, rhs.imag]), rcond=None)[0]
+    return P.reshape(L, A, A), 0
 
 
 BAND_TAPS = 64  # of the broadband preconditioner (53 ms at 1.2 kHz), its delay half of them

@@ -44,9 +44,10 @@ Ports = namedtuple("Ports", "in_cols act_cols primary_col ref_col inner outer")
 Ports.__doc__ = """Where the block's signals are: `in_cols` the device inputs decimated (inner mics, outer mics,
 then the reference if one is read), `act_cols` the actuators' outputs, `primary_col` the primary's output (-1:
 none), `ref_col` the reference's position in `in_cols` or REF_TONE / REF_NOISE; `inner`, `outer`: N_i, M_o."""
-Noise = namedtuple("Noise", "h ring rng")
-Noise.__doc__ = """The generated broadband reference: white noise from the xorshift64* state ``rng[0]`` through
-the FIR `h`, whose doubled ring is `ring` (its position ``rng[1]``)."""
+Noise = namedtuple("Noise", "h ring rng tones")
+Noise.__doc__ = """The generated reference: the mean of unit sines at the `tones` (Hz: the control frequency, or a
+machine's harmonics), or broadband, white noise from the xorshift64* state ``rng[0]`` through the FIR `h`, whose
+doubled ring is `ring` (its position ``rng[1]``)."""
 Signals = namedtuple("Signals", "x u e")
 Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
 column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
@@ -54,7 +55,7 @@ FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo G
 FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid out by :class:`~.felms.Felms`."
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
-Settings = namedtuple("Settings", "f0_hz rate_hz ramp_s fade_s w_max error_rise output_limit smoothing "
+Settings = namedtuple("Settings", "rate_hz ramp_s fade_s w_max error_rise output_limit smoothing "
                       "hold_samples primary_level clip_level flat_frames low_frames clip_gap_frames "
                       "lockin_samples")
 Settings.__doc__ = """The controller's constants: the tone's frequency and the control rate, the ramp-in and
@@ -332,16 +333,19 @@ def gaussian(rng):
 
 @njit(**_OPTS)
 def _reference(x, k, dec_out, io, noise, state, settings):
-    """The block's k reference samples into `x`: read from the reference input, or generated (the tone at f0,
-    or the band-limited noise)."""
-    w0 = 2.0 * np.pi * settings.f0_hz / settings.rate_hz  # rad per control sample
-    h, ring, rng = noise.h, noise.ring, noise.rng
+    """The block's k reference samples into `x`: read from the reference input, or generated (the mean of the
+    tones, or the band-limited noise)."""
+    h, ring, rng, tones = noise.h, noise.ring, noise.rng, noise.tones
+    T = tones.shape[0]
     M = h.shape[0]
     for n in range(k):
         if io.ref_col >= 0:
             x[n, 0] = dec_out[n, io.ref_col]
         elif io.ref_col == REF_TONE:
-            x[n, 0] = np.sin(w0 * state[CONTROL_INDEX])
+            acc = 0.0
+            for t in range(T):
+                acc += np.sin(2.0 * np.pi * tones[t] / settings.rate_hz * state[CONTROL_INDEX])
+            x[n, 0] = acc / T
         else:
             q = int(rng[1]) + 1
             if q == M:
@@ -460,18 +464,22 @@ def _limit(y, outdata, frames, act_cols, limit):
 
 
 @njit(**_OPTS)
-def _primary(outdata, frames, y, io, factor, state, settings):
-    """The primary's drive, when anc-audio plays it: a tone at f0, phase-continuous at the device rate, or the
-    interpolated noise (the interpolator's last channel)."""
+def _primary(outdata, frames, y, io, tones, factor, state, settings):
+    """The primary's drive, when anc-audio plays it: the level times the mean of the tones' sines,
+    phase-continuous at the device rate (the generated reference's at the control rate), or the interpolated
+    noise (the interpolator's last channel)."""
     if io.primary_col >= 0:
         if io.ref_col == REF_NOISE:
             A = io.act_cols.shape[0]
             for i in range(frames):
                 outdata[i, io.primary_col] = y[i, A]
         else:
-            w1 = 2.0 * np.pi * settings.f0_hz / (settings.rate_hz * factor)
+            T = tones.shape[0]
             for i in range(frames):
-                outdata[i, io.primary_col] = settings.primary_level * np.sin(w1 * (state[DEVICE_INDEX] + i))
+                acc = 0.0
+                for t in range(T):
+                    acc += np.sin(2.0 * np.pi * tones[t] / (settings.rate_hz * factor) * (state[DEVICE_INDEX] + i))
+                outdata[i, io.primary_col] = settings.primary_level * acc / T
     state[DEVICE_INDEX] += frames
 
 
@@ -484,7 +492,7 @@ def block_types(t):
                      work_y=float64[::1])
     return dict(
         io=tuple_type(Ports, in_cols=i, act_cols=i, primary_col=int64, ref_col=int64, inner=int64, outer=int64),
-        dec=dec, noise=tuple_type(Noise, h=float64[::1], ring=float64[::1], rng=uint64[::1]),
+        dec=dec, noise=tuple_type(Noise, h=float64[::1], ring=float64[::1], rng=uint64[::1], tones=float64[::1]),
         fe=felms_arrays_type(t),
         steer=tuple_type(Steering, state=float64[::1],
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
@@ -544,7 +552,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
     # 4. back to the device rate, limited; the primary
     dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work_z, itp.work_y)
     peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit)
-    _primary(outdata, frames, itp.out, io, dec.factor, state, settings)
+    _primary(outdata, frames, itp.out, io, noise.tones, dec.factor, state, settings)
     # 5. the block's log row (adapting with adaptation held reads frozen)
     log = rec.log
     row = min(int(state[BLOCKS]), log.shape[0] - 1)

@@ -166,9 +166,10 @@ def fit_fir(frequencies, response, rate_hz, *, arrival_s, band_hz, taps, lead_s=
         Weight of the frequencies above the band against the band.
     out_weight : float, optional
         Weight of the grid frequencies below the band (default `stop_weight`).
-    anchor : (float, float), optional
-        (frequency on the grid, weight): one frequency fitted with that weight
-        on top of the rest, for a response that must be right there (tonal control).
+    anchor : (float or sequence of float, float), optional
+        (frequencies on the grid, weight): one frequency, or several, fitted with
+        that weight on top of the rest, for a response that must be right there
+        (tonal control, at each tone).
     relative : bool
         Weight each band frequency by the inverse of the paths' RMS response
         there (capped at 100 times the median), so that the fit is as good
@@ -191,7 +192,9 @@ def fit_fir(frequencies, response, rate_hz, *, arrival_s, band_hz, taps, lead_s=
     band = (f >= lo) & (f <= hi)
     below, above = f < lo, f > hi
     beyond = np.arange(f[-1] + df, rate_hz / 2 + 1e-9, df)
-    pin = np.zeros(len(f), bool) if anchor is None else np.abs(f - anchor[0]) == np.abs(f - anchor[0]).min()
+    pin = np.zeros(len(f), bool)
+    for a in () if anchor is None else np.atleast_1d(anchor[0]):
+        pin |= np.abs(f - a) == np.abs(f - a).min()
     fit_f = np.r_[f[band], f[below], f[above], beyond, f[pin]]
     inband = np.ones(band.sum())
     if relative and band.any():

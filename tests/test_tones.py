@@ -1,0 +1,96 @@
+"""Several tones at once (a machine's harmonics): `control.frequency_hz: [140, 280, 420]`."""
+
+import numpy as np
+import pytest
+
+from anc_audio.errors import RigError
+
+TONES = [140.0, 280.0, 420.0]
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"control__frequency_hz": TONES, "control__taps": 5},
+     "control.taps: 5 taps cannot match 3 tones: give at least 2 per tone (6)"),
+    ({"control__frequency_hz": TONES, "control__taps": 4},
+     "control.taps: 4 taps cannot match 3 tones: give at least 2 per tone (6)"),
+    ({"control__frequency_hz": TONES, "control__taps": 6, "control__path_taps": 4},
+     "control.path_taps: 4 taps cannot match 3 tones: give at least 2 per tone (6)"),
+    ({"control__frequency_hz": [140, 500], "control__taps": 6},
+     "control.frequency_hz[1]: 500 Hz is above the controller's pass band (0.4 x the control rate: 480 Hz)"),
+    ({"control__frequency_hz": [140, 140], "control__taps": 6}, "control.frequency_hz: [140.0, 140.0]: the tones "
+                                                                 "must differ"),
+    ({"control__frequency_hz": TONES, "control__taps": 6, "control__reference": "broadband"},
+     "control.frequency_hz: a list of tones needs control.reference: tonal"),
+    ({"control__frequency_hz": [20, 280], "control__taps": 6},
+     "scene.band_hz: [40, 600] Hz must contain the control frequency 20 Hz (calibration measures in it)"),
+])
+def test_a_list_of_tones_is_checked(make_rig, tmp_path, changes, message):
+    with pytest.raises(RigError) as exc:
+        make_rig(**changes)
+    assert str(exc.value) == f"{tmp_path / 'sphere-test.yaml'}: {message}"
+
+
+def test_the_list_is_kept_and_one_tone_stays_one(make_rig):
+    r = make_rig(control__frequency_hz=TONES, control__taps=6)
+    assert r.control.frequencies == tuple(TONES) and r.control.frequency_hz == 140.0
+    one = make_rig()
+    assert one.control.frequencies == (280.0,) and one.control.tones == ()
+
+
+def test_the_preconditioner_inverts_h_at_every_tone():
+    from anc_audio.control.felms import tonal_preconditioner
+
+    rng = np.random.default_rng(2)
+    H = rng.normal(size=(3, 5, 4)) + 1j * rng.normal(size=(3, 5, 4))  # tones x M_o x A
+    w = 2 * np.pi * np.array(TONES) / 1200
+    P, delay = tonal_preconditioner(H, w, delta=1e-12)
+    assert delay == 0 and P.shape == (12, 4, 4) and np.isrealobj(P)
+    for t in range(3):
+        resp = np.tensordot(np.exp(-1j * w[t] * np.arange(12)), P, axes=(0, 0))
+        assert np.allclose(resp, np.linalg.inv(H[t].conj().T @ H[t]), atol=1e-9)
+    # one tone: the two-tap filter of old, P_0 + P_1 z^-1
+    P1, _ = tonal_preconditioner(H[1], w[1], delta=1e-12)
+    assert P1.shape == (2, 4, 4)
+    assert np.allclose(P1[0] + P1[1] * np.exp(-1j * w[1]), np.linalg.inv(H[1].conj().T @ H[1]))
+
+
+def test_paths_are_fitted_at_every_tone():
+    from anc_audio.calibration.fit import tonal_fir
+    from anc_audio.dsp.fir import response
+
+    f = np.arange(8, 121) * 5.0
+    delay_s = 0.004
+    rng = np.random.default_rng(0)
+    # a path of a delay and some ringing: no 6-tap FIR is it over the band, but at three tones one can be
+    h = np.r_[np.zeros(4), rng.normal(size=30) * np.exp(-np.arange(30) / 8)]
+    resp = np.exp(-2j * np.pi * f * delay_s)[:, None, None] * response(h, f, 1200)[:, None, None]
+    fir = tonal_fir(f, resp, 1200, f0=TONES, taps=6)
+    for tone in TONES:
+        i = int(np.flatnonzero(f == tone)[0])
+        lag = fir.delay[0, 0] + np.arange(6)
+        got = np.sum(fir.taps[0, 0] * np.exp(-2j * np.pi * tone * lag / 1200))
+        assert abs(got - resp[i, 0, 0]) < 1e-3 * abs(resp[i, 0, 0]), tone
+
+
+def test_three_tones_on_the_sphere_each_quieter(make_rig, scene_cache, tmp_path):
+    """The primary plays the three tones (the controller drives it); each is evaluated on its own and all
+    together; the truth at every tone near the optimum of the same calibration."""
+    from anc_audio import monitor
+    from anc_audio.backends import open_backend
+    from anc_audio.calibration import calibrate
+
+    rig = make_rig(control__frequency_hz=TONES, control__taps=12, calibration={"sweep_s": 1.0, "tail_s": 0.3})
+    backend = open_backend(rig, cache_dir=scene_cache)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False, say=lambda line: None)
+    res = monitor.run(rig, backend, cal, duration_s=30.0, before_s=4.0, display=False)
+    s = res.summary
+    assert s["state"] == "adapting" and [t["frequency_hz"] for t in s["tones"]] == TONES
+    for t in s["tones"]:
+        assert t["truth_mean"] >= min(6.0, t["optimum_mean"] - 1.0), t
+        assert abs(t["truth_mean"] - t["optimum_mean"]) < 2.0, t
+        assert abs(t["measured_mean"] - t["truth_mean"]) < 1.0, t
+    red = s["reduction_db"]
+    # all together: the energies summed over the tones, mic by mic
+    assert min(t["truth_mean"] for t in s["tones"]) - 0.5 <= red["truth_mean"] <= max(
+        t["truth_mean"] for t in s["tones"]) + 0.5
+    assert "tones" not in red
