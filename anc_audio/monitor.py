@@ -164,6 +164,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             print(warning_line(rig.name, w), file=sys.stderr, flush=True)
 
     code = EXIT_OK
+    retries = []
     live = _Live(ctl, calibration, windows, inputs, health) if display else None
     t0 = time.perf_counter()
     stop_s, stopped_by = None, None
@@ -187,6 +188,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                         code = 128 + interrupts.signum
                         stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
                     look()
+                    if ctl.can_retry():
+                        retries.append(_retry(ctl, rig))
                     dead.update(inputs)
                     if script.gated:
                         watchdog.touch()
@@ -234,7 +237,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "callback": {"mean_ms": float(cb.mean()) if cb.size else 0.0,
                      "p99_ms": float(np.percentile(cb, 99)) if cb.size else 0.0,
                      "max_ms": float(cb.max()) if cb.size else 0.0, "block_ms": 1e3 * ctl.block_s},
-        "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode,
+        "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode, "retries": retries,
         "step": ctl.step, "audio_seconds": elapsed, "wall_seconds": wall,
         "backend": getattr(backend, "name", type(backend).__name__),
         "stopped_by": stopped_by,
@@ -252,6 +255,20 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             result.summary["log"] = result.summary["figure"] = None
             result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
     return result
+
+
+def _retry(ctl, rig):
+    """Ramp the controller in again after a divergence of the preconditioned FELMS (Controller.retry); says so
+    on stderr and returns the record for the summary's ``retries``."""
+    from .control.controller import BAND_DELTA, PRECONDITION_DELTA
+
+    at, reason = ctl.block * ctl.block_s, ctl.reason
+    ctl.retry()
+    delta = ctl.delta_scale * (BAND_DELTA if ctl.broadband else PRECONDITION_DELTA)
+    print(f"{rig.name}: the controller diverged ({reason}); W was zeroed and the loudspeakers faded out; at "
+          f"{at:.1f} s it ramps in again, the modes of H weaker than {delta:g} of the strongest left alone",
+          file=sys.stderr, flush=True)
+    return {"time_s": round(at, 3), "reason": reason, "delta_relative": delta}
 
 
 def measured_reliability(faults, warnings, *windows, dropped=()):

@@ -86,6 +86,33 @@ def test_a_step_100_times_too_large_is_caught_and_faded(calibrated):
     after = int(np.ceil(0.06 / res.controller.block_s))  # 50 ms fade plus the interpolation filter
     assert np.all(log[first + after:, kernels.LOG_PEAK] == 0.0)
     assert np.all(res.controller.W == 0.0)  # reset
+    assert res.summary["retries"] == []  # a step the user gave is the user's: no retry
+
+
+def test_a_preconditioned_felms_that_diverges_ramps_in_again_leaving_more_weak_modes_alone(tmp_path):
+    """Random sphere 11 (34 inner mics, 18 loudspeakers, 20 outer, 270 Hz): the preconditioner keeping the
+    modes of H down to 1e-4 of the strongest diverges (modes at 2-3 % of the strongest that the calibration
+    got wrong); the watchdog cuts it, and once the error is back at its level before control the controller
+    ramps in again with delta 1e-3: converged, as quiet as a run started with it (24.4 dB measured here),
+    the loudspeakers within their limit throughout."""
+    import yaml
+
+    from anc_audio import rig as rigs
+    from anc_audio.arrangements import random_rig
+
+    path = tmp_path / "random-sphere-11.yaml"
+    path.write_text(yaml.safe_dump(random_rig(11, shape="sphere")))
+    rig = rigs.load(path)
+    backend = open_backend(rig)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False, say=lambda line: None)
+    peaks = watch_outputs(backend)
+    res = monitor.run(rig, backend, cal, duration_s=30.0, before_s=5.0, display=False)
+    s = res.summary
+    assert [(r["reason"], r["delta_relative"]) for r in s["retries"]] == [
+        ("estimated error rose far above its level before control", 1e-3)]
+    assert res.exit_code == monitor.EXIT_OK and s["state"] == "adapting"
+    assert s["reduction_db"]["truth_mean"] > 20.0
+    assert np.nanmax(peaks) <= rig.safety.output_limit
 
 
 def test_a_nan_in_the_inputs_is_caught_and_the_output_silenced(calibrated):

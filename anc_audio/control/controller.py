@@ -40,6 +40,8 @@ HELD_BY = {kernels.HELD_CLIPPING: "{} clips", kernels.HELD_FLAT: "{} is flat (de
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
 PRECONDITION_DELTA = 1e-4  # modes of H(f0) weaker than this (in gain s^2 relative to the strongest) left alone
+RETRY_SCALES = (10.0, 100.0)  # after a divergence of the preconditioned FELMS (step auto): delta times these
+RETRY_LEVEL = 2.0  # ... once the error's smoothed level is back within this factor of its level before control
 BAND_DELTA = 1e-3  # broadband: (H^H H + delta I)^-1 with delta this times the band's largest s^2
 NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
 NOISE_TAPS = 129  # of its band-pass at the control rate
@@ -128,6 +130,8 @@ class Controller:
         k_max = self.blocksize // self.factor + 2
         self.broadband = ctl.reference == "broadband"
         self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else "preconditioned"
+        self.delta_scale = 1.0  # of the preconditioner's delta: raised by retry()
+        self.retries = []  # (block, the delta scale after it) of each retry
         self.H_f0 = response(self.H, ctl.frequency_hz, self.rate_hz)
         self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
         self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
@@ -233,11 +237,11 @@ class Controller:
         if self.broadband:
             f = np.linspace(*self.band_hz, 64)
             s_max = max(np.linalg.svd(response(H, fi, self.rate_hz), compute_uv=False)[0] for fi in f)
-            return band_preconditioner(H, self.band_hz, self.rate_hz, BAND_DELTA * s_max**2)
+            return band_preconditioner(H, self.band_hz, self.rate_hz, self.delta_scale * BAND_DELTA * s_max**2)
         H_t = np.stack([response(H, f, self.rate_hz) for f in self.rig.control.frequencies])
         s_max = max(np.linalg.svd(h, compute_uv=False)[0] for h in H_t)
         return tonal_preconditioner(H_t, 2 * np.pi * np.asarray(self.rig.control.frequencies) / self.rate_hz,
-                                    PRECONDITION_DELTA * s_max**2)
+                                    self.delta_scale * PRECONDITION_DELTA * s_max**2)
 
     def auto_step(self, x_power=None):
         """A stable, fast step from the calibrated H, normalised by the reference's power.
@@ -332,6 +336,33 @@ class Controller:
             if power > 0:
                 self._x_power = power
                 self.set_step(self.auto_step(power))
+        self.fs[MODE] = RAMPING
+
+    def can_retry(self):
+        """True when the preconditioned FELMS with the auto step diverged because the error rose or W grew
+        beyond its bound (not for a NaN), a larger delta is left to try, and the error is back near its level
+        before control (W was zeroed, the drives faded out)."""
+        return (self.diverged and self.algorithm == "preconditioned" and self.auto
+                and int(self.fs[REASON]) in (kernels.REASON_ERROR, kernels.REASON_NORM)
+                and len(self.retries) < len(RETRY_SCALES)
+                and self.fs[LEVEL] <= RETRY_LEVEL * self.fs[BASELINE])
+
+    def retry(self):
+        """Ramp in again with more of the weak modes of H left alone (delta times the next RETRY_SCALES): a
+        mode the calibration got wrong (measured here: a random sphere whose modes at 2-3 % of the strongest
+        diverged however slowly they adapted, while leaving them alone gave 24 dB). The main thread builds the
+        preconditioner; the callback picks it up at its next call; W is zero, the baseline kept."""
+        self.delta_scale = RETRY_SCALES[len(self.retries)]
+        self.retries.append((self.block, self.delta_scale))
+        old = self.felms.arrays
+        arrays = self.felms.with_paths(self.G, self.H_i, self.H, self.preconditioner())
+        self._args = tuple(arrays if a is old else a for a in self._args)
+        self.set_step(self.auto_step(self._x_power))
+        fe = self.felms.arrays  # (the kernel does not adapt while diverged: nothing reads these meanwhile)
+        fe.WmT[...] = 0.0
+        fe.GamT[...] = 0.0
+        fe.fh[...] = 0.0  # the preconditioner's history: the diverged gradient's, which would kick W at once
+        self.fs[REASON] = kernels.NO_REASON
         self.fs[MODE] = RAMPING
 
     def swap_paths(self, paths, released=()):
