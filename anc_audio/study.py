@@ -45,16 +45,23 @@ FAR_FIELD_WAVELENGTHS = 10.0
 # true scattering of the actuators.
 
 
+ESTIMATION_WARN = 0.5  # G's error on the primary's scattered field over this: control of the estimate does little
 CONDITION_WARN = 1e4  # T_in's weakest mode this far under its strongest (-80 dB) is below any measurement's noise
 
 
-def arrangement_warnings(rig, spec, frequency_hz, condition):
+def arrangement_warnings(rig, spec, frequency_hz, condition, estimation=None):
     """One line per reason the arrangement cannot identify G well, each saying what to change: fewer
     loudspeakers than inner mics (each row of G has more unknowns than the loudspeakers give equations), an
-    ill-conditioned T_in, a mic nearer the surface than the BEM's elements there resolve."""
+    ill-conditioned T_in, a mic nearer the surface than the BEM's elements there resolve, and, whatever the
+    reason, an estimation error of the primary's scattered field over ESTIMATION_WARN."""
     sc = rig.scene
     n_in, n_act = len(sc.inner), len(sc.actuators)
     out = []
+    if estimation is not None and estimation > ESTIMATION_WARN:
+        out.append(f"G estimates the primary's scattered field with an error of {100 * estimation:.0f} % (over "
+                   f"{100 * ESTIMATION_WARN:.0f} %): control of that estimate can take little of the real one away; "
+                   f"put more inner mics nearer the body (a third of a wavelength apart at most), or loudspeakers "
+                   f"around more of it")
     if n_act < n_in:
         out.append(f"{n_act} loudspeakers for {n_in} inner mics: each row of G has {n_in} unknowns and {n_act} "
                    f"equations, so the estimate rests on the regularisation (lambda); add loudspeakers, or use "
@@ -223,7 +230,7 @@ def run_case(case):
         "field": {name: {"before_pa": np.abs(b), "after_pa": np.abs(a)} for name, (b, a) in fields.items()},
         "grid_deg": {"azimuth": A, "elevation": E},
         "farfield_radius_m": R,
-        "warnings": arrangement_warnings(rig, spec, f, ident.condition),
+        "warnings": arrangement_warnings(rig, spec, f, ident.condition, est),
     }
     if case.inner_subset:
         rows = spread_subset(sc.inner, case.inner_subset)

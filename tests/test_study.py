@@ -123,6 +123,12 @@ def test_an_arrangement_that_cannot_identify_g_well_is_told_what_to_change():
     spec = scenes.spec_from_rig(box)
     h = scenes.mesh_size(spec, 280.0, np.concatenate([box.scene.inner, box.scene.outer]))
     assert h > 0.005
+    # whatever the reason, a poor estimate of the primary's scattered field (random box 1: 72 %, 2.7 dB)
+    assert study.arrangement_warnings(good, scenes.spec_from_rig(good), 280.0, 10.0, estimation=0.72) == [
+        "G estimates the primary's scattered field with an error of 72 % (over 50 %): control of that estimate can "
+        "take little of the real one away; put more inner mics nearer the body (a third of a wavelength apart at "
+        "most), or loudspeakers around more of it"]
+    assert study.arrangement_warnings(good, scenes.spec_from_rig(good), 280.0, 10.0, estimation=0.3) == []
     w = study.arrangement_warnings(box, spec, 280.0, 10.0)
     assert w[-1] == (f"inner 1 is 5 mm from the surface, nearer than its {1e3 * h:.0f} mm elements resolve (the mesh "
                      f"is capped at its size): the fields there are not accurate; move them out to {1e3 * h:.0f} mm "
