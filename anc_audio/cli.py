@@ -152,7 +152,7 @@ def cmd_study(args):
                            f"{len(r.scene.inner) - 1} (the rig has {len(r.scene.inner)} inner mics)")
     effort = study.DEFAULT_EFFORT if args.effort is None else args.effort
     cases = [study.Case(r, f, lam=args.lam, effort=effort, inner_subset=args.inner_subset)
-             for r in rigs for f in (args.frequency or [r.control.frequency_hz])]
+             for r in rigs for f in (args.frequency or r.control.frequencies)]
     workers = min(len(cases), args.workers or os.cpu_count() or 1)
     if args.scheduler:
         with _scheduler(args.scheduler) as executor:
@@ -513,7 +513,7 @@ def build_parser():
 
     p = sub.add_parser("study", help="the paper's numerical study: estimation, optimal control, far field")
     p.add_argument("rig", nargs="+", help="rig files or names of bundled rigs (each needs a scene)")
-    p.add_argument("--frequency", type=float, nargs="+", metavar="HZ", help="default: each rig's control frequency")
+    p.add_argument("--frequency", type=float, nargs="+", metavar="HZ", help="default: each rig's control tones")
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="auto",
                    help="Tikhonov lambda for G: auto (default: calibrate's rule, against the noise the rig's "
                         "calibration will measure), gcv, none or a number relative to the largest singular value")
