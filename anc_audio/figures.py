@@ -134,7 +134,9 @@ def run_figure(result, path):
     a.plot(t[live], 10 * np.log10(e_pow[live]))
     a.set_xlabel("time (s)")
     a.set_ylabel("estimated error |e|^2 (dB FS)")
-    where = f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz" if s.get("band_hz") else f"{s['frequency_hz']:g} Hz"
+    tones = [t["frequency_hz"] for t in s.get("tones") or []] or [s["frequency_hz"]]
+    where = (f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz" if s.get("band_hz")
+             else ", ".join(f"{f:g}" for f in tones) + " Hz")
     if red:
         a.set_title(f"{s['name']} at {where}: measured {red['measured_mean']:.1f} dB mean, "
                     f"{red['measured_min']:.1f} dB min; optimum {red['optimum_mean']:.1f} dB"
@@ -151,7 +153,8 @@ def run_figure(result, path):
         b.plot(mics, pm["scattered_after_level"], "s-", label="with control")
         b.legend()
     b.set_xlabel("outer mic")
-    b.set_ylabel(f"scattered field in the band ({unit})" if s.get("band_hz") else f"scattered field at f0 ({unit})")
+    b.set_ylabel(f"scattered field in the band ({unit})" if s.get("band_hz") else
+                 f"scattered field at f0 ({unit})" if len(tones) == 1 else f"scattered field, all tones ({unit})")
     b.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
