@@ -192,12 +192,7 @@ def cmd_calibrate(args):
     backend = _backend(args, r)
     t0 = time.perf_counter()
 
-    def prompt(message):
-        if args.yes:
-            print(f"{message}: --yes, going on")
-        else:
-            input(f"{message} ")
-
+    prompt = _prompter(args)
     with take_progress() as progress:
         cal = calibrate(r, backend, out, stage=args.stage, lam=args.lam, prompt=prompt, progress=progress,
                         temperature_c=args.temperature)
@@ -210,19 +205,48 @@ def cmd_calibrate(args):
     return 0
 
 
+def _prompter(args):
+    """``prompt(message)`` for the user's hands on hardware: the answer typed, or None with --yes; a closed
+    standard input (a script without --yes) is a one-line error, not a traceback."""
+    def prompt(message):
+        if args.yes:
+            print(f"{message}: --yes, going on")
+            return None
+        try:
+            return input(f"{message} ")
+        except EOFError:
+            raise AncError("no answer on standard input (it is closed): give --yes to go on without asking") from None
+
+    return prompt
+
+
+def _check_calibrator(args, r):
+    """A calibrator's level and frequency, refused before any take when no calibrator gives them."""
+    import math
+
+    if args.calibrator is None:
+        if args.calibrator_hz is not None:
+            raise AncError("--calibrator-hz: give --calibrator DB too (the calibrator's level)")
+        return
+    if not (math.isfinite(args.calibrator) and 70.0 <= args.calibrator <= 140.0):
+        raise AncError(f"--calibrator {args.calibrator:g}: a sound calibrator's level is 70 to 140 dB SPL (94 or 114 "
+                       "as a rule)")
+    hz = 1000.0 if args.calibrator_hz is None else args.calibrator_hz
+    nyquist = r.device.samplerate_hz / 2
+    if not (math.isfinite(hz) and 0 < hz < 0.9 * nyquist):
+        raise AncError(f"--calibrator-hz {hz:g}: must be above 0 and below {0.9 * nyquist:g} Hz (0.9 x the "
+                       "device's Nyquist frequency)")
+    args.calibrator_hz = hz
+
+
 def cmd_probe(args):
     from .probe import probe
     from .report import print_probe, progress_bar
 
     r = load_rig(args.rig)
+    _check_calibrator(args, r)
     backend = _backend(args, r)
-
-    def prompt(message):
-        if args.yes:
-            print(f"{message}: --yes, going on")
-            return None
-        return input(f"{message} ")
-
+    prompt = _prompter(args)
     with progress_bar("probe", 1) as bar:
         summary = probe(r, backend, prompt=prompt, progress=lambda done, total, _: bar(done, total),
                         calibrator_db=args.calibrator,
@@ -549,7 +573,7 @@ def build_parser():
     p.add_argument("--yes", action="store_true", help="answer the prompts for scripts")
     p.add_argument("--calibrator", type=float, metavar="DB", help="then read a sound calibrator of DB dB SPL "
                    "(e.g. 94) held on one mic at a time: each mic's sensitivity, for device.mic_sensitivity")
-    p.add_argument("--calibrator-hz", type=float, default=1000.0, metavar="HZ",
+    p.add_argument("--calibrator-hz", type=float, default=None, metavar="HZ",
                    help="the calibrator's frequency (default 1000)")
     _backend_args(p)
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")

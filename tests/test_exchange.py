@@ -154,3 +154,48 @@ def test_the_commands(calibrated_sphere, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["export", str(folder / "cal")])
     assert capsys.readouterr().err == "anc-audio: error: export: give --sofa FILE, --wav DIR or both\n"
+
+
+def test_export_checks_every_target_first_and_keeps_the_users_files(calibrated_sphere, tmp_path):
+    rig, cal, folder = calibrated_sphere
+    (out,) = export(folder / "cal", wav=tmp_path / "wav")
+    (out / "notes.txt").write_text("mine")  # the user's file beside an export of ours
+    with pytest.raises(AncError) as exc:
+        export(folder / "cal", sofa=tmp_path / "new.sofa", wav=out)
+    assert str(exc.value) == (f"{out}: an export of anc-audio with other files in it (notes.txt): give a new or "
+                              "empty folder")
+    assert (out / "notes.txt").read_text() == "mine" and not (tmp_path / "new.sofa").exists()
+    # FILE-ir.sofa, which the user did not name, is replaced only where anc-audio wrote it
+    (tmp_path / "room-ir.sofa").write_bytes(b"the user's own")
+    with pytest.raises(AncError) as exc:
+        export(folder / "cal", sofa=tmp_path / "room.sofa")
+    assert str(exc.value) == (f"--sofa: {tmp_path / 'room-ir.sofa'} exists and is not a SOFA file of anc-audio's: "
+                              "give another name")
+    assert (tmp_path / "room-ir.sofa").read_bytes() == b"the user's own" and not (tmp_path / "room.sofa").exists()
+    export(folder / "cal", sofa=tmp_path / "s.sofa")
+    export(folder / "cal", sofa=tmp_path / "s.sofa")  # its own: replaced
+    with pytest.raises(AncError) as exc:
+        export(folder / "cal", sofa=tmp_path / "nowhere" / "s.sofa")
+    assert str(exc.value) == f"--sofa {tmp_path / 'nowhere' / 's.sofa'}: no such folder {tmp_path / 'nowhere'}"
+
+
+def test_a_wav_map_that_is_wrong_is_named_in_one_line(calibrated_sphere, tmp_path):
+    rig, cal, folder = calibrated_sphere
+    (out,) = export(folder / "cal", wav=tmp_path / "wav")
+    mapping = yaml.safe_load((out / "map.yaml").read_text())
+    for bad, message in [
+        ("just text", f"{out / 'map.yaml'}: is not a mapping of keys (mics, stages: see README.md)"),
+        ({**mapping, "mics": [1, 2, 3, 4, 5, 6, "seven"]}, f"{out / 'map.yaml'}: mics: [1, 2, 3, 4, 5, 6, 'seven'] "
+                                                         "must list the rig's 7 mic inputs (1, 2, 3, 4, 5, 6, 7) in "
+                                                         "the files' column order"),
+    ]:
+        (out / "map.yaml").write_text(yaml.safe_dump(bad))
+        with pytest.raises(CalibrationError) as exc:
+            identify_from(out, rig, tmp_path / "x", figures=False)
+        assert str(exc.value) == message
+    (out / "map.yaml").write_text(yaml.safe_dump(mapping))
+    (out / "present" / "primary.wav").unlink()
+    with pytest.raises(CalibrationError) as exc:
+        identify_from(out, rig, tmp_path / "x", figures=False)
+    assert str(exc.value) == (f"{out / 'map.yaml'}: stages.present.primary: {out / 'present' / 'primary.wav'}: no "
+                              "such file")

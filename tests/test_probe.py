@@ -175,3 +175,39 @@ def test_a_run_reads_its_levels_in_db_spl_with_the_rigs_sensitivities(calibrated
     assert np.allclose(pm["scattered_before_level"], want, atol=1e-4)
     res = monitor.run(rig, open_backend(rig, cache_dir=folder), cal, duration_s=8.0, before_s=2.0, display=False)
     assert res.summary["per_mic"]["level_unit"] == "dB FS"
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--calibrator", "94", "--calibrator-hz", "0"], "--calibrator-hz 0: must be above 0 and below 21600 Hz (0.9 x "
+                                                     "the device's Nyquist frequency)"),
+    (["--calibrator", "94", "--calibrator-hz", "30000"], "--calibrator-hz 30000: must be above 0 and below 21600 Hz "
+                                                         "(0.9 x the device's Nyquist frequency)"),
+    (["--calibrator", "nan"], "--calibrator nan: a sound calibrator's level is 70 to 140 dB SPL (94 or 114 as a "
+                              "rule)"),
+    (["--calibrator", "0"], "--calibrator 0: a sound calibrator's level is 70 to 140 dB SPL (94 or 114 as a rule)"),
+    (["--calibrator-hz", "1000"], "--calibrator-hz: give --calibrator DB too (the calibrator's level)"),
+])
+def test_bad_calibrator_options_are_refused_before_any_take(tmp_path, extra, message):
+    import yaml
+
+    from conftest import SPHERE_RIG
+
+    rig_file = tmp_path / "sphere-test.yaml"
+    rig_file.write_text(yaml.safe_dump(SPHERE_RIG))
+    out = subprocess.run([sys.executable, "-m", "anc_audio", "probe", str(rig_file), "--yes", *extra],
+                         capture_output=True, text=True, timeout=120)
+    assert (out.returncode, out.stderr) == (1, f"anc-audio: error: {message}\n")
+
+
+def test_a_probe_without_yes_and_with_stdin_closed_says_so(tmp_path):
+    import yaml
+
+    from conftest import SPHERE_RIG
+
+    rig_file = tmp_path / "sphere-test.yaml"
+    rig_file.write_text(yaml.safe_dump(SPHERE_RIG))
+    out = subprocess.run([sys.executable, "-m", "anc_audio", "probe", str(rig_file)], capture_output=True, text=True,
+                         timeout=120, stdin=subprocess.DEVNULL)
+    assert out.returncode == 1
+    assert out.stderr == ("anc-audio: error: no answer on standard input (it is closed): give --yes to go on without "
+                          "asking\n")

@@ -103,19 +103,26 @@ def _positions(key):
 # ------------------------------------------------------------------ out
 def export(folder, sofa=None, wav=None):
     """Write the calibration in `folder` as SOFA (`sofa`: FILE.sofa, GeneralTF-E, and FILE-ir.sofa,
-    GeneralFIR-E) and/or WAV impulse responses (`wav`: a folder). Returns the paths written."""
+    GeneralFIR-E) and/or WAV impulse responses (`wav`: a folder). Every target is checked before anything
+    is written. Returns the paths written."""
     from . import store
 
     meta = store.read_meta(folder)
     stages = store.load_stages(folder)
     key = meta["rig"]
     rate = key["device"]["samplerate_hz"]
-    written = []
+    targets = []
     if sofa is not None:
         sofa = Path(sofa)
         ir_path = sofa.with_name(sofa.stem + "-ir" + (sofa.suffix or ".sofa"))
-        for path in (sofa, ir_path):
-            _check_file(path)
+        _check_file(sofa, "--sofa")
+        _check_file(ir_path, "--sofa", named=False)
+        targets = [sofa, ir_path]
+    if wav is not None:
+        wav = Path(wav)
+        _check_wav_folder(wav)
+    written = []
+    if sofa is not None:
         tf = _sofa_object(key, meta, "GeneralTF-E")
         tf.N = stages["present"].frequencies
         frf = np.stack([stages[s].frf.transpose(1, 0, 2) for s in STAGES])  # M R N E
@@ -130,9 +137,9 @@ def export(folder, sofa=None, wav=None):
         fir.Data_SamplingRate = float(rate)
         fir.Data_Delay = np.zeros((1, len(ir[0]), ir.shape[3]))
         _write_sofa(fir, ir_path)
-        written += [sofa, ir_path]
+        written += targets
     if wav is not None:
-        written.append(_export_wav(key, stages, Path(wav), rate))
+        written.append(_export_wav(key, stages, wav, rate))
     return written
 
 
@@ -153,11 +160,49 @@ def _sofa_object(key, meta, convention):
     return s
 
 
-def _check_file(path):
+def _check_file(path, option, named=True):
+    """A file to write: not a folder, in a folder that exists; one the user did not name (FILE-ir.sofa) is
+    replaced only where anc-audio wrote it."""
     if path.is_dir():
-        raise AncError(f"{path}: is a folder, not a file to write")
+        raise AncError(f"{option} {path}: is a folder, not a file to write")
     if not path.parent.is_dir():
-        raise AncError(f"{path.parent}: no such folder")
+        raise AncError(f"{option} {path}: no such folder {path.parent}")
+    if not named and path.exists() and not _ours_sofa(path):
+        raise AncError(f"{option}: {path} exists and is not a SOFA file of anc-audio's: give another name")
+
+
+def _ours_sofa(path):
+    """True when `path` is a SOFA file that anc-audio wrote (its GLOBAL_ApplicationName)."""
+    try:
+        import netCDF4
+
+        with netCDF4.Dataset(str(path)) as d:
+            return getattr(d, "ApplicationName", None) == "anc-audio"
+    except Exception:  # noqa: BLE001 - not netCDF at all, damaged, unreadable: not ours
+        return False
+
+
+def _check_wav_folder(out):
+    """A WAV folder to write: new, empty, or an export of anc-audio's holding nothing else (the user's own
+    files beside an export are never deleted)."""
+    if out.exists() and not out.is_dir():
+        raise AncError(f"--wav {out}: is a file, not a folder")
+    if not out.exists():
+        if not out.parent.is_dir():
+            raise AncError(f"--wav {out}: no such folder {out.parent}")
+        return
+    if not any(out.iterdir()):
+        return
+    if not _is_ours(out):
+        raise AncError(f"{out}: exists and is not a WAV export of anc-audio (no {MAP} of ours): give a new or empty "
+                       "folder")
+    mapping = yaml.safe_load((out / MAP).read_text())
+    ours = {MAP} | {str(f) for st in mapping.get("stages", {}).values() if isinstance(st, dict) for f in st.values()}
+    others = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and str(p.relative_to(out))
+                    not in ours)
+    if others:
+        raise AncError(f"{out}: an export of anc-audio with other files in it ({others[0]}"
+                       f"{f' and {len(others) - 1} more' if len(others) > 1 else ''}): give a new or empty folder")
 
 
 def _write_sofa(s, path):
@@ -169,7 +214,10 @@ def _write_sofa(s, path):
     except OSError as exc:
         raise AncError(f"{path}: cannot write the SOFA file: {describe(exc)}") from None
     finally:
-        tmp.unlink(missing_ok=True)
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:  # a folder where nothing could be written has nothing to remove either
+            pass
 
 
 def _export_wav(key, stages, out, rate):
@@ -177,9 +225,7 @@ def _export_wav(key, stages, out, rate):
     import shutil
 
     sf = _soundfile()
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not _is_ours(out))):
-        raise AncError(f"{out}: exists and is not a WAV export of anc-audio (no {MAP} of ours): give a new or empty "
-                       "folder")
+    _check_wav_folder(out)
     receivers, emitters = _labels(key)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -198,9 +244,11 @@ def _export_wav(key, stages, out, rate):
         (tmp / MAP).write_text("# impulse responses (one column per mic, in the order of `mics`), time zero at the\n"
                                "# drive's first sample; full scale recorded per full scale of drive\n"
                                + yaml.safe_dump(plain(mapping), sort_keys=False))
+        old = out.with_name(f".{out.name}.{os.getpid()}.old")
         if out.exists():
-            shutil.rmtree(out)
+            os.replace(out, old)  # (an earlier export of ours, nothing else in it: checked)
         os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
     except OSError as exc:
         raise AncError(f"{out}: cannot write the WAV files: {describe(exc)}") from None
     finally:
@@ -333,12 +381,15 @@ def _read_wav(folder, rig):
             from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise CalibrationError(f"{map_path}: damaged ({type(exc).__name__}: {exc})") from None
-    if not isinstance(mapping, dict) or not isinstance(mapping.get("stages"), dict):
+    if not isinstance(mapping, dict):
+        raise CalibrationError(f"{map_path}: is not a mapping of keys (mics, stages: see README.md)")
+    if not isinstance(mapping.get("stages"), dict):
         raise CalibrationError(f"{map_path}: stages: missing: a mapping of present and removed to the WAV files")
     ch = rig.channels
     mics = list(ch.inner + ch.outer)
     order = mapping.get("mics", mics)
-    if not isinstance(order, list) or sorted(order) != sorted(mics):
+    if not isinstance(order, list) or not all(isinstance(c, int) and not isinstance(c, bool) for c in order) \
+            or sorted(order) != sorted(mics):
         raise CalibrationError(f"{map_path}: mics: {order!r} must list the rig's {len(mics)} mic inputs "
                                f"({', '.join(map(str, mics))}) in the files' column order")
     cols = [order.index(c) for c in mics]
@@ -354,6 +405,8 @@ def _read_wav(folder, rig):
             if name not in files:
                 raise CalibrationError(f"{map_path}: stages.{s}.{name}: missing (sources: {', '.join(names)})")
             wav = folder / str(files[name])
+            if not wav.is_file():
+                raise CalibrationError(f"{map_path}: stages.{s}.{name}: {wav}: no such file")
             try:
                 ir, rate = sf.read(str(wav), dtype="float64", always_2d=True)
             except Exception as exc:  # noqa: BLE001 - libsndfile's errors come as several kinds
