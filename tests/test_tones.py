@@ -94,3 +94,57 @@ def test_three_tones_on_the_sphere_each_quieter(make_rig, scene_cache, tmp_path)
     assert min(t["truth_mean"] for t in s["tones"]) - 0.5 <= red["truth_mean"] <= max(
         t["truth_mean"] for t in s["tones"]) + 0.5
     assert "tones" not in red
+
+
+def test_the_simulators_primary_glides_phase_continuously(make_rig, scene_cache):
+    """A primary the simulator plays (no primary output) glides from 280 to 300 Hz over 1 s: its drive's
+    instantaneous frequency follows the line, and the phase never jumps."""
+    from scipy.signal import hilbert
+
+    from anc_audio.backends.simulator import Simulator
+
+    rig = make_rig(channels__primary=None)
+    sim = Simulator(rig, noise=False, cache_dir=scene_cache, max_frames=48000)
+    rate = rig.device.samplerate_hz
+    first = sim._primary_drive(24000)
+    sim.samples += 24000
+    sim.set_primary("tone", 300.0, over_s=1.0)
+    rest = np.concatenate([sim._primary_drive(48000), np.zeros(0)])
+    sim.samples += 48000
+    after = sim._primary_drive(24000)
+    x = np.concatenate([first, rest, after])
+    phase = np.unwrap(np.angle(hilbert(x)))
+    f = np.diff(phase) * rate / (2 * np.pi)
+    t = np.arange(len(f)) / rate
+    mid = (t > 0.05) & (t < 0.45)
+    assert np.allclose(np.median(f[mid]), 280.0, atol=0.05)
+    glide = (t > 0.6) & (t < 1.4)
+    want = 280.0 + 20.0 * (t[glide] - 0.5)
+    assert np.max(np.abs(np.convolve(f[glide] - want, np.ones(480) / 480, "valid"))) < 0.2
+    end = (t > 1.55) & (t < 1.95)
+    assert np.allclose(np.median(f[end]), 300.0, atol=0.05)
+    assert np.max(np.abs(np.diff(x))) < 2 * np.pi * 300 / rate * np.max(np.abs(x)) * 1.01  # no jump
+
+
+def test_a_primary_frequency_event_is_checked(make_rig, tmp_path):
+    import yaml
+
+    from anc_audio.backends import events
+
+    rig = make_rig(channels__primary=None)
+    path = tmp_path / "ev.yaml"
+    path.write_text(yaml.safe_dump([{"at_s": 10, "event": "primary_frequency", "hz": 290, "over_s": 60}]))
+    (e,) = events.load(path, rig)
+    assert (e.kind, e.hz, e.over_s) == ("primary_frequency", 290.0, 60.0)
+    assert e.summary() == {"at_s": 10.0, "event": "primary_frequency", "hz": 290.0, "over_s": 60.0}
+    driven = make_rig()  # the primary on output 4: anc-audio's tone
+    with pytest.raises(RigError) as exc:
+        events.load(path, driven)
+    assert str(exc.value) == (f"{path}: [0].event: the primary is played by anc-audio on output 4: its tone is the "
+                              "controller's (primary_frequency is for a primary the simulator plays)")
+    path.write_text(yaml.safe_dump([{"at_s": 10, "event": "primary_frequency", "hz": 900}]))
+    with pytest.raises(RigError) as exc:
+        events.load(path, rig)
+    assert str(exc.value) == f"{path}: [0].hz: 900 Hz must be at most 600 Hz"
+    assert events.parse_command("frequency 290 5", rig).summary() == {
+        "at_s": 0.0, "event": "primary_frequency", "hz": 290.0, "over_s": 5.0}

@@ -14,6 +14,10 @@ insert_body     offset_m ([0, 0, 0])        the body is put back, moved by offse
 temperature     celsius                     the air's temperature (every path's speed of sound)
 xrun            (none)                      the next block is lost, as after a late callback
 clear_faults                                every mic works again
+primary_        hz, over_s (0)              the primary's tone glides to hz (several tones: the first
+frequency                                   to hz, the others in proportion) over over_s, the phase
+                                            continuous; for a primary the simulator plays (no
+                                            channels.primary)
 ==============  ==========================  ==================================================
 
 ``channel`` is the 1-based input channel of a mic or of the reference. :func:`load` reads a YAML list of them
@@ -38,6 +42,7 @@ KINDS = {  # event: (required keys, optional keys)
     "temperature": (("celsius",), ()),
     "xrun": ((), ()),
     "clear_faults": ((), ()),
+    "primary_frequency": (("hz",), ("over_s",)),
 }
 
 
@@ -52,11 +57,13 @@ class Event:
     offset_m: tuple = None
     celsius: float = None
     noise_dbfs: float = None
+    hz: float = None
+    over_s: float = None
 
     def summary(self):
         """Plain data for a JSON summary (only the keys the event has)."""
         out = {"at_s": self.at_s, "event": self.kind}
-        for k in ("channel", "offset_m", "celsius", "noise_dbfs"):
+        for k in ("channel", "offset_m", "celsius", "noise_dbfs", "hz", "over_s"):
             if getattr(self, k) is not None:
                 out[k] = list(getattr(self, k)) if k == "offset_m" else getattr(self, k)
         if self.kind == "clipping":
@@ -64,7 +71,7 @@ class Event:
         return out
 
 
-ALL_KEYS = ("at_s", "event", "channel", "gain_db", "offset_m", "celsius", "noise_dbfs")
+ALL_KEYS = ("at_s", "event", "channel", "gain_db", "offset_m", "celsius", "noise_dbfs", "hz", "over_s")
 
 
 FAULTS = ("dead_mic", "stuck_mic", "clipping", "xrun")  # the simulator's inject_fault kinds
@@ -76,8 +83,8 @@ def _inputs(rig):
     return set(ch.inner) | set(ch.outer) | ({ch.reference} if ch.reference is not None else set())
 
 
-def _event(r, item, key, mics):
-    """One event from plain data, checked by the Reader `r` (messages name `key`, e.g. ``[3]``)."""
+def _event(r, item, key, mics, rig=None):
+    """One event from plain data, checked by the Reader `r` (messages name `key`, e.g. ``[3]``) against `rig`."""
     def sub(k):
         return f"{key}.{k}" if key else k
 
@@ -101,7 +108,16 @@ def _event(r, item, key, mics):
         offset = tuple(r.vector(d["offset_m"], sub("offset_m"), "m", length=3))
     celsius = None if d.get("celsius") is None else r.number(d["celsius"], sub("celsius"), "degC", low=-50.0,
                                                               high=60.0)
-    return Event(at_s=r.number(d["at_s"], sub("at_s"), "s", low=0.0), kind=kind, channel=channel,
+    hz = over_s = None
+    if kind == "primary_frequency":
+        if rig is not None and rig.channels.primary is not None:
+            r.fail(sub("event"), f"the primary is played by anc-audio on output {rig.channels.primary}: its tone is "
+                                 "the controller's (primary_frequency is for a primary the simulator plays)")
+        top = rig.scene.band_hz[1] if rig is not None and rig.scene is not None else None
+        hz = r.number(d["hz"], sub("hz"), "Hz", low=0.0, open_low=True, high=top)
+        over_s = r.number(d.get("over_s", 0.0), sub("over_s"), "s", low=0.0)
+    return Event(at_s=r.number(d["at_s"], sub("at_s"), "s", low=0.0), kind=kind, channel=channel, hz=hz,
+                 over_s=over_s,
                  gain_db=r.number(d.get("gain_db", 30.0), sub("gain_db"), "dB", low=0.0, high=120.0),
                  offset_m=offset, celsius=celsius,
                  noise_dbfs=None if d.get("noise_dbfs") is None else r.number(d["noise_dbfs"], sub("noise_dbfs"),
@@ -122,13 +138,14 @@ def load(path, rig):
     r = Reader(str(path))
     if not isinstance(data, list):
         r.fail("", "expected a list of events such as [{at_s: 35, event: dead_mic, channel: 9}]")
-    events = [_event(r, item, f"[{i}]", _inputs(rig)) for i, item in enumerate(data)]
+    events = [_event(r, item, f"[{i}]", _inputs(rig), rig) for i, item in enumerate(data)]
     return sorted(events, key=lambda e: e.at_s)
 
 
 def parse_command(line, rig):
     """An event (at time 0) from one command line: ``remove``, ``insert [DX DY DZ]``, ``temperature C``,
-    ``fault dead_mic|stuck_mic|clipping|xrun [CHANNEL]``, ``clear``; None for an empty line.
+    ``fault dead_mic|stuck_mic|clipping|xrun [CHANNEL]``, ``frequency HZ [OVER_S]``, ``clear``; None for an
+    empty line.
 
     Raises
     ------
@@ -152,16 +169,20 @@ def parse_command(line, rig):
                 raise RigError(f"fault {rest[0]!r}: expected {', '.join(FAULTS[:-1])} or {FAULTS[-1]}")
         elif cmd == "clear":
             item = {"event": "clear_faults"}
+        elif cmd == "frequency":
+            item = {"event": "primary_frequency", "hz": float(rest[0]),
+                    **({"over_s": float(rest[1])} if len(rest) > 1 else {})}
         else:
             raise RigError(f"unknown command {cmd!r}")
     except (ValueError, IndexError):
         raise RigError(f"{line.strip()}: expected {COMMANDS}") from None
     from .._schema import Reader
 
-    return _event(Reader(line.strip()), {"at_s": 0.0, **item}, "", _inputs(rig))
+    return _event(Reader(line.strip()), {"at_s": 0.0, **item}, "", _inputs(rig), rig)
 
 
-COMMANDS = f"remove | insert [DX DY DZ] | temperature C | fault {'|'.join(FAULTS)} [CHANNEL] | clear | quit"
+COMMANDS = (f"remove | insert [DX DY DZ] | temperature C | fault {'|'.join(FAULTS)} [CHANNEL] | frequency HZ "
+            "[OVER_S] | clear | quit")
 
 
 def prepare(events, simulator):
@@ -183,5 +204,9 @@ def apply(simulator, event):
         simulator.set_temperature(event.celsius)
     elif event.kind == "clear_faults":
         simulator.clear_faults()
+    elif event.kind == "primary_frequency":
+        tones = np.asarray(simulator.rig.control.frequencies, float)
+        simulator.set_primary("tone", tones * (event.hz / tones[0]), level=simulator.primary_level,
+                              over_s=event.over_s)
     else:  # pragma: no cover - load and parse_command accept only KINDS
         raise AncError(f"unknown event {event.kind!r}")

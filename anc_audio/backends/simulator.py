@@ -168,6 +168,8 @@ class Simulator:
         self._truth_on = False
         self._truth = collections.deque()
         self._primary_signal = ("tone", np.asarray(rig.control.frequencies, float), PRIMARY_DRIVE)
+        tones = self._primary_signal[1]
+        self._tone = (np.zeros(len(tones)), 0, tones, tones, 0)  # phase, from sample, from Hz, to Hz, glide samples
         # the primary's noise, band-limited to where the paths are modelled (4th-order Butterworth), unit RMS
         self._noise_sos = butter(4, self.frequencies[-1], fs=self.rate_hz, output="sos")
         self._noise_zi = np.zeros((self._noise_sos.shape[0], 2))
@@ -228,7 +230,7 @@ class Simulator:
         return scenes.load_or_compute(replace(self._spec, body=moved), self.frequencies, self._cache_dir,
                                       self.rig.name)
 
-    def set_primary(self, kind="tone", frequency_hz=None, level=PRIMARY_DRIVE):
+    def set_primary(self, kind="tone", frequency_hz=None, level=PRIMARY_DRIVE, over_s=0.0):
         """What drives the primary source when the rig gives it no output channel.
 
         Parameters
@@ -240,12 +242,45 @@ class Simulator:
             mean of their sines, as the controller plays them.
         level : float
             Peak (tone) or RMS (noise) of the electric drive, full scale.
+        over_s : float
+            A tone playing now glides to the new frequencies over this long (linearly in frequency, the phase
+            continuous, as a machine's speed changes); 0: at once (still phase-continuous).
         """
         if kind not in ("tone", "noise", "off"):
             raise ValueError(f"primary signal {kind!r}: expected 'tone', 'noise' or 'off'")
         tones = np.atleast_1d(np.asarray(self.rig.control.frequencies if frequency_hz is None else frequency_hz,
                                          float))
-        self._primary_signal = (kind, tones, float(level))
+        with self._lock:
+            was = self._primary_signal
+            if was[0] == "tone" and kind == "tone" and was[1].shape == tones.shape:
+                # from the phase and frequency the tone has now, gliding over the next over_s
+                n = self.samples
+                self._tone = (self._tone_phase(n), n, self._tone_frequency(n), tones,
+                              max(int(round(over_s * self.rate_hz)), 0))
+            else:
+                self._tone = (np.zeros(len(tones)), 0, tones, tones, 0)
+            self._primary_signal = (kind, tones, float(level))
+
+    @property
+    def primary_level(self):
+        """The level of the primary's drive now (peak of a tone, RMS of noise), full scale."""
+        return self._primary_signal[2]
+
+    def _tone_frequency(self, n):
+        """The primary tones' frequencies at sample n (gliding or not)."""
+        _, n0, f0, f1, length = self._tone
+        frac = 1.0 if length == 0 else min(max((n - n0) / length, 0.0), 1.0)
+        return f0 + (f1 - f0) * frac
+
+    def _tone_phase(self, n):
+        """The primary tones' phases (rad) at sample n: exact (a quadratic during a glide, linear after it)."""
+        phase0, n0, f0, f1, length = self._tone
+        m = n - n0
+        if length == 0:
+            return phase0 + 2 * np.pi * f1 * m / self.rate_hz
+        g = min(m, length)
+        inside = 2 * np.pi * (f0 * g + 0.5 * (f1 - f0) * g * g / length) / self.rate_hz
+        return phase0 + inside + 2 * np.pi * f1 * max(m - length, 0) / self.rate_hz
 
     @property
     def scene_transfer(self):
@@ -405,7 +440,15 @@ class Simulator:
         kind, tones, level = self._primary_signal
         n = self.samples + np.arange(frames)
         if kind == "tone":
-            return level * np.mean(np.sin(2 * np.pi * tones[:, None] * n / self.rate_hz), axis=0)
+            phase0, n0, f0, f1, length = self._tone
+            m = n - n0
+            if length == 0:  # (a steady tone from sample 0: the phase 2 pi f n / rate, as it always was)
+                phase = phase0[:, None] + 2 * np.pi * f1[:, None] * m / self.rate_hz
+            else:
+                g = np.minimum(m, length)
+                phase = phase0[:, None] + 2 * np.pi * (f0[:, None] * g + 0.5 * (f1 - f0)[:, None] * g * g / length
+                                                       + f1[:, None] * np.maximum(m - length, 0)) / self.rate_hz
+            return level * np.mean(np.sin(phase), axis=0)
         if kind == "noise":
             white = self._rng_primary.standard_normal(frames)
             out, self._noise_zi = sosfilt(self._noise_sos, white, zi=self._noise_zi)
