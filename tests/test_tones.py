@@ -94,6 +94,17 @@ def test_three_tones_on_the_sphere_each_quieter(make_rig, scene_cache, tmp_path)
     assert min(t["truth_mean"] for t in s["tones"]) - 0.5 <= red["truth_mean"] <= max(
         t["truth_mean"] for t in s["tones"]) + 0.5
     assert "tones" not in red
+    # the health compares at every tone: the calibration matches the rig
+    h = s["health"]
+    assert h["warnings"] == [] and h["inner_mismatch_max_db"] < -20 and h["outer_mismatch_max_db"] < -20, h
+    assert list(res.controller.lockin_hz) == TONES
+    # and warns when the body is taken away
+    from anc_audio.backends.events import Event
+
+    res = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=16.0, before_s=4.0,
+                      display=False, events=[Event(at_s=10.0, kind="remove_body")])
+    w = res.summary["health"]["warnings"]
+    assert w and 10.0 <= w[0]["time_s"] <= 11.5, w
 
 
 def test_the_simulators_primary_glides_phase_continuously(make_rig, scene_cache):

@@ -247,10 +247,14 @@ def warning_line(name, w):
 
 
 def lockin_frequencies(calibration):
-    """The frequencies a run's health compares at: f0 (none for a broadband reference)."""
+    """The frequencies a run's health compares at: f0, or each of several tones (none for a broadband
+    reference)."""
+    from ..calibration.paths import tones
+
     if calibration.control_band() is not None:
         return []
-    return [float(calibration.frequencies[calibration.f0_index])]
+    f = calibration.frequencies
+    return [float(f[int(np.argmin(np.abs(f - t)))]) for t in tones(calibration.rig)]
 
 
 def prediction_firs(calibration, rig):
