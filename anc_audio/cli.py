@@ -239,16 +239,37 @@ def _check_calibrator(args, r):
     args.calibrator_hz = hz
 
 
+def _probe_calibration(args, r):
+    """The calibration the probe compares the wiring with: --calibration DIR (refused if it does not match the
+    rig), else calibrate/NAME where it holds one that matches; None: the rig's scene."""
+    from .calibration import store
+    from .errors import CalibrationError
+
+    if args.calibration:
+        return store.load(args.calibration, r)
+    folder = Path("calibrate") / r.name
+    if (folder / "calibration.yaml").is_file():
+        try:
+            cal = store.load(folder, r)
+        except CalibrationError as exc:
+            print(f"not comparing with {folder}: {exc}")
+            return None
+        print(f"comparing the wiring with the calibration in {folder}")
+        return cal
+    return None
+
+
 def cmd_probe(args):
     from .probe import probe
     from .report import print_probe, progress_bar
 
     r = load_rig(args.rig)
     _check_calibrator(args, r)
+    cal = _probe_calibration(args, r)
     backend = _backend(args, r)
     prompt = _prompter(args)
     with progress_bar("probe", 1) as bar:
-        summary = probe(r, backend, prompt=prompt, progress=lambda done, total, _: bar(done, total),
+        summary = probe(r, backend, prompt=prompt, progress=lambda done, total, _: bar(done, total), calibration=cal,
                         calibrator_db=args.calibrator,
                         calibrator_hz=args.calibrator_hz)
     print_probe(summary)
@@ -575,6 +596,9 @@ def build_parser():
                    "(e.g. 94) held on one mic at a time: each mic's sensitivity, for device.mic_sensitivity")
     p.add_argument("--calibrator-hz", type=float, default=None, metavar="HZ",
                    help="the calibrator's frequency (default 1000)")
+    p.add_argument("--calibration", metavar="DIR", help="compare the wiring with what this calibration of the rig "
+                   "measured (default: calibrate/NAME where it holds one that matches the rig; else the rig's "
+                   "positions)")
     _backend_args(p)
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=cmd_probe)

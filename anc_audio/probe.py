@@ -28,6 +28,7 @@ Three steps, every one through the rig's backend and its block callback:
 """
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -141,56 +142,104 @@ def arrivals(ir, noise_ir, rate_hz, pre):
     return out
 
 
-def expected_first(rig):
-    """Per output channel the rig plays: the inputs that should hear it first, from the rig's scene.
+@dataclass
+class Expected:
+    """What the rig says each output should sound like: `first` (output channel -> (the inputs that should
+    hear it first, the sentence that says so)) and `delays` (actuators x mics, s, up to one common offset;
+    None where not known), from `source` ('scene' or 'calibration FOLDER')."""
 
-    Returns
-    -------
-    dict output channel -> (list of input channels, what the rig says, as text); empty without a scene.
-    """
-    sc = rig.scene
-    if sc is None:
-        return {}
+    first: dict
+    delays: object
+    source: str
+    what: str  # "in the rig" or "in the calibration"
+
+
+def expected_first(rig):
+    """Per output channel the rig plays: the inputs that should hear it first, from the rig's scene."""
+    return expected(rig).first
+
+
+def expected(rig, calibration=None):
+    """The Expected wiring: from a calibration of this rig where one is given (what was measured on it),
+    else from the rig's scene (the distances over the speed of sound), else nothing to compare with."""
     ch = rig.channels
     mics = list(ch.inner + ch.outer)
-    pos = np.concatenate([sc.inner, sc.outer])
     role = roles(rig)
-    out = {}
+    first = {}
+    if calibration is not None:
+        delays = calibration_delays(calibration)
+        for a, c in enumerate(ch.actuators):
+            d = delays[a]
+            if np.all(np.isnan(d)):
+                continue
+            t0 = np.nanmin(d)
+            near = [mics[m] for m in np.flatnonzero(d <= t0 + FIRST_S)]
+            first[c] = (near, f"actuator {a + 1} was heard first at input {near[0]} ({role[near[0]]})")
+        folder = getattr(calibration, "folder", None)
+        return Expected(first, delays, "calibration" + (f" {folder}" if folder else ""), "in the calibration")
+    sc = rig.scene
+    if sc is None:
+        return Expected({}, None, None, "in the rig")
+    pos = np.concatenate([sc.inner, sc.outer])
     for a, c in enumerate(ch.actuators):
         d = np.linalg.norm(pos - np.asarray(sc.actuators[a]), axis=1)
         near = [mics[m] for m in np.flatnonzero(d <= d.min() + NEAR_M)]
         nearest = mics[int(np.argmin(d))]
-        out[c] = (near, f"actuator {a + 1}'s nearest mic is input {nearest} ({role[nearest]})")
+        first[c] = (near, f"actuator {a + 1}'s nearest mic is input {nearest} ({role[nearest]})")
     if ch.primary is not None:
         if ch.reference is not None:
-            out[ch.primary] = ([ch.reference], f"the primary's drive is looped back to input {ch.reference} "
-                                               "(reference)")
+            first[ch.primary] = ([ch.reference], f"the primary's drive is looped back to input {ch.reference} "
+                                                 "(reference)")
         elif sc.primary.kind == "point":
             d = np.linalg.norm(pos - np.asarray(sc.primary.position), axis=1)
             nearest = mics[int(np.argmin(d))]
-            out[ch.primary] = ([mics[m] for m in np.flatnonzero(d <= d.min() + NEAR_M)],
-                               f"the primary's nearest mic is input {nearest} ({role[nearest]})")
+            first[ch.primary] = ([mics[m] for m in np.flatnonzero(d <= d.min() + NEAR_M)],
+                                 f"the primary's nearest mic is input {nearest} ({role[nearest]})")
+    acoustic = np.linalg.norm(np.asarray(sc.actuators)[:, None] - pos[None], axis=2) / sc.speed_of_sound
+    return Expected(first, acoustic, "scene", "in the rig")
+
+
+def calibration_delays(calibration):
+    """Actuators x mics arrival times (s) in a calibration's stage-present FRFs: their impulse responses
+    (:func:`~anc_audio.calibration.exchange.impulse_responses`) read as the probe reads its own (NaN where
+    a path is more than ANSWER_DB under the actuator's strongest)."""
+    from .calibration.exchange import impulse_responses
+
+    st = calibration.stages["present"]
+    rate = calibration.rig["device"]["samplerate_hz"]
+    A = calibration.H_i.shape[2]
+    ir = impulse_responses(st.frequencies, st.frf[:, :, :A], rate)  # N x mics x A
+    out = np.full((A, ir.shape[1]), np.nan)
+    for a in range(A):
+        x = ir[: len(ir) // 2, :, a]
+        peak = np.max(np.abs(x), axis=0)
+        for m in np.flatnonzero(peak >= peak.max() * 10 ** (-ANSWER_DB / 20)):
+            k = int(np.flatnonzero(np.abs(x[:, m]) >= ONSET * peak[m])[0])
+            while k + 1 < len(x) and abs(x[k + 1, m]) > abs(x[k, m]) and x[k + 1, m] * x[k, m] > 0:
+                k += 1
+            out[a, m] = k / rate
     return out
 
 
-def wiring_checks(rig, wiring):
-    """Mismatches between what was heard (`wiring`, from :func:`probe`) and the rig's channel map: lines.
+def wiring_checks(rig, wiring, calibration=None):
+    """Mismatches between what was heard (`wiring`, from :func:`probe`) and what the rig says (its calibration,
+    else its scene: :func:`expected`): lines.
 
-    Where the rig has positions, an actuator's output whose first input is not one of the actuator's nearest
-    mics is named, with the actuator whose delays to every mic (the scene's distances over the speed of sound,
-    plus the round trip) its own delays fit best; then, over the outputs that fit their own place, a mic whose
-    delays fit another mic's place better than its own."""
+    An actuator's output whose first input is not one that should hear it first is named, with the actuator
+    whose delays to every mic (the calibration's, or the scene's distances over the speed of sound, plus one
+    offset: the round trip) its own delays fit best; then, over the outputs that fit their own place, a mic
+    whose delays fit another mic's place better than its own."""
     lines = []
-    expected = expected_first(rig)
-    places = _places(rig, wiring)
+    exp = expected(rig, calibration)
+    places = _places(rig, wiring, exp.delays)
     for w in wiring:
         if not w["heard"]:
             lines.append(f"output {w['output']} ({w['role']}): no input answers: is the loudspeaker connected, "
                          "powered and turned up?")
             continue
-        if w["output"] not in expected or set(w["first"]) & set(expected[w["output"]][0]):
+        if w["output"] not in exp.first or set(w["first"]) & set(exp.first[w["output"]][0]):
             continue
-        line = f"output {w['output']} is heard first at input {w['first'][0]}; in the rig, {expected[w['output']][1]}"
+        line = f"output {w['output']} is heard first at input {w['first'][0]}; {exp.what}, {exp.first[w['output']][1]}"
         like = places["outputs"].get(w["output"])
         if like is not None:
             line += f" (it sounds like actuator {like + 1}: are two cables swapped?)"
@@ -211,28 +260,27 @@ def wiring_checks(rig, wiring):
     return lines
 
 
-def _delay_table(rig, wiring):
-    """(measured delays, acoustic delays of the scene) as actuators x mics arrays of seconds (NaN: not heard)."""
-    sc, ch = rig.scene, rig.channels
+def _measured_delays(rig, wiring):
+    """The probe's delays as actuators x mics, s (NaN: not heard)."""
+    ch = rig.channels
     mics = list(ch.inner + ch.outer)
-    pos = np.concatenate([sc.inner, sc.outer])
-    acoustic = np.linalg.norm(np.asarray(sc.actuators)[:, None] - pos[None], axis=2) / sc.speed_of_sound
-    measured = np.full_like(acoustic, np.nan)
+    measured = np.full((len(ch.actuators), len(mics)), np.nan)
     by_output = {w["output"]: w for w in wiring}
     for a, out in enumerate(ch.actuators):
         for h in by_output.get(out, {"heard": []})["heard"]:
             if h["input"] in mics:
                 measured[a, mics.index(h["input"])] = h["delay_s"]
-    return measured, acoustic
+    return measured
 
 
-def _places(rig, wiring):
-    """Which places of the scene the measured delays fit: {'outputs': {output channel: the actuator (0-based)
-    whose place its delays fit, where that is not its own}, 'mics': [lines naming mics that fit another's]}."""
+def _places(rig, wiring, acoustic):
+    """Which places the measured delays fit, against the expected delays `acoustic` (actuators x mics; None:
+    nothing to compare): {'outputs': {output channel: the actuator (0-based) whose place its delays fit,
+    where that is not its own}, 'mics': [lines naming mics that fit another's]}."""
     out = {"outputs": {}, "mics": []}
-    if rig.scene is None or len(rig.channels.actuators) < 2:
+    if acoustic is None or len(rig.channels.actuators) < 2:
         return out
-    measured, acoustic = _delay_table(rig, wiring)
+    measured = _measured_delays(rig, wiring)
     if np.sum(~np.isnan(measured)) < 3:
         return out
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
@@ -312,8 +360,9 @@ class Probe:
         ``progress(done, total, name)`` after each take.
     """
 
-    def __init__(self, rig, backend, prompt, progress=None):
+    def __init__(self, rig, backend, prompt, progress=None, calibration=None):
         self.rig, self.backend, self.prompt, self.progress = rig, backend, prompt, progress
+        self.calibration = calibration
         self.rate = backend.samplerate_hz
         cal = rig.calibration
         self.f1, self.f2 = cal.band_hz[0] / np.sqrt(2), min(cal.band_hz[1] * np.sqrt(2), 0.45 * self.rate)
@@ -380,7 +429,8 @@ class Probe:
         summary = {"rig": rig.name, "samplerate_hz": self.rate, "inputs": inputs, "wiring": wiring,
                    "round_trip_s": trip, "round_trip_from": how,
                    "earliest_arrival_s": min((w["heard"][0]["delay_s"] for w in wiring if w["heard"]), default=None),
-                   "mismatches": wiring_checks(rig, wiring), "faults": _faults(inputs)}
+                   "mismatches": wiring_checks(rig, wiring, self.calibration),
+                   "expected_from": expected(rig, self.calibration).source, "faults": _faults(inputs)}
         if calibrator_db is not None:
             summary["sensitivity"] = self.calibrator(calibrator_db, calibrator_hz, total)
         if self.simulator is not None and self.simulator.primary_internal:
@@ -445,6 +495,8 @@ def _faults(inputs):
             if e["state"] != "ok" and e["role"] != "unused"]
 
 
-def probe(rig, backend, prompt=print, progress=None, calibrator_db=None, calibrator_hz=CALIBRATOR_HZ):
-    """The probe's summary (plain data); see the module's docstring and README.md for its keys."""
-    return Probe(rig, backend, prompt, progress).run(calibrator_db, calibrator_hz)
+def probe(rig, backend, prompt=print, progress=None, calibrator_db=None, calibrator_hz=CALIBRATOR_HZ,
+          calibration=None):
+    """The probe's summary (plain data); see the module's docstring and README.md for its keys. With a
+    `calibration` of the rig, the wiring is compared with what it measured, else with the rig's scene."""
+    return Probe(rig, backend, prompt, progress, calibration).run(calibrator_db, calibrator_hz)

@@ -211,3 +211,41 @@ def test_a_probe_without_yes_and_with_stdin_closed_says_so(tmp_path):
     assert out.returncode == 1
     assert out.stderr == ("anc-audio: error: no answer on standard input (it is closed): give --yes to go on without "
                           "asking\n")
+
+
+def test_the_wiring_is_compared_with_the_calibration_where_there_is_one(calibrated_sphere):
+    """On hardware a rig often has no positions: what its calibration measured says which mic heard each
+    loudspeaker first. Re-cabled since (loudspeakers 1 and 3 swapped): named against the calibration."""
+    from anc_audio.probe import calibration_delays
+
+    rig, cal, folder = calibrated_sphere
+    clean = probe(rig, open_backend(rig, cache_dir=folder), prompt=_quiet, calibration=cal)
+    assert clean["mismatches"] == [] and clean["expected_from"] == "calibration"  # (calibrate's result: no folder)
+    d = calibration_delays(cal)
+    measured = np.array([[next((h["delay_s"] for h in w["heard"] if h["input"] == m), np.nan) for m in range(1, 8)]
+                         for w in clean["wiring"][:3]])
+    assert np.nanmax(np.abs(measured - d - np.nanmedian(measured - d))) < 0.3e-3  # the same delays, one offset
+    s = probe(rig, open_backend(_wired(rig, actuators=(3, 2, 1)), cache_dir=folder), prompt=_quiet, calibration=cal)
+    assert [m.split(";")[0] for m in s["mismatches"]] == ["output 1 is heard first at input 3",
+                                                         "output 3 is heard first at input 1"]
+    assert s["mismatches"][0].endswith("in the calibration, actuator 1 was heard first at input 1 (inner) (it "
+                                       "sounds like actuator 3: are two cables swapped?)")
+
+
+def test_probe_compares_with_calibrate_name_by_default(tmp_path, monkeypatch):
+    import yaml
+
+    from conftest import SPHERE_RIG
+
+    monkeypatch.chdir(tmp_path)
+    rig_file = tmp_path / "sphere-test.yaml"
+    d = json.loads(json.dumps(SPHERE_RIG))
+    d["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3}
+    rig_file.write_text(yaml.safe_dump(d))
+    run = [sys.executable, "-m", "anc_audio"]
+    assert subprocess.run(run + ["calibrate", str(rig_file), "--yes"], capture_output=True, timeout=300).returncode == 0
+    out = subprocess.run(run + ["probe", str(rig_file), "--yes", "--json", "p.json"], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "comparing the wiring with the calibration in calibrate/sphere-test" in out.stdout
+    assert json.loads((tmp_path / "p.json").read_text())["expected_from"] == "calibration calibrate/sphere-test"
