@@ -118,6 +118,15 @@ def survey_inputs(rig, recording, rate_hz):
 
 
 # ------------------------------------------------------------------ 2. wiring
+def _arrival(x, peak):
+    """The sample of a response's arrival: the top of its first lobe that reaches ONSET of its `peak` (a pure
+    delay's exact value, a loopback's; the direct sound's peak)."""
+    k = int(np.flatnonzero(np.abs(x) >= ONSET * peak)[0])
+    while k + 1 < len(x) and abs(x[k + 1]) > abs(x[k]) and x[k + 1] * x[k] > 0:
+        k += 1
+    return k
+
+
 def arrivals(ir, noise_ir, rate_hz, pre):
     """Per input: (answers, delay in s, polarity +1/-1, level of the response's peak in dB re its noise).
 
@@ -134,11 +143,8 @@ def arrivals(ir, noise_ir, rate_hz, pre):
         if not snr[i] >= ANSWER_DB:
             out.append((False, None, None, float(snr[i])))
             continue
-        x = causal[:, i]
-        k = int(np.flatnonzero(np.abs(x) >= ONSET * peak[i])[0])  # on the direct sound's lobe
-        while k + 1 < len(x) and abs(x[k + 1]) > abs(x[k]) and x[k + 1] * x[k] > 0:
-            k += 1  # to that lobe's top: a pure delay's exact value (a loopback), the direct sound's peak
-        out.append((True, (k - pre) / rate_hz, int(np.sign(x[k])), float(snr[i])))
+        k = _arrival(causal[:, i], peak[i])
+        out.append((True, (k - pre) / rate_hz, int(np.sign(causal[k, i])), float(snr[i])))
     return out
 
 
@@ -214,10 +220,7 @@ def calibration_delays(calibration):
         x = ir[: len(ir) // 2, :, a]
         peak = np.max(np.abs(x), axis=0)
         for m in np.flatnonzero(peak >= peak.max() * 10 ** (-ANSWER_DB / 20)):
-            k = int(np.flatnonzero(np.abs(x[:, m]) >= ONSET * peak[m])[0])
-            while k + 1 < len(x) and abs(x[k + 1, m]) > abs(x[k, m]) and x[k + 1, m] * x[k, m] > 0:
-                k += 1
-            out[a, m] = k / rate
+            out[a, m] = _arrival(x[:, m], peak[m]) / rate
     return out
 
 

@@ -273,14 +273,18 @@ class Simulator:
         return f0 + (f1 - f0) * frac
 
     def _tone_phase(self, n):
-        """The primary tones' phases (rad) at sample n: exact (a quadratic during a glide, linear after it)."""
+        """The primary tones' phases (rad, tones x samples) at the samples `n` (an array, or one sample: then
+        one per tone): exact, a quadratic during a glide and linear after it (a steady tone from sample 0:
+        2 pi f n / rate, as it always was)."""
         phase0, n0, f0, f1, length = self._tone
-        m = n - n0
+        m = np.atleast_1d(np.asarray(n) - n0)
         if length == 0:
-            return phase0 + 2 * np.pi * f1 * m / self.rate_hz
-        g = min(m, length)
-        inside = 2 * np.pi * (f0 * g + 0.5 * (f1 - f0) * g * g / length) / self.rate_hz
-        return phase0 + inside + 2 * np.pi * f1 * max(m - length, 0) / self.rate_hz
+            phase = phase0[:, None] + 2 * np.pi * f1[:, None] * m / self.rate_hz
+        else:
+            g = np.minimum(m, length)
+            phase = phase0[:, None] + 2 * np.pi * (f0[:, None] * g + 0.5 * (f1 - f0)[:, None] * g * g / length
+                                                   + f1[:, None] * np.maximum(m - length, 0)) / self.rate_hz
+        return phase if np.ndim(n) else phase[:, 0]
 
     @property
     def scene_transfer(self):
@@ -440,15 +444,7 @@ class Simulator:
         kind, tones, level = self._primary_signal
         n = self.samples + np.arange(frames)
         if kind == "tone":
-            phase0, n0, f0, f1, length = self._tone
-            m = n - n0
-            if length == 0:  # (a steady tone from sample 0: the phase 2 pi f n / rate, as it always was)
-                phase = phase0[:, None] + 2 * np.pi * f1[:, None] * m / self.rate_hz
-            else:
-                g = np.minimum(m, length)
-                phase = phase0[:, None] + 2 * np.pi * (f0[:, None] * g + 0.5 * (f1 - f0)[:, None] * g * g / length
-                                                       + f1[:, None] * np.maximum(m - length, 0)) / self.rate_hz
-            return level * np.mean(np.sin(phase), axis=0)
+            return level * np.mean(np.sin(self._tone_phase(n)), axis=0)
         if kind == "noise":
             white = self._rng_primary.standard_normal(frames)
             out, self._noise_zi = sosfilt(self._noise_sos, white, zi=self._noise_zi)

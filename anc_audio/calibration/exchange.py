@@ -224,8 +224,7 @@ def _export_wav(key, stages, out, rate):
     """A WAV file per stage and source, a column per mic (float32, full scale per full scale), and map.yaml."""
     import shutil
 
-    sf = _soundfile()
-    _check_wav_folder(out)
+    sf = _soundfile()  # (`out` checked by export, before anything was written)
     receivers, emitters = _labels(key)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
