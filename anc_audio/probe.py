@@ -102,7 +102,8 @@ def survey_inputs(rig, recording, rate_hz):
         entry["floor_db_spl"] = None if sens is None else entry["floor_dbfs"] - sens + SPL_94
         if np.ptp(col) == 0:
             # a silent drive's loopback reads zero: the reference is judged by the primary's sweep
-            entry["state"] = "stuck" if abs(col[0]) > STUCK_MIN else "ok" if entry["role"] == "reference" else "dead"
+            loopback = entry["role"] == "reference" and rig.control.source != "acoustic"
+            entry["state"] = "stuck" if abs(col[0]) > STUCK_MIN else "ok" if loopback else "dead"
         elif peak >= 10 ** (CLIP_DBFS / 20):
             entry["state"] = "clipping"
         else:
@@ -193,13 +194,15 @@ def expected(rig, calibration=None):
         nearest = mics[int(np.argmin(d))]
         first[c] = (near, f"actuator {a + 1}'s nearest mic is input {nearest} ({role[nearest]})")
     if ch.primary is not None:
-        if ch.reference is not None:
+        if ch.reference is not None and sc.reference_mic is None:
             first[ch.primary] = ([ch.reference], f"the primary's drive is looped back to input {ch.reference} "
                                                  "(reference)")
-        elif sc.primary.kind == "point":
-            d = np.linalg.norm(pos - np.asarray(sc.primary.position), axis=1)
-            nearest = mics[int(np.argmin(d))]
-            first[ch.primary] = ([mics[m] for m in np.flatnonzero(d <= d.min() + NEAR_M)],
+        elif sc.primary.kind == "point":  # an acoustic reference's mic among the mics
+            heard = mics + ([ch.reference] if sc.reference_mic is not None else [])
+            where = np.concatenate([pos, np.reshape([] if sc.reference_mic is None else sc.reference_mic, (-1, 3))])
+            d = np.linalg.norm(where - np.asarray(sc.primary.position), axis=1)
+            nearest = heard[int(np.argmin(d))]
+            first[ch.primary] = ([heard[m] for m in np.flatnonzero(d <= d.min() + NEAR_M)],
                                  f"the primary's nearest mic is input {nearest} ({role[nearest]})")
     acoustic = np.linalg.norm(np.asarray(sc.actuators)[:, None] - pos[None], axis=2) / sc.speed_of_sound
     return Expected(first, acoustic, "scene", "in the rig")
@@ -320,7 +323,8 @@ def round_trip(rig, wiring):
     arrivals less the acoustic paths of the rig's scene; (None, ...) when neither is known."""
     ch = rig.channels
     by_output = {w["output"]: w for w in wiring}
-    if ch.primary is not None and ch.reference is not None and ch.primary in by_output:
+    if ch.primary is not None and ch.reference is not None and ch.primary in by_output and \
+            rig.control.source != "acoustic":  # (an acoustic reference's mic is no loopback)
         for h in by_output[ch.primary]["heard"]:
             if h["input"] == ch.reference:
                 return h["delay_s"], "the reference input's loopback of the primary's drive"

@@ -51,7 +51,7 @@ class Channels:
     outer: tuple
     actuators: tuple
     primary: object = None  # output channel driving the primary source
-    reference: object = None  # input channel carrying the primary's electric drive
+    reference: object = None  # input channel of the reference: the primary's electric drive, or a mic (acoustic)
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,7 @@ class Control:
     leakage: float = 0.0
     primary_level: float = 0.5  # peak of the primary's drive when anc-audio generates it, full scale
     reference: str = "tonal"  # 'tonal' (paths fitted at f0) or 'broadband' (fitted over the band)
+    source: str = "electric"  # of the reference: the primary's drive, or 'acoustic' (a mic, its feedback removed)
     path_taps: int = None  # taps of the fitted paths G, H_i, H_p (after their bulk delays); default: taps
     update: int = 1  # control samples per W update (1: every sample; more: one matrix product per block)
     precision: str = "float64"  # of the controller's paths and filters: float64 or float32
@@ -145,6 +146,7 @@ class Scene:
     frequency_step_hz: float = 10.0
     elements_per_wavelength: float = 10.0
     solver: str = "auto"
+    reference_mic: tuple = None  # (x, y, z) m of the acoustic reference's mic (channels.reference), or None
 
     @property
     def speed_of_sound(self):
@@ -248,6 +250,15 @@ def from_dict(data, source="<rig>"):
     if channels.primary is None and channels.reference is None:
         r.fail("channels", "no primary output and no reference input: the controller needs the primary's "
                            "electric drive as its reference (channels.primary or channels.reference)")
+    if control.source == "acoustic":
+        if channels.reference is None:
+            r.fail("control.reference", "an acoustic reference needs the input of its mic: give channels.reference")
+        if scene is not None and scene.reference_mic is None:
+            r.fail("scene.reference_mic", "a simulated acoustic reference needs the place of its mic: give "
+                                          "scene.reference_mic [x, y, z]")
+    elif scene is not None and scene.reference_mic is not None and channels.primary is None:
+        r.fail("control.reference", "channels.reference is the reference mic of scene.reference_mic, and there is "
+                                    "no primary output to take the reference from: set control.reference: acoustic")
     return Rig(name=_name(r, top["name"]), description=r.string(top.get("description", ""), "description"),
                backend=backend, device=device, channels=channels, control=control, safety=safety,
                scene=scene, calibration=calibration, path=source)
@@ -395,7 +406,9 @@ def _control(r, data, device):
             r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
                                       f"{PASS_FRACTION:g} x the control rate ({top:g} Hz), the controller's pass band")
     algorithm = r.choice(get("algorithm"), "control.algorithm", ("auto", "felms", "preconditioned"))
-    reference = r.choice(get("reference"), "control.reference", ("tonal", "broadband"))
+    reference = r.choice(get("reference"), "control.reference", ("tonal", "broadband", "acoustic"))
+    source = "acoustic" if reference == "acoustic" else "electric"
+    reference = "tonal" if reference == "acoustic" else reference  # an acoustic reference is a tone's, for now
     path_taps = r.integer(d.get("path_taps", taps), "control.path_taps", "taps", low=1, high=4096)
     if len(tones) > 1:
         if reference != "tonal":
@@ -408,7 +421,7 @@ def _control(r, data, device):
                    step=step, leakage=r.number(get("leakage"), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(get("primary_level"), "control.primary_level", "full scale",
                                           low=0.0, high=1.0, open_low=True),
-                   reference=reference, path_taps=path_taps,
+                   reference=reference, source=source, path_taps=path_taps,
                    update=r.integer(get("update"), "control.update", "control samples", low=1, high=65536),
                    precision=r.choice(get("precision"), "control.precision", ("float64", "float32")),
                    band_hz=band)
@@ -487,7 +500,7 @@ def _scene(r, data, channels):
                   optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
                             "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
                             "loudspeaker_pa_at_1m", "loudspeaker_thd", "mic_full_scale_pa", "gain_spread_db",
-                            "seed"))
+                            "seed", "reference_mic"))
     get = _defaults(d, Scene)  # a key's value, else the dataclass's own default
     body = _body(r, d.get("body"))
     positions = {}
@@ -499,6 +512,12 @@ def _scene(r, data, channels):
         _check_outside(r, pts, f"scene.{group}", body)
         positions[group] = pts
     primary = _primary(r, d["primary"], body)
+    reference_mic = None
+    if d.get("reference_mic") is not None:
+        if channels.reference is None:
+            r.fail("scene.reference_mic", "a reference mic needs its input: give channels.reference")
+        reference_mic = tuple(r.vector(d["reference_mic"], "scene.reference_mic", "m", length=3))
+        _check_outside(r, np.asarray(reference_mic)[None], "scene.reference_mic", body, index=False)
     band = r.vector(get("band_hz"), "scene.band_hz", "Hz", length=2)
     if not 0 < band[0] < band[1]:
         r.fail("scene.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing and positive")
@@ -526,7 +545,7 @@ def _scene(r, data, channels):
         elements_per_wavelength=r.number(get("elements_per_wavelength"), "scene.elements_per_wavelength",
                                          "elements", low=3.0, high=50.0),
         solver=r.choice(get("solver"), "scene.solver", ("auto", "series", "bem")),
-        **positions)
+        reference_mic=reference_mic, **positions)
 
 
 def _body(r, data):

@@ -149,7 +149,7 @@ def run_case(case):
     n_in, n_out, n_act = len(sc.inner), len(sc.outer), len(sc.actuators)
     c = spec.speed_of_sound
     lam_m = c / f
-    receivers = np.asarray(spec.receivers)
+    receivers = np.asarray(spec.receivers)[:n_in + n_out]  # the mics (not a reference mic)
     body = Scatterer(spec, f, receivers)
     src = spec.sources
     removed = incident(receivers, src, body.k)

@@ -257,6 +257,8 @@ def test_the_readme_table_states_the_defaults_the_reader_uses():
                 continue  # the generator keys point / plane_wave
             if (section, name) == ("control", "tones"):
                 continue  # control.frequency_hz given as a list
+            if (section, name) == ("control", "source"):
+                continue  # control.reference: acoustic
             assert key in rows, f"README: no row for {key}"
             text, default = rows[key].strip(), f.default
             literal = re.fullmatch(r"`?(-?[0-9.]+|true|false|\[[-0-9., ]+\]|[a-z0-9]+|\"\")`?", text)

@@ -1,6 +1,7 @@
 """A scene's transfer matrices T(f): receivers x sources, body present and removed.
 
-Receivers are the inner mics then the outer mics; sources are the actuators
+Receivers are the inner mics, the outer mics, then the reference mic where the
+scene has one (an acoustic reference); sources are the actuators
 (monopoles driven by their volume acceleration, so each column is in Pa per
 m^3/s^2) then the primary (normalised so that a unit drive gives the rig's
 ``level_pa`` at the body centre with the body removed).
@@ -103,7 +104,8 @@ def spec_from_rig(rig):
         sources.append(Source("point", pr.position, pr.level_pa * 4 * np.pi * dist))
     else:
         sources.append(Source("plane_wave", pr.direction, pr.level_pa))
-    receivers = tuple(tuple(map(float, p)) for p in np.concatenate([sc.inner, sc.outer]))
+    extra = [] if sc.reference_mic is None else [sc.reference_mic]
+    receivers = tuple(tuple(map(float, p)) for p in np.concatenate([sc.inner, sc.outer, np.reshape(extra, (-1, 3))]))
     return SceneSpec(body=sc.body, solver=_solver(sc.body, sc.solver), sources=tuple(sources),
                      receivers=receivers, speed_of_sound=c, elements_per_wavelength=sc.elements_per_wavelength,
                      mesh_cap_hz=float(sc.band_hz[1]))

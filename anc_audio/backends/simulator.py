@@ -17,7 +17,9 @@ resampling is stateful and linear phase; the converter latency is the
 resampling filters' delay plus the rest as a fractional delay in the FIRs, so
 every path is delayed by exactly ``latency_samples``. The reference input, when
 the rig has one, carries the primary's electric drive delayed by the same
-latency (a loopback cable through the same converters).
+latency (a loopback cable through the same converters), or, where the scene
+has a ``reference_mic``, what that mic hears (the primary and the
+loudspeakers: one more receiver of the scene, with a mic's noise, gain and faults).
 
 Units: drives and recordings in full scale; the true fields (:meth:`read_truth`)
 in pascals at the microphones, before the mic gain.
@@ -114,10 +116,17 @@ class Simulator:
         self._primary_col = None if ch.primary is None else ch.primary - 1
         self._reference_col = None if ch.reference is None else ch.reference - 1
         self.mics, self.actuators = len(self._mic_cols), len(self._act_cols)
+        # the scene's receivers: the mics, then the reference mic of an acoustic reference (the fault arrays'
+        # last slot, the reference's, is then that mic's)
+        self._reference_mic = sc.reference_mic is not None
+        self.receivers = self.mics + self._reference_mic
+        self._rec_cols = np.r_[self._mic_cols, [self._reference_col] if self._reference_mic else []].astype(np.int64)
         rng = np.random.default_rng(sc.seed)
         spread = sc.gain_spread_db
         self.loudspeaker_gain = 10 ** (rng.uniform(-spread, spread, self.actuators + 1) / 20)
         self.mic_gain = 10 ** (rng.uniform(-spread, spread, self.mics) / 20)
+        self._receiver_gain = np.r_[self.mic_gain, 10 ** (rng.uniform(-spread, spread, self.receivers - self.mics)
+                                                          / 20)]
         seeds = np.random.SeedSequence(sc.seed).spawn(2)
         self._rng_noise, self._rng_primary = (np.random.default_rng(x) for x in seeds)
 
@@ -126,7 +135,7 @@ class Simulator:
         # holds the actuators and the internally generated primary
         cols = np.r_[self._act_cols, self._primary_col] if self._primary_col is not None else np.arange(S)
         self._decimator = Decimator(h, self.factor, cols, self.max_frames)
-        self._interpolator = Interpolator(h, self.factor, self.mics, self.max_frames)
+        self._interpolator = Interpolator(h, self.factor, self.receivers, self.max_frames)
         # the true fields go through their own interpolator, primed from the last low-rate samples
         self._truth_interpolator = Interpolator(h, self.factor, 3 * self.mics, self.max_frames)
         self._truth_start = False
@@ -162,7 +171,7 @@ class Simulator:
         self._stuck = np.zeros(self.mics + 1)
         self._hiss = np.zeros(self.mics + 1)  # RMS of a dead input's own noise (full scale 1)
         self._rng_hiss = np.random.default_rng(7)
-        self._scale = self.mic_scale.copy()  # full scale per Pa of each mic, faults included
+        self._scale = self._receiver_scale.copy()  # full scale per Pa of each receiver, faults included
         self._xruns_pending = 0
         self._calibrator = None  # (mic, amplitude in Pa, radians per sample, first sample) while one is held
         self._truth_on = False
@@ -330,7 +339,8 @@ class Simulator:
             self._stuck[mics] = STUCK_AT
         else:
             self._overdrive[mics] = 10 ** (gain_db / 20)
-        self._scale = self.mic_scale * self._overdrive[:-1] * ~self._dead[:-1]
+        R = self.receivers
+        self._scale = self._receiver_scale * self._overdrive[:R] * ~self._dead[:R]
 
     def hold_calibrator(self, channel, spl_db=94.0, frequency_hz=1000.0):
         """A sound calibrator held on the mic of input `channel` (1-based): a tone of `spl_db` dB SPL (RMS) at
@@ -350,7 +360,7 @@ class Simulator:
         self._overdrive[:] = 1.0
         self._stuck[:] = 0.0
         self._hiss[:] = 0.0
-        self._scale = self.mic_scale.copy()
+        self._scale = self._receiver_scale.copy()
         self._xruns_pending = 0
 
     def take_xrun(self):
@@ -405,7 +415,12 @@ class Simulator:
     @property
     def mic_scale(self):
         """Full scale per pascal of each mic (inner then outer), its gain included."""
-        return self.mic_gain / self.rig.scene.mic_full_scale_pa
+        return self._receiver_scale[:self.mics]
+
+    @property
+    def _receiver_scale(self):
+        """Full scale per pascal of each receiver: the mics, then a reference mic."""
+        return self._receiver_gain / self.rig.scene.mic_full_scale_pa
 
     def transfer(self, frequencies, present=None):
         """The simulator's own transfer matrices: what an ideal measurement of it would give.
@@ -427,8 +442,8 @@ class Simulator:
         present = self.body_present if present is None else present
         A = self.actuators
         paths = self._present if present else self._removed
-        act = paths.actuator_fir.response(f)
-        prim = paths.primary_fir.response(f)
+        act = paths.actuator_fir.response(f)[:, :self.mics]
+        prim = paths.primary_fir.response(f)[:, :self.mics]
         out = np.concatenate([act[:, :, :A] + present * act[:, :, A:], prim[:, :, :1] + present * prim[:, :, 1:]],
                              axis=2)
         chain = response(self._decimator.h, f, self.rate_hz) * response(self._interpolator.g, f, self.rate_hz)
@@ -480,25 +495,25 @@ class Simulator:
             n = self._truth_interpolator.history
             recent = np.zeros((n, 3 * self.mics))
             if self._filled >= paths.history + n:
-                recent[:] = np.concatenate(self._fields(paths, self._filled, n), axis=1)
+                recent[:] = np.concatenate([f[:, :self.mics] for f in self._fields(paths, self._filled, n)], axis=1)
             self._truth_interpolator.set_history(recent, self._interpolator.phase)
             self._truth_start = False
         self._append(z, paths)
         incident, scattered, act = self._fields(paths, self._filled, k)
         acoustic = (act + incident + scattered).astype(float)
         if self.noise:
-            acoustic += self._noise_sigma * self._rng_noise.standard_normal((k, self.mics))
+            acoustic += self._noise_sigma * self._rng_noise.standard_normal((k, self.receivers))
         pressure = self._interpolator.process(acoustic, frames)
         held = self._calibrator
         if held is not None:
             m, amplitude, w, start = held
             pressure[:, m] += amplitude * np.sin(w * (self.samples - start + np.arange(frames)))
         if self._truth_on:
-            parts = np.concatenate([incident, scattered, act], axis=1).astype(float)
+            parts = np.concatenate([f[:, :self.mics] for f in (incident, scattered, act)], axis=1).astype(float)
             self._truth.append((self.samples, self._truth_interpolator.process(parts, frames).copy()))
         out = self._out[:frames]
-        sim_kernels.record(pressure, self._scale, self._stuck[:-1], self._mic_cols, out)
-        if self._reference_col is not None:
+        sim_kernels.record(pressure, self._scale, self._stuck[:self.receivers], self._rec_cols, out)
+        if self._reference_col is not None and not self._reference_mic:
             line = np.concatenate([self._reference, primary])
             r = self.mics
             gain = 0.0 if self._dead[r] else self._overdrive[r]
@@ -512,16 +527,16 @@ class Simulator:
         return out
 
     def _fields(self, paths, end, k):
-        """Incident primary, scattered primary and actuator fields (k x mics, Pa) of the k low-rate
+        """Incident primary, scattered primary and actuator fields (k x receivers, Pa) of the k low-rate
         samples that end at history row `end`: one matrix product per group of sources."""
         if k == 0:
-            empty = np.zeros((0, self.mics), np.float32)
+            empty = np.zeros((0, self.receivers), np.float32)
             return empty, empty, empty
         act = _hankel_product(self._hist_act, end - paths.actuator_offset - k - paths.actuator_length + 1, k,
                               paths.actuator_length, paths.actuators, self._work)
         prim = _hankel_product(self._hist_primary, end - paths.primary_offset - k - paths.primary_length + 1, k,
                                paths.primary_length, paths.primary, self._work)
-        return prim[:, : self.mics], prim[:, self.mics:], act
+        return prim[:, : self.receivers], prim[:, self.receivers:], act
 
     def _append(self, z, paths):
         """Add the block's low-rate drive to the history, keeping what the paths need."""

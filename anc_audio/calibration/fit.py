@@ -33,14 +33,14 @@ def in_pass_band(frequencies, rate_hz, low_hz=0.0):
     return (frequencies >= low_hz) & (frequencies <= PASS_FRACTION * rate_hz)
 
 
-def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True):
+def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True, min_delay=0):
     """FIRs at `rate_hz` matched at and around f0 (f0 itself heavily weighted, full weight within two
     grid steps, light weight elsewhere up to 0.4 times the rate), with `taps` taps. Several tones (`f0` a
     sequence): each heavily weighted, full weight from two steps under the lowest to two over the highest.
 
     With `bulk_delay` the taps follow a delay centred on each path's group
-    delay at f0 (a physical path; several tones: its median over them); without, they start at lag 0 (G,
-    whose entries are not paths and whose group delays mean nothing).
+    delay at f0 (a physical path; several tones: its median over them), at least `min_delay` samples;
+    without, they start at lag 0 (G, whose entries are not paths and whose group delays mean nothing).
     """
     keep = in_pass_band(frequencies, rate_hz)
     f, r = frequencies[keep], resp[keep]
@@ -49,7 +49,7 @@ def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True):
     delay = np.zeros(r.shape[1:])
     if bulk_delay:
         gd = np.median([group_delay_at_s(f, r, t) for t in tones], axis=0)
-        delay = np.maximum(np.round(gd * rate_hz - (taps - 1) / 2), 0) / rate_hz
+        delay = np.maximum(np.round(gd * rate_hz - (taps - 1) / 2), min_delay) / rate_hz
     band = (tones.min() - TONAL_HALF_WIDTH * step, tones.max() + TONAL_HALF_WIDTH * step)
     # the tones weigh against the band as one tone does against its five steps (a wider band: more weight)
     weight = ANCHOR_WEIGHT * np.sqrt(max(np.sum((f >= band[0]) & (f <= band[1])) / (2 * TONAL_HALF_WIDTH + 1), 1.0))
@@ -58,17 +58,17 @@ def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True):
                    out_weight=OUT_WEIGHT, anchor=(f0, weight))
 
 
-def broadband_fir(frequencies, resp, rate_hz, *, band_lo, taps, bulk_delay=True):
+def broadband_fir(frequencies, resp, rate_hz, *, band_lo, taps, bulk_delay=True, min_delay=0):
     """Causal FIRs at `rate_hz` fitted by least squares over the band from `band_lo` to 0.4 times the rate
     (the controller's pass band), with `taps` taps after each path's bulk delay (its median group
-    delay over the band, less a quarter of the taps; none for G)."""
+    delay over the band, less a quarter of the taps, at least `min_delay` samples; none for G)."""
     keep = in_pass_band(frequencies, rate_hz)
     f, r = frequencies[keep], resp[keep]
     delay = np.zeros(r.shape[1:])
     if bulk_delay:
         inband = f >= band_lo
         slope = median_group_delay_s(f[inband], r[inband])
-        delay = np.maximum(np.round(slope * rate_hz - taps / 4), 0) / rate_hz
+        delay = np.maximum(np.round(slope * rate_hz - taps / 4), min_delay) / rate_hz
     return fit_fir(f, r, rate_hz, arrival_s=delay, band_hz=(band_lo, f[-1]), taps=taps, lead_s=0.0,
                    stop_weight=OUT_WEIGHT, out_weight=OUT_WEIGHT)
 
@@ -113,3 +113,22 @@ def g_fir(frequencies, G, rate, *, f0, taps, reference="tonal", band_lo=None):
         lo = frequencies[0] if band_lo is None else band_lo
         return broadband_fir(frequencies, G, rate, band_lo=lo, taps=taps, bulk_delay=False)
     return tonal_fir(frequencies, G, rate, f0=f0, taps=taps, bulk_delay=False)
+
+
+def block_samples(device_rate_hz, control_rate_hz, blocksize):
+    """The most control samples one stream block of `blocksize` device frames holds."""
+    return int(np.ceil(blocksize / round(device_rate_hz / control_rate_hz)))
+
+
+def feedback_fir(frequencies, F, *, device_rate_hz, rate, blocksize, f0, taps, reference="tonal", band_lo=None):
+    """The loudspeakers' feedback into an acoustic reference's mic as FIRs at the control rate (1 x A): its FRFs
+    `F` (F, A), measured at the device rate, through the controller's chain like H_p, each delayed by at least
+    one block's control samples (:func:`block_samples`): the kernel removes it from a block's reference with the
+    drives of the blocks before (a physical path through a stream takes at least one block anyway)."""
+    chain = chain_response(frequencies, device_rate_hz, rate)[:, None, None]
+    resp = F[:, None, :] * chain
+    d = block_samples(device_rate_hz, rate, blocksize)
+    if reference == "broadband":
+        lo = frequencies[0] if band_lo is None else band_lo
+        return broadband_fir(frequencies, resp, rate, band_lo=lo, taps=taps, min_delay=d)
+    return tonal_fir(frequencies, resp, rate, f0=f0, taps=taps, min_delay=d)

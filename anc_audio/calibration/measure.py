@@ -50,6 +50,9 @@ class Stage:
         the outer mics, sources the actuators then the primary.
     noise : ndarray (F, mics, sources)
         Noise floor of each FRF (same units); NaN where not measured.
+    reference_frf, reference_noise : ndarray (F, sources), or None
+        The same of the reference mic of an acoustic reference (the
+        loudspeakers' feedback into it); None for an electric reference.
     """
 
     stage: str
@@ -62,6 +65,8 @@ class Stage:
     measurement_seconds: float = 0.0
     wall_seconds: float = 0.0
     notes: list = field(default_factory=list)
+    reference_frf: np.ndarray = None
+    reference_noise: np.ndarray = None
 
     @property
     def snr_db(self):
@@ -111,9 +116,13 @@ class Measurement:
         self.f1, self.f2 = cal.band_hz[0] / np.sqrt(2), cal.band_hz[1] * np.sqrt(2)
         self.frequencies = frequency_grid(rig)
         ch = rig.channels
-        self.mic_cols = np.array(ch.inner + ch.outer) - 1
-        self.mic_channels = list(ch.inner + ch.outer)
         self.ref_col = None if ch.reference is None else ch.reference - 1
+        # the inputs whose FRFs are measured: the mics, then an acoustic reference's mic (its paths from the
+        # loudspeakers are the feedback the controller removes from it)
+        self.acoustic = rig.control.source == "acoustic"
+        self.mics = len(ch.inner + ch.outer)
+        self.mic_channels = list(ch.inner + ch.outer) + ([ch.reference] if self.acoustic else [])
+        self.mic_cols = np.array(self.mic_channels) - 1
         self.sources = sources(rig)
         self.window = int(round(cal.window_s * self.rate))
         self.pre = int(round(PRE_S * self.rate))
@@ -162,13 +171,17 @@ class Measurement:
                 frf[:, :, i] = self.frf(rec[:, self.mic_cols], sweep * gain)
                 noise[:, :, i] = floor / gain
                 levels[i] = cal.level_dbfs + 20 * np.log10(gain)
-                if src.primary and self.ref_col is not None:
+                if src.primary and self.ref_col is not None and not self.acoustic:
                     out.round_trip_s = self._round_trip(rec, sweep * gain)
                 self._report(stage, n + 2, total, src.name)
         if self.sources[-1].output is None:
             self._primary_against_reference(out)
         self._report(stage, total, total, "primary")
         self._check_mics(out)
+        if self.acoustic:  # the reference mic's row kept beside the mics'
+            M = self.mics
+            out.reference_frf, out.reference_noise = out.frf[:, M].copy(), out.noise[:, M].copy()
+            out.frf, out.noise = out.frf[:, :M].copy(), out.noise[:, :M].copy()
         out.wall_seconds = time.perf_counter() - t0
         return out
 
@@ -184,7 +197,7 @@ class Measurement:
             out.frf[:, :, i] = self._window_spectra(ir, n * step)
             out.noise[:, :, i] = floor / gain
             out.levels_dbfs[i] = self.rig.calibration.level_dbfs + 20 * np.log10(gain)
-        if self.sources[-1].output is not None and self.ref_col is not None:
+        if self.sources[-1].output is not None and self.ref_col is not None and not self.acoustic:
             out.round_trip_s = self._round_trip(rec, sweep * gain, swept.index(len(self.sources) - 1) * step)
         self._report(stage, total - 1, total, "interleaved sweeps")
 

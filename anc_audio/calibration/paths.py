@@ -63,6 +63,11 @@ def from_stages(key, present, removed, lam=None, temperature_c=None):
     firs = fit.control_firs(f, G, H_i, H_p, device_rate_hz=key["device"]["samplerate_hz"], rate=ctl["rate_hz"],
                             f0=tones(key), taps=ctl["path_taps"], reference=ctl.get("reference", "tonal"),
                             band_lo=band_hz[0])
+    if present.reference_frf is not None:  # an acoustic reference: the loudspeakers' feedback into its mic
+        firs["F"] = fit.feedback_fir(f, present.reference_frf[:, :A], device_rate_hz=key["device"]["samplerate_hz"],
+                                     rate=ctl["rate_hz"], blocksize=key["device"]["blocksize"], f0=tones(key),
+                                     taps=ctl["path_taps"], reference=ctl.get("reference", "tonal"),
+                                     band_lo=band_hz[0])
     i = int(np.argmin(np.abs(f - f0)))
     p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
     err = estimation_error(G[i], p, s)
@@ -125,7 +130,10 @@ def warp(stage, ratio, f_ref):
     g = np.clip(f * ratio, f[0], f[-1])
     Bw = CubicSpline(f, B, axis=0)(g)
     frf = Bw * np.exp(-2j * np.pi * g[:, None, None] * tau[None]) * np.exp(-2j * np.pi * f * rt)[:, None, None]
-    return replace(stage, frf=frf)
+    if stage.reference_frf is None:
+        return replace(stage, frf=frf)
+    ref = warp(replace(stage, frf=stage.reference_frf[:, None, :], reference_frf=None), ratio, f_ref).frf[:, 0]
+    return replace(stage, frf=frf, reference_frf=ref)
 
 
 def at_temperature(calibration, celsius):

@@ -64,6 +64,17 @@ class Calibration:
         s = pres[n_i:, -1] - rem[n_i:, -1]
         return s, self.G[i] @ pres[:n_i, -1]
 
+    def primary_per_reference(self, stage, indices):
+        """The primary's column of `stage`'s FRFs (F x mics) at the frequencies `indices` per unit of the
+        reference input: as measured where the primary was measured against the reference input (it has no
+        output); for an acoustic reference whose primary was swept through its output, over the reference mic's
+        response to it with the body present (what that mic reads during a run, its feedback removed)."""
+        frf = self.stages[stage].frf[indices][:, :, -1]
+        ref = self.stages["present"].reference_frf
+        if ref is None or self.rig["channels"].get("primary") is None:
+            return frf
+        return frf / ref[indices][:, -1:]
+
     def fir_errors(self, indices=None):
         """||FIR(f) - target(f)|| / ||target(f)|| of G, H_i and H_p at the control rate (Frobenius), at f0
         or the median over the calibration frequencies `indices`."""

@@ -46,6 +46,8 @@ PATHS_HINT = "anc-audio identify {folder} rebuilds it from the stages"
 def save_stage(stage, raw=True):
     """npz payload of a stage (`raw`: with every take's recording)."""
     rec = {f"{RECORDING}{k}": v for k, v in stage.recordings.items()} if raw else {}
+    if stage.reference_frf is not None:  # an acoustic reference's mic
+        rec.update(reference_frf=stage.reference_frf, reference_noise=stage.reference_noise)
     return dict(frequencies=stage.frequencies, frf=stage.frf, noise=stage.noise, levels_dbfs=stage.levels_dbfs,
                 round_trip_s=stage.round_trip_s, measurement_seconds=stage.measurement_seconds,
                 wall_seconds=stage.wall_seconds, notes=np.array(stage.notes, dtype=str), **rec)
@@ -104,7 +106,15 @@ def load_stage(path, name):
         raise CalibrationError(f"{path}: damaged (FRFs of shape {frf.shape}, noise {noise.shape}, "
                                f"{f.shape[0]} frequencies): {hint}")
     recs = StoredRecordings(path, [k[len(RECORDING):] for k in files if k.startswith(RECORDING)], hint)
-    return Stage(name, f, frf, noise, levels, recs, float(rt), float(ms), float(ws), [str(x) for x in notes])
+    ref = [None, None]
+    if "reference_frf" in files:  # an acoustic reference's mic
+        ref = _open_npz(path, hint, ("reference_frf", "reference_noise"))[0]
+        if ref[0].shape != frf.shape[::2] or ref[1].shape != ref[0].shape:
+            raise CalibrationError(f"{path}: damaged (the reference mic's FRFs of shape {ref[0].shape}, noise "
+                                   f"{ref[1].shape}, for {frf.shape[0]} frequencies and {frf.shape[2]} sources): "
+                                   f"{hint}")
+    return Stage(name, f, frf, noise, levels, recs, float(rt), float(ms), float(ws), [str(x) for x in notes],
+                 reference_frf=ref[0], reference_noise=ref[1])
 
 
 def _write_npz(path, payload, compress=True):
@@ -331,10 +341,15 @@ def load(folder, rig, backend=None):
     path = Path(folder) / "paths.npz"
     names = ["frequencies", "G", "H_i", "H_p", "H", "lam", "lam_relative", "condition", "lambda_curve"]
     names += [f"{k}:{f}" for k in ("G", "H_i", "H_p") for f in ("rate_hz", "delay", "taps", "error")]
-    arrays, _ = _open_npz(path, PATHS_HINT.format(folder=folder), names)
+    arrays, files = _open_npz(path, PATHS_HINT.format(folder=folder), names)
     z = dict(zip(names, arrays))
+    kinds = ["G", "H_i", "H_p"]
+    if "F:taps" in files:  # an acoustic reference's feedback paths
+        extra = [f"F:{f}" for f in ("rate_hz", "delay", "taps", "error")]
+        z.update(zip(extra, _open_npz(path, PATHS_HINT.format(folder=folder), extra)[0]))
+        kinds.append("F")
     firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
-            for k in ("G", "H_i", "H_p")}
+            for k in kinds}
     cal = Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
                       frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
                       lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,

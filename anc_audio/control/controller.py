@@ -70,10 +70,14 @@ def compose(G, H_p, H_i):
 
 def paths(calibration, firs=None):
     """The calibration's FIRs (or `firs`, a dict like its own) as the controller's lag-first arrays: G, H_i
-    and H = G * H_p + H_i."""
+    and H = G * H_p + H_i; and F, the loudspeakers' feedback into an acoustic reference's mic (its Fir, 1 x A),
+    where the calibration measured it."""
     firs = calibration.firs if firs is None else firs
     G, H_i = dense(firs["G"]), dense(firs["H_i"])
-    return {"G": G, "H_i": H_i, "H": compose(G, dense(firs["H_p"]), H_i)}
+    out = {"G": G, "H_i": H_i, "H": compose(G, dense(firs["H_p"]), H_i)}
+    if "F" in firs:
+        out["F"] = firs["F"]
+    return out
 
 
 def noise_filter(band_hz, rate_hz, rms=NOISE_RMS, taps=NOISE_TAPS):
@@ -136,8 +140,10 @@ class Controller:
         self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
         self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
                            precision=ctl.precision, precondition=self.preconditioner())
-        # the reference: generated with the primary's drive, else read from the reference input
-        self.generated = ch.primary is not None
+        # the reference: generated with the primary's drive, else read from the reference input (an acoustic
+        # reference's mic even where anc-audio plays the primary)
+        self.acoustic = ctl.source == "acoustic"
+        self.generated = ch.primary is not None and not self.acoustic
         cols = list(ch.inner) + list(ch.outer) + ([] if self.generated else [ch.reference])
         self.in_cols = np.array(cols, np.int64) - 1
         self.act_cols = np.array(ch.actuators, np.int64) - 1
@@ -152,6 +158,7 @@ class Controller:
         rng = np.array([np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] | np.uint64(1), 0], np.uint64)
         self.tones = np.asarray(ctl.frequencies, float)
         self.noise = kernels.Noise(self.noise_h, np.zeros(2 * len(self.noise_h)), rng, self.tones)
+        self.feedback = self._feedback(paths.get("F") if self.acoustic else None)
         # multirate front-end, with the calibration's own chain: the dsp classes hold the state, the block
         # kernel calls their kernels on it; the interpolator's last channel carries the broadband drive
         h = control_lowpass(self.fs_hz, self.rate_hz)
@@ -197,12 +204,35 @@ class Controller:
         self.xruns = 0
         # the kernel's stage arguments after the block's own (indata, outdata, xrun), gathered once
         self.ports = kernels.Ports(self.in_cols, self.act_cols, int(self.primary_col), int(self.ref_col), n_i, m_o)
-        self._args = (self.ports, self.watch, self.decimator.kernel_state(), self.noise, self.felms.arrays,
+        self._args = (self.ports, self.watch, self.decimator.kernel_state(),
+                      kernels.Reference(self.noise, self.feedback), self.felms.arrays,
                       kernels.Steering(self.fs, self.settings), self.interpolator.kernel_state(), self.signals,
                       kernels.Record(self.log, self.rec, self.rec_pos))
         indata = np.zeros((self.blocksize, rig.device.inputs), np.float32)
         self._kernel = kernels.entry_point(kernels.process_block, indata, indata, 0, *self._args)
         self._warm_up()
+
+    def _feedback(self, fir):
+        """The kernel's Feedback from `fir` (1 x A, the calibration's F; None: empty, nothing removed)."""
+        A = self.counts[2]
+        if fir is None:
+            if self.acoustic:
+                raise ControlError(f"{self.rig.path}: control.reference is acoustic, but the calibration has no "
+                                   "paths from the loudspeakers to the reference mic: calibrate again")
+            return kernels.Feedback(np.zeros(0, np.int64), np.zeros((0, 0)), np.zeros((0, 2)), np.zeros(1, np.int64))
+        delay, taps = np.asarray(fir.delay, np.int64).reshape(-1), np.asarray(fir.taps, float).reshape(A, -1)
+        if delay.shape != (A,) or abs(fir.rate_hz - self.rate_hz) > 1e-9:
+            raise ControlError(f"{self.rig.path}: the feedback paths ({delay.shape} at {fir.rate_hz:g} Hz) do not "
+                               f"match the rig's {A} actuators at {self.rate_hz:g} Hz")
+        block = -(-self.blocksize // self.factor)  # the most control samples of a block
+        if delay.min() < block:
+            a = int(np.argmin(delay))
+            raise ControlError(f"{self.rig.path}: actuator {a + 1}'s feedback into the reference mic starts "
+                               f"{delay[a]} control samples after its drive, within a block ({block}): it cannot be "
+                               "removed in time; calibrate again with this block size")
+        L = int(delay.max()) + taps.shape[1]
+        return kernels.Feedback(np.ascontiguousarray(delay), np.ascontiguousarray(taps), np.zeros((A, 2 * L)),
+                                np.zeros(1, np.int64))
 
     def _prediction(self, fir):
         """The kernel's Prediction from `fir` (None: empty, nothing predicted)."""
@@ -322,7 +352,8 @@ class Controller:
     def _state_arrays(self):
         d, i, p = self.decimator.kernel_state(), self.interpolator.kernel_state(), self.watch.pred
         return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
-                self.noise.ring, self.noise.rng, self.fs, self.log, self.rec, self.watch.inputs, self.watch.lockin,
+                self.noise.ring, self.noise.rng, self.feedback.hist, self.feedback.pos, self.fs, self.log, self.rec,
+                self.watch.inputs, self.watch.lockin,
                 self.watch.snapshots, self.watch.taken, p.hist, p.pos, p.rings, p.sums, p.snapshots)
 
     # ---------------------------------------------------------- steering

@@ -73,9 +73,9 @@ def primary_incident(calibration, ctl, indices=None):
     if indices is None:
         indices = evaluation_indices(calibration, ctl)
     n_i = calibration.G.shape[2]
+    if not ctl.generated:  # against the reference input, which is decimated like the mics
+        return calibration.primary_per_reference("removed", indices)[:, n_i:]
     frf = calibration.stages["removed"].frf[indices][:, n_i:, -1]
-    if not ctl.generated:  # measured against the reference input, which is decimated like the mics
-        return frf
     key = calibration.rig
     fs, rate, f = key["device"]["samplerate_hz"], key["control"]["rate_hz"], calibration.frequencies[indices]
     if ctl.broadband:  # the generated noise reaches the primary through the interpolator, as the drives do

@@ -99,7 +99,8 @@ class Health:
         D = response(control_lowpass(fs, ctl.rate_hz), f, fs)
         self.C = fit.chain_response(f, fs, ctl.rate_hz)
         self.T_act, self.T_prim = T[:, :, :A], T[:, :, -1]
-        if not ctl.generated:
+        if not ctl.generated:  # against the reference input (an acoustic reference's: its feedback removed)
+            self.T_prim = calibration.primary_per_reference("present", idx)
             self.prim_gain = np.ones(len(f))
         else:  # the tone is played at the device rate, not through the interpolator
             self.prim_gain = D * ctl.primary_level

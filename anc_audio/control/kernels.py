@@ -34,6 +34,7 @@ from .slots import (  # noqa: F401 - the named slots, also read through this mod
     IN_LOW_FROM, IN_POWER, IN_OK_FROM, INPUT_SLOTS, LOG_FIELDS, REF_TONE, REF_NOISE, OFF, RAMPING, ADAPTING, FROZEN,
     DIVERGED, STOPPED, NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR, LOG_MODE, LOG_REASON, LOG_E_POWER,
     LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN, LOG_FAULTS)
+from .reference_kernels import Feedback, Noise, Reference, feedback_push, gaussian, reference  # noqa: F401
 from .watch_kernels import lock_in, watch_inputs
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
@@ -44,10 +45,6 @@ Ports = namedtuple("Ports", "in_cols act_cols primary_col ref_col inner outer")
 Ports.__doc__ = """Where the block's signals are: `in_cols` the device inputs decimated (inner mics, outer mics,
 then the reference if one is read), `act_cols` the actuators' outputs, `primary_col` the primary's output (-1:
 none), `ref_col` the reference's position in `in_cols` or REF_TONE / REF_NOISE; `inner`, `outer`: N_i, M_o."""
-Noise = namedtuple("Noise", "h ring rng tones")
-Noise.__doc__ = """The generated reference: the mean of unit sines at the `tones` (Hz: the control frequency, or a
-machine's harmonics), or broadband, white noise from the xorshift64* state ``rng[0]`` through the FIR `h`, whose
-doubled ring is `ring` (its position ``rng[1]``)."""
 Signals = namedtuple("Signals", "x u e")
 Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
 column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
@@ -312,55 +309,6 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
         done += rows
 
 
-@njit(float64(uint64[::1]), **_OPTS)
-def _uniform(rng):
-    """Uniform in [0, 1) from the xorshift64* state ``rng[0]``."""
-    s = rng[0]
-    s ^= s >> np.uint64(12)
-    s ^= s << np.uint64(25)
-    s ^= s >> np.uint64(27)
-    rng[0] = s
-    return ((s * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
-@njit(float64(uint64[::1]), **_OPTS)
-def gaussian(rng):
-    """A standard normal sample from the xorshift64* generator whose state is ``rng[0]`` (Box-Muller)."""
-    u1 = _uniform(rng)
-    u2 = _uniform(rng)
-    return np.sqrt(-2.0 * np.log(1.0 - u1)) * np.cos(2.0 * np.pi * u2)
-
-
-@njit(**_OPTS)
-def _reference(x, k, dec_out, io, noise, state, settings):
-    """The block's k reference samples into `x`: read from the reference input, or generated (the mean of the
-    tones, or the band-limited noise)."""
-    h, ring, rng, tones = noise.h, noise.ring, noise.rng, noise.tones
-    T = tones.shape[0]
-    M = h.shape[0]
-    for n in range(k):
-        if io.ref_col >= 0:
-            x[n, 0] = dec_out[n, io.ref_col]
-        elif io.ref_col == REF_TONE:
-            acc = 0.0
-            for t in range(T):
-                acc += np.sin(2.0 * np.pi * tones[t] / settings.rate_hz * state[CONTROL_INDEX])
-            x[n, 0] = acc / T
-        else:
-            q = int(rng[1]) + 1
-            if q == M:
-                q = 0
-            rng[1] = q
-            v = gaussian(rng)
-            ring[q] = v
-            ring[q + M] = v
-            acc = 0.0
-            for j in range(M):  # newest at q + M
-                acc += h[j] * ring[q + M - j]
-            x[n, 0] = min(1.0, max(-1.0, acc))
-        state[CONTROL_INDEX] += 1.0
-
-
 @njit(**_OPTS)
 def _watchdog(u, e, k, outer, fe, state, settings):
     """The block's |e|^2 (per sample and mic) and |W|^2; the smoothed level updated. A controller that runs
@@ -492,7 +440,9 @@ def block_types(t):
                      work_y=float64[::1])
     return dict(
         io=tuple_type(Ports, in_cols=i, act_cols=i, primary_col=int64, ref_col=int64, inner=int64, outer=int64),
-        dec=dec, noise=tuple_type(Noise, h=float64[::1], ring=float64[::1], rng=uint64[::1], tones=float64[::1]),
+        dec=dec, ref=tuple_type(Reference, noise=tuple_type(Noise, h=float64[::1], ring=float64[::1], rng=uint64[::1],
+                                                            tones=float64[::1]),
+                                feedback=tuple_type(Feedback, delay=i, h=m, hist=m, pos=i)),
         fe=felms_arrays_type(t),
         steer=tuple_type(Steering, state=float64[::1],
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
@@ -505,18 +455,18 @@ def block_types(t):
 
 def _block_signature(t):
     a = block_types(t)
-    return types.void(float32[:, :], float32[:, :], int64, a["io"], a["watch"], a["dec"], a["noise"], a["fe"],
+    return types.void(float32[:, :], float32[:, :], int64, a["io"], a["watch"], a["dec"], a["ref"], a["fe"],
                       a["steer"], a["itp"], a["sig"], a["rec"])
 
 
 @njit([_block_signature(float64), _block_signature(float32)], **_OPTS)
-def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, sig, rec):
+def process_block(indata, outdata, xrun, io, watch, dec, ref, fe, steer, itp, sig, rec):
     """One stream block: everything between `indata` and `outdata`, in one call.
 
     The stages in order, each with its namedtuple: the inputs `io.in_cols`
     to the control rate (`dec`, :class:`~anc_audio.dsp.kernels.Decimation`)
     and watched for faults (`watch`), the
-    reference (from the input, or generated: `noise`), the FELMS (`fe`),
+    reference (`ref`: from the input, its feedback removed, or generated), the FELMS (`fe`),
     safety (watchdog, ramp and fade, driven by the main thread through
     `steer`), the recording (`rec`), back to the device rate (`itp`,
     :class:`~anc_audio.dsp.kernels.Interpolation`), the output limit and the
@@ -534,7 +484,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
     faulty = watch_inputs(dec, frames, k, io, watch, state, settings)
     # 2. reference and FELMS
     n0 = state[CONTROL_INDEX]
-    _reference(sig.x, k, dec.out, io, noise, state, settings)
+    reference(sig.x, k, dec.out, io, ref, state, settings)
     if xrun != 0:
         state[HOLD] = settings.hold_samples
         state[HOLD_CAUSE] = HELD_XRUN
@@ -543,6 +493,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
     # 3. safety: watchdog, ramp and fade
     e_pow, w_norm = _watchdog(sig.u, sig.e, k, io.outer, fe, state, settings)
     _ramp(sig.u, sig.x, k, io, state, settings)
+    feedback_push(ref.feedback, sig.u, k)
     if state[HOLD] > 0.0:
         state[HOLD] -= k
         if state[HOLD] <= 0.0:
@@ -552,7 +503,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, noise, fe, steer, itp, 
     # 4. back to the device rate, limited; the primary
     dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work_z, itp.work_y)
     peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit)
-    _primary(outdata, frames, itp.out, io, noise.tones, dec.factor, state, settings)
+    _primary(outdata, frames, itp.out, io, ref.noise.tones, dec.factor, state, settings)
     # 5. the block's log row (adapting with adaptation held reads frozen)
     log = rec.log
     row = min(int(state[BLOCKS]), log.shape[0] - 1)

@@ -1,0 +1,171 @@
+"""An acoustic reference (issue 19.1): a mic that hears the primary and the loudspeakers, their feedback into it
+measured by the calibration and removed by the kernel before it is the reference."""
+
+import numpy as np
+import pytest
+
+from anc_audio.backends import open_backend
+from anc_audio.backends.simulator import loudspeaker_response
+from anc_audio.calibration import calibrate, store
+from anc_audio.calibration.fit import chain_response
+from anc_audio.control import kernels, reference_kernels
+from anc_audio.errors import RigError
+
+FAST = {"calibration": {"sweep_s": 1.0, "tail_s": 0.3}}
+REF_MIC = [1.0, 0.3, 0.0]  # 0.2 m from the nearest loudspeaker, 3 m from the primary: a strong feedback
+
+
+def acoustic_rig(make_rig, at=REF_MIC, **changes):
+    return make_rig(scene__reference_mic=at, control__reference="acoustic", **FAST, **changes)
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory, scene_cache):
+    """The sphere test rig with an acoustic reference, calibrated once, and the same rig's electric run."""
+    import copy
+
+    from anc_audio import rig as rigs
+    from conftest import SPHERE_RIG
+
+    tmp = tmp_path_factory.mktemp("acoustic")
+    out = {}
+    for name, control in (("acoustic", {"reference": "acoustic"}), ("electric", {})):
+        d = copy.deepcopy(SPHERE_RIG)
+        d["calibration"] = dict(FAST["calibration"])
+        d["scene"]["reference_mic"] = REF_MIC
+        d["control"].update(control)
+        rig = rigs.from_dict(d, str(tmp / f"{name}.yaml"))
+        cal = calibrate(rig, open_backend(rig, cache_dir=scene_cache), tmp / name, figures=False, say=lambda s: None)
+        cal.folder = tmp / name
+        out[name] = rig, cal
+    return out
+
+
+def test_the_rig_keys_of_an_acoustic_reference_are_checked(make_rig):
+    with pytest.raises(RigError, match=r"scene.reference_mic: a simulated acoustic reference needs the place of its "
+                                       r"mic: give scene.reference_mic \[x, y, z\]"):
+        make_rig(control__reference="acoustic")
+    with pytest.raises(RigError, match="control.reference: an acoustic reference needs the input of its mic: give "
+                                       "channels.reference"):
+        make_rig(control__reference="acoustic", channels__reference=None, scene=None, backend="soundcard",
+                 device__inputs=8, device__outputs=4)
+    with pytest.raises(RigError, match=r"scene.reference_mic: position \(0, 0, 0\) m lies inside the body"):
+        acoustic_rig(make_rig, at=[0, 0, 0])
+    with pytest.raises(RigError, match="control.reference: channels.reference is the reference mic of "
+                                       "scene.reference_mic, and there is no primary output"):
+        make_rig(scene__reference_mic=REF_MIC, channels__primary=None)
+    rig = acoustic_rig(make_rig)
+    assert (rig.control.source, rig.control.reference, rig.scene.reference_mic) == ("acoustic", "tonal",
+                                                                                    tuple(REF_MIC))
+
+
+def test_the_kernel_removes_the_feedback_as_a_numpy_convolution_does():
+    """x(n) = r(n) - sum_a sum_j h[a, j] u_a(n - d_a - j), the drives of earlier blocks from the ring, for blocks
+    of any length up to the smallest delay."""
+    rng = np.random.default_rng(3)
+    A, K, N = 3, 5, 400
+    delay = np.array([7, 9, 12])
+    h = rng.standard_normal((A, K))
+    u = rng.standard_normal((N, A))
+    r = rng.standard_normal(N)
+    L = delay.max() + K
+    fb = reference_kernels.Feedback(delay, h, np.zeros((A, 2 * L)), np.zeros(1, np.int64))
+    noise = reference_kernels.Noise(np.zeros(1), np.zeros(2), np.zeros(2, np.uint64), np.zeros(1))
+    ref = reference_kernels.Reference(noise, fb)
+    io = kernels.Ports(np.zeros(2, np.int64), np.zeros(A, np.int64), -1, 1, 1, 0)
+    settings = kernels.Settings(*([1.0] * len(kernels.Settings._fields)))
+    state = np.zeros(kernels.STATE_SLOTS)
+    got = np.zeros(N)
+    n = 0
+    for k in rng.integers(1, 8, size=200):  # blocks of 1 to 7 samples (7: the smallest delay)
+        k = int(min(k, N - n))
+        if k == 0:
+            break
+        dec_out = np.zeros((k, 2))
+        dec_out[:, 1] = r[n:n + k]
+        x = np.zeros((k, 1))
+        reference_kernels.reference(x, k, dec_out, io, ref, state, settings)
+        reference_kernels.feedback_push(fb, np.hstack([u[n:n + k], np.zeros((k, 1))]), k)
+        got[n:n + k] = x[:, 0]
+        n += k
+    want = r.copy()
+    for a in range(A):
+        full = np.convolve(u[:, a], np.r_[np.zeros(delay[a]), h[a]])[:N]
+        want -= full
+    assert n == N
+    np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_the_reference_mic_hears_the_scene_and_the_calibration_keeps_its_paths(calibrated, scene_cache):
+    """The simulator's reference input is one more receiver of the scene; the calibration measures every
+    loudspeaker's path to it (body present and removed), stores them beside the mics' and fits the feedback
+    FIRs F through the controller's chain, each after at least one block's control samples."""
+    from anc_audio.backends.simulator import Simulator
+
+    rig, cal = calibrated["acoustic"]
+    st = cal.stages["present"]
+    assert st.reference_frf.shape == (len(cal.frequencies), 4) and st.frf.shape[1] == 7
+    assert cal.stages["removed"].reference_frf is not None
+    # against the scene: the reference receiver's transfer, with the loudspeakers' chain and the mic's gain
+    sim = Simulator(rig, cache_dir=scene_cache, noise=False)
+    tr = sim.scene_transfer
+    j = int(np.searchsorted(tr.frequencies, 280.0))
+    i = cal.f0_index
+    sc = rig.scene
+    qdot = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density
+    model = (tr.present[j, -1, :3] * qdot * sim.loudspeaker_gain[:3] * sim._receiver_scale[-1]
+             * loudspeaker_response([280.0], sc.loudspeaker_band_hz)[0]
+             * np.exp(-2j * np.pi * 280.0 * (sim.latency_samples + rig.device.blocksize) / 48000))
+    assert np.abs(st.reference_frf[i, :3] - model).max() < 0.02 * np.abs(model).max()
+    # the feedback FIRs: the measured FRFs through the chain at f0, each after at least a block (7 samples)
+    F = cal.firs["F"]
+    assert F.delay.shape == (1, 3) and F.delay.min() >= 7
+    target = chain_response(cal.frequencies[i:i + 1], 48000, 1200)[0] * st.reference_frf[i, :3]
+    assert np.abs(F.response(cal.frequencies[i:i + 1])[0, 0] - target).max() < 0.01 * np.abs(target).max()
+    # stored and read back
+    again = store.load(cal.folder, rig)
+    np.testing.assert_array_equal(again.stages["present"].reference_frf, st.reference_frf)
+    np.testing.assert_array_equal(again.firs["F"].taps, F.taps)
+    # an electric calibration of the same scene has neither, and the acoustic rig refuses it
+    _, electric = calibrated["electric"]
+    assert electric.stages["present"].reference_frf is None and "F" not in electric.firs
+    from anc_audio.errors import CalibrationError
+
+    with pytest.raises(CalibrationError, match="calibrated with control.source = None, but rig sphere-test has "
+                                               "acoustic"):
+        store.load(electric.folder, rig)
+
+
+def test_an_acoustic_reference_controls_as_the_electric_one_and_without_neutralisation_misleads(calibrated,
+                                                                                               scene_cache):
+    """The truth within 2 dB of the electric reference's run, the evaluation and the health right. With the
+    loudspeakers' feedback left in the reference (F zeroed) a steady tone is still cancelled (the FELMS adapts
+    to whatever tone the reference is), but the reference is no longer the primary's: the evaluation, which
+    reads the primary's field through it, is far off the truth and the health warns of a rig that changed."""
+    from anc_audio import monitor
+
+    runs = {}
+    for name in ("electric", "acoustic"):
+        rig, cal = calibrated[name]
+        runs[name] = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=30.0, before_s=4.0,
+                                 display=False).summary
+    e, a = runs["electric"], runs["acoustic"]
+    assert a["state"] == "adapting" and a["reduction_db"]["truth_mean"] > 10.0
+    assert abs(a["reduction_db"]["truth_mean"] - e["reduction_db"]["truth_mean"]) < 2.0
+    assert abs(a["reduction_db"]["measured_mean"] - a["reduction_db"]["truth_mean"]) < 1.0
+    assert a["health"]["warnings"] == [] and a["health"]["inner_mismatch_max_db"] < -30
+    # neutralisation off: the same calibration with F's taps zeroed
+    import copy
+
+    rig, cal = calibrated["acoustic"]
+    off = copy.copy(cal)
+    off.firs = dict(cal.firs)
+    off.firs["F"] = copy.deepcopy(cal.firs["F"])
+    off.firs["F"].taps[:] = 0.0
+    res = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), off, duration_s=30.0, before_s=4.0,
+                      display=False)
+    s = res.summary
+    assert s["state"] == "adapting"
+    assert abs(s["reduction_db"]["truth_mean"] - a["reduction_db"]["truth_mean"]) < 1.0
+    assert s["reduction_db"]["measured_mean"] < a["reduction_db"]["measured_mean"] - 10.0
+    assert s["health"]["warnings"] and s["health"]["inner_mismatch_max_db"] > -20.0
