@@ -346,7 +346,8 @@ def _run(args, r, cal, backend):
         cal = at_temperature(cal, args.temperature)
         print(f"calibration warped from {measured:g} to {args.temperature:g} degC (speed of sound "
               f"{speed_of_sound(measured):.1f} -> {speed_of_sound(args.temperature):.1f} m/s)")
-    result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, step=args.step,
+    result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, after_s=args.after,
+                         step=args.step,
                          display=not args.no_display, out_dir=out, events=_events(args, r))
     print_run(result.summary)
     write_json(args.json, result.summary)
@@ -486,6 +487,8 @@ def _run_args(p):
     p.add_argument("--duration", type=float, default=40.0, metavar="S", help="seconds in all (default 40)")
     p.add_argument("--before", type=float, default=5.0, metavar="S",
                    help="seconds without control first, the reference (default 5)")
+    p.add_argument("--after", type=float, default=5.0, metavar="S",
+                   help="the last seconds of the run, evaluated as converged (default 5)")
     p.add_argument("--step", type=float, default=None, help="FELMS step (default: the rig's control.step)")
     p.add_argument("--fast", action="store_true", help="simulator: as fast as the CPU allows, not paced")
     p.add_argument("--no-display", action="store_true", help="no live table")

@@ -84,6 +84,8 @@ def calibration_figures(cal, folder):
     folder = Path(folder)
     i = cal.f0_index
     f0 = cal.frequencies[i]
+    if cal.estimation_error is None:  # the primary was not measured: nothing to validate G with
+        return
     fig = Figure(figsize=(7, 4.5))
     ax = fig.subplots()
     ax.loglog(cal.lambda_curve[:, 0], 100 * cal.lambda_curve[:, 1], "-o", ms=3, label="estimation error")
@@ -137,7 +139,10 @@ def run_figure(result, path):
     tones = [t["frequency_hz"] for t in s.get("tones") or []] or [s["frequency_hz"]]
     where = (f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz" if s.get("band_hz")
              else ", ".join(f"{f:g}" for f in tones) + " Hz")
-    if red:
+    if red and "measured_mean" not in red:  # an internal reference: nothing measured reads the scattered field
+        a.set_title(f"{s['name']} at {where} (tracked): estimated {red['estimated_mean']:.1f} dB"
+                    + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
+    elif red:
         a.set_title(f"{s['name']} at {where}: measured {red['measured_mean']:.1f} dB mean, "
                     f"{red['measured_min']:.1f} dB min; optimum {red['optimum_mean']:.1f} dB"
                     + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
@@ -146,7 +151,7 @@ def run_figure(result, path):
     a.grid(alpha=0.3)
     pm = result.per_mic
     unit = "dB FS"
-    if pm:
+    if pm and "scattered_before" in pm:
         mics = np.arange(1, len(pm["scattered_before"]) + 1)
         unit = pm["level_unit"]
         b.plot(mics, pm["scattered_before_level"], "o-", label="without control")

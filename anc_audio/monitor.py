@@ -48,10 +48,13 @@ class RunResult:
 
 class _Truth:
     """The simulator's true residual (scattered + actuators) at the outer mics, per window: its lock-in at
-    f0 (several tones: at each), or its amplitude in the band (the square root of its power there)."""
+    f0 (several tones: at each), or its amplitude in the band (the square root of its power there). With
+    `same_window` (a tone that may move: an internal reference), the levels are those of the last window, the
+    primary's scattered field alone (what it would be without control) and the residual, both in the band."""
 
-    def __init__(self, sim, windows, f0, band_hz=None):
+    def __init__(self, sim, windows, f0, band_hz=None, same_window=False):
         self.sim, self.windows, self.f0, self.band_hz = sim, windows, f0, band_hz
+        self.same_window = same_window
         self.n0 = sim.samples
         self.n_i = len(sim.rig.channels.inner)
         self.parts = {w: [] for w in range(len(windows))}
@@ -67,17 +70,23 @@ class _Truth:
                 lo, hi = max(int(a * fs) - start, 0), min(int(b * fs) - start, len(block))
                 if hi > lo:
                     part = block[lo:hi]
-                    resid = part[:, mics:2 * mics] + part[:, 2 * mics:]  # scattered + actuators
-                    self.parts[w].append((start + lo, resid[:, self.n_i:]))
+                    scat = part[:, mics:2 * mics]
+                    resid = scat + part[:, 2 * mics:]  # scattered + actuators
+                    self.parts[w].append((start + lo, resid[:, self.n_i:], scat[:, self.n_i:]))
 
     def levels(self):
         out = []
         fs = self.sim.rate_hz
+        if self.same_window:
+            last = self.parts[len(self.windows) - 1]
+            if not last:
+                return None
+            return tuple(band_amplitude(np.concatenate([p[i] for p in last]), fs, self.band_hz) for i in (2, 1))
         for w in range(len(self.windows)):
             if not self.parts[w]:
                 return None
             origin = self.parts[w][0][0]
-            sig = np.concatenate([p for _, p in self.parts[w]])
+            sig = np.concatenate([p for _, p, _ in self.parts[w]])
             if self.band_hz is None and len(self.f0) > 1:  # several tones: a lock-in at each (tones x mics)
                 out.append(np.stack([lock_in(sig, f, fs, start=0, stop=len(sig), origin=origin) for f in self.f0]))
             elif self.band_hz is None:
@@ -88,11 +97,13 @@ class _Truth:
 
 
 def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
-        on_block=None, events=()):
+        on_block=None, events=(), after_s=EVAL_S):
     """Run the controller for `duration_s` seconds on `backend`; evaluate; write the log and figure.
 
     Parameters
     ----------
+    after_s : float
+        The converged window, evaluated against the window before control: the last seconds of the run.
     events : sequence of Event, optional
         Changes to the simulated rig (:mod:`anc_audio.backends.events`), loopback simulator only: each is
         applied by this thread at the first block boundary at or after its time, the simulated stream
@@ -110,9 +121,12 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if before_s < SETTLE_S + 0.5:
         raise ControlError(f"--before {before_s:g} s is too short: the uncontrolled level is measured from "
                            f"{SETTLE_S:g} s on, over at least half a second")
-    if duration_s < before_s + EVAL_S + 1.0:
+    if after_s < 0.5:
+        raise ControlError(f"--after {after_s:g} s is too short: the converged level is measured over at least "
+                           "half a second")
+    if duration_s < before_s + after_s + 1.0:
         raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
-                           f"the last {EVAL_S:g} s are the evaluation")
+                           f"the last {after_s:g} s are the evaluation")
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step,
                      lockin_hz=lockin_frequencies(calibration), predict=prediction_firs(calibration, rig))
     inputs = InputWatch(ctl, calibration)
@@ -125,7 +139,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     fs = backend.samplerate_hz
     start_block = int(round(before_s * fs / backend.blocksize))
     end_block = int(round(duration_s * fs / backend.blocksize))
-    windows = ((SETTLE_S, before_s), (duration_s - EVAL_S, duration_s))
+    windows = ((SETTLE_S, before_s), (duration_s - after_s, duration_s))
     sim = getattr(backend, "simulator", None)
     truth = None
     if sim is not None:
@@ -134,7 +148,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                 sim.set_primary("noise", level=PRIMARY_DRIVE * NOISE_RMS)
             else:
                 sim.set_primary("tone", rig.control.frequencies)
-        truth = _Truth(sim, windows, rig.control.frequencies, ctl.band_hz if ctl.broadband else None)
+        truth = _Truth(sim, windows, rig.control.frequencies, ctl.evaluation_band_hz, same_window=ctl.tracked)
     if events and (sim is None or not isinstance(backend, LoopbackBackend)):
         raise ControlError("--events: scripted changes need the loopback simulator (backend sim)")
     script = _Script(events, sim, fs, backend.blocksize)
@@ -212,7 +226,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         code = EXIT_DIVERGED
     elapsed = ctl.block * ctl.block_s
     end_s = elapsed if stop_s is None else stop_s
-    after = (max(end_s - EVAL_S, before_s), end_s) if stop_s is not None else windows[1]
+    after = (max(end_s - after_s, before_s), end_s) if stop_s is not None else windows[1]
     if after[1] - after[0] >= 0.5:
         reductions, per_mic = evaluate(ctl, calibration, windows[0], after,
                                        truth.levels() if truth and code == EXIT_OK else None)
@@ -221,6 +235,9 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if reductions:
         reductions.update(measured_reliability(inputs.faults, health.warnings, windows[0], after,
                                                dropped=dead.changes))
+        if "measured_mean" not in reductions:  # an internal reference: nothing measured to vouch for
+            for k in ("measured_reliable", "measured_unreliable_because"):
+                reductions.pop(k)
     for k in ("scattered_before", "scattered_after"):  # the levels, in dB SPL where the mics' sensitivities are known
         if k in per_mic:
             per_mic[f"{k}_level"], unit = amplitude_levels(per_mic[k], rig, rig.channels.outer, peak=not ctl.broadband)
@@ -228,6 +245,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
+        "reference_source": rig.control.source, "tracked_hz": ctl.tracked_hz,
         "band_hz": list(ctl.band_hz) if ctl.broadband else None,
         "reduction_db": {k: v for k, v in reductions.items() if k != "tones"},
         "tones": reductions.get("tones"),  # several tones: {frequency_hz, measured_mean, ...} each

@@ -166,8 +166,12 @@ def print_calibration(s):
     t.add_column("", style="bold")
     t.add_column("")
     t.add_row("control frequency", f"{s['frequency_hz']:g} Hz")
-    t.add_row("estimation error", f"{100 * s['estimation_error']:.1f} % (lambda {lam['method']}: "
-              f"{lam['relative']:.2e} x s_max), {100 * s['estimation_error_unregularized']:.1f} % without")
+    if s["estimation_error"] is None:
+        t.add_row("estimation error", f"not measured: no primary output and no reference input (lambda "
+                                      f"{lam['method']}: {lam['relative']:.2e} x s_max)")
+    else:
+        t.add_row("estimation error", f"{100 * s['estimation_error']:.1f} % (lambda {lam['method']}: "
+                  f"{lam['relative']:.2e} x s_max), {100 * s['estimation_error_unregularized']:.1f} % without")
     t.add_row("condition of T_in", f"{lam['condition_T_in']:.3g}")
     t.add_row("worst path SNR", f"{s['snr_db_min']:.1f} dB (median over the band)")
     t.add_row("round trip", "not measured (no reference)" if not s["round_trip_s"] == s["round_trip_s"]
@@ -227,6 +231,10 @@ def print_run(s):
     print(f"state {state}; converged after {s['converged_after_s']:.1f} s of control; xruns {s['xruns']}; "
           f"callback mean {cb['mean_ms']:.2f} ms, p99 {cb['p99_ms']:.2f} ms, max {cb['max_ms']:.2f} ms of "
           f"{cb['block_ms']:.2f} ms; {s['audio_seconds']:.0f} s of audio in {s['wall_seconds']:.1f} s")
+    if s.get("tracked_hz") is not None:
+        print(f"reference: internal, the tone tracked from the inner mics at {s['tracked_hz']:.2f} Hz at the end "
+              "(nothing measured reads the scattered field without a reference: the estimate and, on the "
+              "simulator, the truth)")
     if "figure" in s:
         print(f"log {s['log']}, figure {s['figure']}")
 

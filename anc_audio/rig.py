@@ -65,7 +65,9 @@ class Control:
     leakage: float = 0.0
     primary_level: float = 0.5  # peak of the primary's drive when anc-audio generates it, full scale
     reference: str = "tonal"  # 'tonal' (paths fitted at f0) or 'broadband' (fitted over the band)
-    source: str = "electric"  # of the reference: the primary's drive, or 'acoustic' (a mic, its feedback removed)
+    source: str = "electric"  # of the reference: the primary's drive, 'acoustic' (a mic, its feedback removed) or
+    # 'internal' (no reference: the tone tracked from the inner mics, the reference synthesised)
+    track_hz: float = 0.0  # a tone may move this far from frequency_hz: the paths are fitted over f0 +- track_hz
     path_taps: int = None  # taps of the fitted paths G, H_i, H_p (after their bulk delays); default: taps
     update: int = 1  # control samples per W update (1: every sample; more: one matrix product per block)
     precision: str = "float64"  # of the controller's paths and filters: float64 or float32
@@ -247,9 +249,10 @@ def from_dict(data, source="<rig>"):
     if control.band_hz is None:  # the broadband drive's default: the calibration band, within the pass band
         control = dataclasses.replace(control, band_hz=(calibration.band_hz[0], min(calibration.band_hz[1],
                                                                         PASS_FRACTION * control.rate_hz)))
-    if channels.primary is None and channels.reference is None:
+    if channels.primary is None and channels.reference is None and control.source != "internal":
         r.fail("channels", "no primary output and no reference input: the controller needs the primary's "
-                           "electric drive as its reference (channels.primary or channels.reference)")
+                           "electric drive as its reference (channels.primary or channels.reference), or "
+                           "control.reference: internal (the tone tracked from the inner mics)")
     if control.source == "acoustic":
         if channels.reference is None:
             r.fail("control.reference", "an acoustic reference needs the input of its mic: give channels.reference")
@@ -384,7 +387,7 @@ def _check_channels(r, ch, device):
 def _control(r, data, device):
     d = r.mapping(data or {}, "control", optional=("frequency_hz", "rate_hz", "taps", "step", "leakage",
                                                    "primary_level", "reference", "path_taps", "update",
-                                                   "precision", "band_hz", "algorithm"))
+                                                   "precision", "band_hz", "algorithm", "track_hz"))
     get = _defaults(d, Control)  # a key's value, else the dataclass's own default
     rate = r.number(get("rate_hz"), "control.rate_hz", "Hz", low=100.0)
     ratio = device.samplerate_hz / rate
@@ -406,9 +409,19 @@ def _control(r, data, device):
             r.fail("control.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing, positive and at most "
                                       f"{PASS_FRACTION:g} x the control rate ({top:g} Hz), the controller's pass band")
     algorithm = r.choice(get("algorithm"), "control.algorithm", ("auto", "felms", "preconditioned"))
-    reference = r.choice(get("reference"), "control.reference", ("tonal", "broadband", "acoustic"))
-    source = "acoustic" if reference == "acoustic" else "electric"
-    reference = "tonal" if reference == "acoustic" else reference  # an acoustic reference is a tone's, for now
+    reference = r.choice(get("reference"), "control.reference", ("tonal", "broadband", "acoustic", "internal"))
+    source = reference if reference in ("acoustic", "internal") else "electric"
+    reference = "tonal" if source != "electric" else reference  # an acoustic or internal reference is a tone's
+    if source == "internal" and len(tones) > 1:
+        r.fail("control.reference", "an internal reference tracks one tone: control.frequency_hz is a list")
+    track = r.number(get("track_hz"), "control.track_hz", "Hz", low=0.0)
+    if track > 0 and reference != "tonal":
+        r.fail("control.track_hz", "a tracked band is a tone's: control.reference is broadband")
+    if track > 0 and len(tones) > 1:
+        r.fail("control.track_hz", "a tracked band is one tone's: control.frequency_hz is a list")
+    if track and not 0 < freq - track < freq + track < PASS_FRACTION * rate:
+        r.fail("control.track_hz", f"{freq:g} +- {track:g} Hz must stay above 0 and within {PASS_FRACTION:g} x the "
+                                   f"control rate ({PASS_FRACTION * rate:g} Hz), the controller's pass band")
     path_taps = r.integer(d.get("path_taps", taps), "control.path_taps", "taps", low=1, high=4096)
     if len(tones) > 1:
         if reference != "tonal":
@@ -421,7 +434,7 @@ def _control(r, data, device):
                    step=step, leakage=r.number(get("leakage"), "control.leakage", "", low=0.0, high=1.0),
                    primary_level=r.number(get("primary_level"), "control.primary_level", "full scale",
                                           low=0.0, high=1.0, open_low=True),
-                   reference=reference, source=source, path_taps=path_taps,
+                   reference=reference, source=source, track_hz=track, path_taps=path_taps,
                    update=r.integer(get("update"), "control.update", "control samples", low=1, high=65536),
                    precision=r.choice(get("precision"), "control.precision", ("float64", "float32")),
                    band_hz=band)

@@ -416,7 +416,8 @@ def test_check_refuses_what_a_later_command_would(tmp_path):
     res = _cli("check", path)
     assert res.returncode == 1 and res.stderr == (
         f"anc-audio: error: {path}: channels: no primary output and no reference input: the controller needs the "
-        "primary's electric drive as its reference (channels.primary or channels.reference)\n")
+        "primary's electric drive as its reference (channels.primary or channels.reference), or "
+        "control.reference: internal (the tone tracked from the inner mics)\n")
 
 
 @pytest.mark.parametrize("where", ["before", "after"])

@@ -71,7 +71,7 @@ def test_the_kernel_removes_the_feedback_as_a_numpy_convolution_does():
     L = delay.max() + K
     fb = reference_kernels.Feedback(delay, h, np.zeros((A, 2 * L)), np.zeros(1, np.int64))
     noise = reference_kernels.Noise(np.zeros(1), np.zeros(2), np.zeros(2, np.uint64), np.zeros(1))
-    ref = reference_kernels.Reference(noise, fb)
+    ref = reference_kernels.Reference(noise, fb, reference_kernels.Tracker(np.zeros(4), np.zeros((0, 6)), np.zeros(5)))
     io = kernels.Ports(np.zeros(2, np.int64), np.zeros(A, np.int64), -1, 1, 1, 0)
     settings = kernels.Settings(*([1.0] * len(kernels.Settings._fields)))
     state = np.zeros(kernels.STATE_SLOTS)
@@ -169,3 +169,113 @@ def test_an_acoustic_reference_controls_as_the_electric_one_and_without_neutrali
     assert abs(s["reduction_db"]["truth_mean"] - a["reduction_db"]["truth_mean"]) < 1.0
     assert s["reduction_db"]["measured_mean"] < a["reduction_db"]["measured_mean"] - 10.0
     assert s["health"]["warnings"] and s["health"]["inner_mismatch_max_db"] > -20.0
+
+
+# --------------------------------------------------------------------------- an internal reference (19.2)
+def internal_rig(make_rig, **changes):
+    return make_rig(**{"channels__primary": None, "channels__reference": None, "control__reference": "internal",
+                       "control__track_hz": 15, **FAST, **changes})
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"control__frequency_hz": [140, 280]}, "control.reference: an internal reference tracks one tone: "
+                                           "control.frequency_hz is a list"),
+    ({"control__track_hz": 300}, r"control.track_hz: 280 \+- 300 Hz must stay above 0 and within 0.4 x the control "
+                                 r"rate \(480 Hz\), the controller's pass band"),
+    ({"control__track_hz": -1}, "control.track_hz"),
+])
+def test_the_rig_keys_of_an_internal_reference_are_checked(make_rig, changes, message):
+    with pytest.raises(RigError, match=message):
+        internal_rig(make_rig, **{"control__taps": 6, **changes})
+
+
+def test_a_tracked_band_is_a_tones(make_rig):
+    with pytest.raises(RigError, match="control.track_hz: a tracked band is a tone's: control.reference is "
+                                       "broadband"):
+        make_rig(control__reference="broadband", control__track_hz=10)
+    rig = internal_rig(make_rig)
+    assert (rig.control.source, rig.control.reference, rig.control.track_hz) == ("internal", "tonal", 15.0)
+
+
+def _tracker(f0, track, n_i, rate=1200.0):
+    from anc_audio.control.controller import TRACK_LOWPASS_HZ, TRACK_MARGIN_HZ, TRACK_S
+
+    state = np.zeros(kernels.TRACKER_SLOTS)
+    state[kernels.TR_OMEGA] = 2 * np.pi * f0 / rate
+    k1 = 1 / (TRACK_S * rate)
+    span = track + TRACK_MARGIN_HZ
+    gains = np.array([k1, k1 * k1 / 4, np.exp(-2 * np.pi * TRACK_LOWPASS_HZ / rate),
+                      2 * np.pi * (f0 - span) / rate, 2 * np.pi * (f0 + span) / rate])
+    return reference_kernels.Tracker(state, np.zeros((n_i, 6)), gains)
+
+
+def test_the_tracker_locks_on_the_inner_mics_tone_and_follows_a_glide():
+    """The frequency-locked loop starts at f0 and locks on a tone 8 Hz off within a second (every mic's phase
+    and level its own, noise 40 dB under, and the loudspeakers' tone at the loop's own frequency in the mics,
+    as under control) within 0.02 Hz in 2 s; then follows a glide of 20 Hz in 60 s within 0.02 Hz (its integral
+    learns the rate)."""
+    rate, n_i = 1200.0, 4
+    rng = np.random.default_rng(5)
+    tr = _tracker(280.0, 15.0, n_i)
+    amp, phase = rng.uniform(0.5, 1.5, n_i), rng.uniform(0, 2 * np.pi, n_i)
+    N = int(70 * rate)
+    t = np.arange(N) / rate
+    f = np.where(t < 10, 272.0, np.minimum(272.0 + (t - 10) / 3.0, 292.0))  # 272 Hz, then 20 Hz over 60 s
+    psi = 2 * np.pi * np.cumsum(f) / rate
+    got = np.zeros(N)
+    for n in range(N):
+        loop = np.sin(tr.state[kernels.TR_PHASE])  # the loudspeakers' field follows the synthesised tone
+        mics = amp * np.sin(psi[n] + phase) + 0.5 * loop + 0.01 * rng.standard_normal(n_i)
+        reference_kernels.track(tr, mics, n_i)
+        got[n] = tr.state[kernels.TR_OMEGA] * rate / (2 * np.pi)
+    err = np.abs(got - f)
+    assert err[int(2.0 * rate):int(10 * rate)].max() < 0.02, err[int(2.0 * rate):int(10 * rate)].max()
+    assert err[int(12 * rate):].max() < 0.02, err[int(12 * rate):].max()
+
+
+def test_paths_are_fitted_over_the_tracked_band(make_rig, scene_cache, tmp_path):
+    """With control.track_hz the FIRs match H_p, H_i and G across f0 +- track_hz, not only at f0."""
+    from anc_audio.calibration import paths as cal_paths
+
+    rig = internal_rig(make_rig)
+    cal = calibrate(rig, open_backend(rig, cache_dir=scene_cache), tmp_path / "cal", figures=False,
+                    say=lambda s: None)
+    f = cal.frequencies
+    band = np.flatnonzero((f >= 265) & (f <= 295))
+    narrow = cal_paths.from_stages({**cal.rig, "control": {**cal.rig["control"], "track_hz": 0.0}},
+                                   cal.stages["present"], cal.stages["removed"])
+    wide, tight = cal.fir_errors(band), narrow.fir_errors(band)
+    for k in ("G", "H_i", "H_p"):
+        assert wide[k] < 0.05 and wide[k] < tight[k] / 2, (k, wide, tight)
+    assert cal.estimation_error is None  # no primary output, no reference: the primary's field not measured
+
+
+def test_an_internal_reference_controls_a_steady_and_a_gliding_tone(make_rig, scene_cache, tmp_path):
+    """Within 2 dB (truth) of the electric reference's run on a steady tone; on a tone gliding from 270 to
+    290 Hz over 60 s, at least 10 dB (truth: the residual against the primary's scattered field alone, in the
+    same last 20 s) with the loop at 290 Hz at the end. Nothing measured reads the scattered field without a
+    reference (no measured keys, no health); the estimate's power in the band says how the controller did."""
+    from anc_audio import monitor
+    from anc_audio.backends.events import Event
+
+    rig = internal_rig(make_rig)
+    cal = calibrate(rig, open_backend(rig, cache_dir=scene_cache), tmp_path / "cal", figures=False,
+                    say=lambda s: None)
+    steady = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=30.0, before_s=4.0,
+                         display=False).summary
+    electric = make_rig(**FAST)
+    ecal = calibrate(electric, open_backend(electric, cache_dir=scene_cache), tmp_path / "ecal", figures=False,
+                     say=lambda s: None)
+    e = monitor.run(electric, open_backend(electric, cache_dir=scene_cache), ecal, duration_s=30.0, before_s=4.0,
+                    display=False).summary
+    red = steady["reduction_db"]
+    assert steady["state"] == "adapting" and steady["reference_source"] == "internal"
+    assert abs(red["truth_mean"] - e["reduction_db"]["truth_mean"]) < 2.0, (red, e["reduction_db"])
+    assert "measured_mean" not in red and "measured_reliable" not in red and steady["health"] is None
+    assert red["estimated_mean"] > 20 and abs(steady["tracked_hz"] - 280.0) < 0.05
+    glide = [Event(at_s=0.0, kind="primary_frequency", hz=270.0),
+             Event(at_s=4.0, kind="primary_frequency", hz=290.0, over_s=60.0)]
+    s = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=64.0, before_s=4.0,
+                    after_s=20.0, display=False, events=glide).summary
+    assert s["state"] == "adapting" and s["reduction_db"]["truth_mean"] >= 10.0, s["reduction_db"]
+    assert abs(s["tracked_hz"] - 290.0) < 0.1

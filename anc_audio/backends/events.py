@@ -207,6 +207,6 @@ def apply(simulator, event):
     elif event.kind == "primary_frequency":
         tones = np.asarray(simulator.rig.control.frequencies, float)
         simulator.set_primary("tone", tones * (event.hz / tones[0]), level=simulator.primary_level,
-                              over_s=event.over_s)
+                              over_s=event.over_s or 0.0)
     else:  # pragma: no cover - load and parse_command accept only KINDS
         raise AncError(f"unknown event {event.kind!r}")

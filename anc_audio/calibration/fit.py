@@ -33,10 +33,11 @@ def in_pass_band(frequencies, rate_hz, low_hz=0.0):
     return (frequencies >= low_hz) & (frequencies <= PASS_FRACTION * rate_hz)
 
 
-def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True, min_delay=0):
+def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True, min_delay=0, track_hz=0.0):
     """FIRs at `rate_hz` matched at and around f0 (f0 itself heavily weighted, full weight within two
     grid steps, light weight elsewhere up to 0.4 times the rate), with `taps` taps. Several tones (`f0` a
     sequence): each heavily weighted, full weight from two steps under the lowest to two over the highest.
+    A tone that moves (`track_hz`): full weight from two steps under f0 - track_hz to two over f0 + track_hz.
 
     With `bulk_delay` the taps follow a delay centred on each path's group
     delay at f0 (a physical path; several tones: its median over them), at least `min_delay` samples;
@@ -50,7 +51,7 @@ def tonal_fir(frequencies, resp, rate_hz, *, f0, taps, bulk_delay=True, min_dela
     if bulk_delay:
         gd = np.median([group_delay_at_s(f, r, t) for t in tones], axis=0)
         delay = np.maximum(np.round(gd * rate_hz - (taps - 1) / 2), min_delay) / rate_hz
-    band = (tones.min() - TONAL_HALF_WIDTH * step, tones.max() + TONAL_HALF_WIDTH * step)
+    band = (tones.min() - track_hz - TONAL_HALF_WIDTH * step, tones.max() + track_hz + TONAL_HALF_WIDTH * step)
     # the tones weigh against the band as one tone does against its five steps (a wider band: more weight)
     weight = ANCHOR_WEIGHT * np.sqrt(max(np.sum((f >= band[0]) & (f <= band[1])) / (2 * TONAL_HALF_WIDTH + 1), 1.0))
     f0 = tones if len(tones) > 1 else float(tones[0])
@@ -73,7 +74,8 @@ def broadband_fir(frequencies, resp, rate_hz, *, band_lo, taps, bulk_delay=True,
                    stop_weight=OUT_WEIGHT, out_weight=OUT_WEIGHT)
 
 
-def control_firs(frequencies, G, H_i, H_p, *, device_rate_hz, rate, f0, taps, reference="tonal", band_lo=None):
+def control_firs(frequencies, G, H_i, H_p, *, device_rate_hz, rate, f0, taps, reference="tonal", band_lo=None,
+                 track_hz=0.0):
     """G, H_i and H_p as FIRs at the control rate `rate`.
 
     Parameters
@@ -90,6 +92,8 @@ def control_firs(frequencies, G, H_i, H_p, *, device_rate_hz, rate, f0, taps, re
         Tonal: matched at and around f0. Broadband: least squares over the band from `band_lo`.
     band_lo : float, optional
         Bottom of the broadband fit (Hz).
+    track_hz : float
+        Tonal: the tone may move this far from f0 (fitted over the band it spans).
 
     Returns
     -------
@@ -101,18 +105,18 @@ def control_firs(frequencies, G, H_i, H_p, *, device_rate_hz, rate, f0, taps, re
         return {"G": g_fir(frequencies, G, rate, f0=f0, taps=taps, reference=reference, band_lo=lo),
                 "H_i": broadband_fir(frequencies, H_i * chain, rate, band_lo=lo, taps=taps),
                 "H_p": broadband_fir(frequencies, H_p * chain, rate, band_lo=lo, taps=taps)}
-    return {"G": g_fir(frequencies, G, rate, f0=f0, taps=taps, reference=reference),
-            "H_i": tonal_fir(frequencies, H_i * chain, rate, f0=f0, taps=taps),
-            "H_p": tonal_fir(frequencies, H_p * chain, rate, f0=f0, taps=taps)}
+    return {"G": g_fir(frequencies, G, rate, f0=f0, taps=taps, reference=reference, track_hz=track_hz),
+            "H_i": tonal_fir(frequencies, H_i * chain, rate, f0=f0, taps=taps, track_hz=track_hz),
+            "H_p": tonal_fir(frequencies, H_p * chain, rate, f0=f0, taps=taps, track_hz=track_hz)}
 
 
-def g_fir(frequencies, G, rate, *, f0, taps, reference="tonal", band_lo=None):
+def g_fir(frequencies, G, rate, *, f0, taps, reference="tonal", band_lo=None, track_hz=0.0):
     """G as FIRs at the control rate (no bulk delay: G maps the decimated inner mics to the estimate, both
     through the same filters), tonal or broadband as in :func:`control_firs`."""
     if reference == "broadband":
         lo = frequencies[0] if band_lo is None else band_lo
         return broadband_fir(frequencies, G, rate, band_lo=lo, taps=taps, bulk_delay=False)
-    return tonal_fir(frequencies, G, rate, f0=f0, taps=taps, bulk_delay=False)
+    return tonal_fir(frequencies, G, rate, f0=f0, taps=taps, bulk_delay=False, track_hz=track_hz)
 
 
 def block_samples(device_rate_hz, control_rate_hz, blocksize):
@@ -120,7 +124,8 @@ def block_samples(device_rate_hz, control_rate_hz, blocksize):
     return int(np.ceil(blocksize / round(device_rate_hz / control_rate_hz)))
 
 
-def feedback_fir(frequencies, F, *, device_rate_hz, rate, blocksize, f0, taps, reference="tonal", band_lo=None):
+def feedback_fir(frequencies, F, *, device_rate_hz, rate, blocksize, f0, taps, reference="tonal", band_lo=None,
+                 track_hz=0.0):
     """The loudspeakers' feedback into an acoustic reference's mic as FIRs at the control rate (1 x A): its FRFs
     `F` (F, A), measured at the device rate, through the controller's chain like H_p, each delayed by at least
     one block's control samples (:func:`block_samples`): the kernel removes it from a block's reference with the
@@ -131,4 +136,4 @@ def feedback_fir(frequencies, F, *, device_rate_hz, rate, blocksize, f0, taps, r
     if reference == "broadband":
         lo = frequencies[0] if band_lo is None else band_lo
         return broadband_fir(frequencies, resp, rate, band_lo=lo, taps=taps, min_delay=d)
-    return tonal_fir(frequencies, resp, rate, f0=f0, taps=taps, min_delay=d)
+    return tonal_fir(frequencies, resp, rate, f0=f0, taps=taps, min_delay=d, track_hz=track_hz)

@@ -9,7 +9,7 @@ from ..rig import to_dict
 # Keys added after calibrations were written, and their defaults: at its default such a key is left out of the
 # key, so that a calibration written before it existed still matches a rig that does not use it.
 ADDED_KEYS = {("scene", "loudspeaker_thd"): 0.0, ("control", "tones"): [], ("control", "source"): "electric",
-              ("scene", "reference_mic"): None}
+              ("scene", "reference_mic"): None, ("control", "track_hz"): 0.0}
 # Device keys that only say how levels read in dB SPL: a calibration does not depend on them.
 LEVELS_ONLY = ("full_scale_v", "mic_sensitivity")
 
@@ -20,7 +20,7 @@ def rig_key(rig):
     device = {k: v for k, v in d["device"].items() if k not in LEVELS_ONLY}
     key = {"name": d["name"], "backend": d["backend"], "device": device, "channels": d["channels"],
            "control": {k: d["control"][k] for k in ("rate_hz", "frequency_hz", "path_taps", "reference", "source",
-                                                       "tones")},
+                                                       "tones", "track_hz")},
            "calibration": {k: v for k, v in d["calibration"].items() if k != "temperature_c"}}
     if d["scene"] is not None:
         key["scene"] = d["scene"]

@@ -62,19 +62,23 @@ def from_stages(key, present, removed, lam=None, temperature_c=None):
     H = G @ H_p + H_i
     firs = fit.control_firs(f, G, H_i, H_p, device_rate_hz=key["device"]["samplerate_hz"], rate=ctl["rate_hz"],
                             f0=tones(key), taps=ctl["path_taps"], reference=ctl.get("reference", "tonal"),
-                            band_lo=band_hz[0])
+                            band_lo=band_hz[0], track_hz=ctl.get("track_hz", 0.0))
     if present.reference_frf is not None:  # an acoustic reference: the loudspeakers' feedback into its mic
         firs["F"] = fit.feedback_fir(f, present.reference_frf[:, :A], device_rate_hz=key["device"]["samplerate_hz"],
                                      rate=ctl["rate_hz"], blocksize=key["device"]["blocksize"], f0=tones(key),
                                      taps=ctl["path_taps"], reference=ctl.get("reference", "tonal"),
-                                     band_lo=band_hz[0])
+                                     band_lo=band_hz[0], track_hz=ctl.get("track_hz", 0.0))
     i = int(np.argmin(np.abs(f - f0)))
     p, s = present.frf[i, :n_i, -1], present.frf[i, n_i:, -1] - removed.frf[i, n_i:, -1]
-    err = estimation_error(G[i], p, s)
-    svd = np.linalg.svd(T_in[i], full_matrices=False)  # one SVD for the unregularised G and the curve
-    err0 = estimation_error(tikhonov(T_in[i], S_out[i], 0.0, svd=svd).G, p, s)
-    curve = np.array([[r, estimation_error(tikhonov(T_in[i], S_out[i], r * svd[1][0], svd=svd).G, p, s)]
-                      for r in LAMBDA_CURVE])
+    if np.any(s != 0):  # the primary's scattered field validates G
+        err = estimation_error(G[i], p, s)
+        svd = np.linalg.svd(T_in[i], full_matrices=False)  # one SVD for the unregularised G and the curve
+        err0 = estimation_error(tikhonov(T_in[i], S_out[i], 0.0, svd=svd).G, p, s)
+        curve = np.array([[r, estimation_error(tikhonov(T_in[i], S_out[i], r * svd[1][0], svd=svd).G, p, s)]
+                          for r in LAMBDA_CURVE])
+    else:  # not measured (no primary output and no reference input: an internal reference)
+        err = err0 = None
+        curve = np.stack([LAMBDA_CURVE, np.full(len(LAMBDA_CURVE), np.nan)], axis=1)
     snr = np.concatenate([present.snr_db[:, :, :A], removed.snr_db[:, :, :A]], axis=1)
     band = (f >= band_hz[0]) & (f <= band_hz[1])
     snr_min = float(np.min(np.median(snr[band], axis=0)))
@@ -106,7 +110,8 @@ def without(calibration, inner=(), lam=None):
         G[:, :, keep] = identify_band(present.frf[:, keep, :A], S_out, lam, noise)[0]
     firs = dict(calibration.firs)
     firs["G"] = fit.g_fir(f, G, ctl["rate_hz"], f0=tones(key), taps=ctl["path_taps"],
-                          reference=ctl.get("reference", "tonal"), band_lo=key["calibration"]["band_hz"][0])
+                          reference=ctl.get("reference", "tonal"), band_lo=key["calibration"]["band_hz"][0],
+                          track_hz=ctl.get("track_hz", 0.0))
     firs["G"].taps[:, np.asarray(inner, int)] = 0.0  # exactly: a dead mic's reading must not enter e
     return firs
 

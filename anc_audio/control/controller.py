@@ -45,6 +45,9 @@ RETRY_LEVEL = 2.0  # ... once the error's smoothed level is back within this fac
 BAND_DELTA = 1e-3  # broadband: (H^H H + delta I)^-1 with delta this times the band's largest s^2
 NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
 NOISE_TAPS = 129  # of its band-pass at the control rate
+TRACK_S = 0.1  # an internal reference: the time constant of its frequency-locked loop
+TRACK_LOWPASS_HZ = 25.0  # ... the corner of its basebands' two one-pole low-passes (at least twice the band)
+TRACK_MARGIN_HZ = 5.0  # ... how far beyond control.track_hz its frequency may go
 
 
 def dense(fir):
@@ -143,12 +146,15 @@ class Controller:
         # the reference: generated with the primary's drive, else read from the reference input (an acoustic
         # reference's mic even where anc-audio plays the primary)
         self.acoustic = ctl.source == "acoustic"
-        self.generated = ch.primary is not None and not self.acoustic
-        cols = list(ch.inner) + list(ch.outer) + ([] if self.generated else [ch.reference])
+        self.tracked = ctl.source == "internal"  # no reference: synthesised at the frequency the inner mics hear
+        self.generated = ch.primary is not None and ctl.source == "electric"
+        cols = list(ch.inner) + list(ch.outer) + ([] if self.generated or self.tracked else [ch.reference])
         self.in_cols = np.array(cols, np.int64) - 1
         self.act_cols = np.array(ch.actuators, np.int64) - 1
         self.primary_col = -1 if ch.primary is None else ch.primary - 1
-        if not self.generated:
+        if self.tracked:
+            self.ref_col = kernels.REF_TRACK
+        elif not self.generated:
             self.ref_col = n_i + m_o
         else:
             self.ref_col = kernels.REF_NOISE if self.broadband else kernels.REF_TONE
@@ -159,6 +165,7 @@ class Controller:
         self.tones = np.asarray(ctl.frequencies, float)
         self.noise = kernels.Noise(self.noise_h, np.zeros(2 * len(self.noise_h)), rng, self.tones)
         self.feedback = self._feedback(paths.get("F") if self.acoustic else None)
+        self.tracker = self._tracker()
         # multirate front-end, with the calibration's own chain: the dsp classes hold the state, the block
         # kernel calls their kernels on it; the interpolator's last channel carries the broadband drive
         h = control_lowpass(self.fs_hz, self.rate_hz)
@@ -171,7 +178,8 @@ class Controller:
         self._x_power = None  # the reference input's power, once measured (for the auto step)
         self.alpha = self.auto_step() if self.auto else float(step or ctl.step)
         self.gamma = 1.0 - self.alpha * ctl.leakage
-        w_max = 10 * rig.safety.output_limit * np.sqrt(A * K) / (self.primary_level if self.generated else 0.1)
+        x_peak = self.primary_level if self.generated else 1.0 if self.tracked else 0.1
+        w_max = 10 * rig.safety.output_limit * np.sqrt(A * K) / x_peak
         self.settings = kernels.Settings(
             rate_hz=float(self.rate_hz), ramp_s=float(max(rig.safety.ramp_s, 1e-3)),
             fade_s=float(FADE_S), w_max=float(w_max), error_rise=float(ERROR_RISE),
@@ -205,7 +213,7 @@ class Controller:
         # the kernel's stage arguments after the block's own (indata, outdata, xrun), gathered once
         self.ports = kernels.Ports(self.in_cols, self.act_cols, int(self.primary_col), int(self.ref_col), n_i, m_o)
         self._args = (self.ports, self.watch, self.decimator.kernel_state(),
-                      kernels.Reference(self.noise, self.feedback), self.felms.arrays,
+                      kernels.Reference(self.noise, self.feedback, self.tracker), self.felms.arrays,
                       kernels.Steering(self.fs, self.settings), self.interpolator.kernel_state(), self.signals,
                       kernels.Record(self.log, self.rec, self.rec_pos))
         indata = np.zeros((self.blocksize, rig.device.inputs), np.float32)
@@ -233,6 +241,37 @@ class Controller:
         L = int(delay.max()) + taps.shape[1]
         return kernels.Feedback(np.ascontiguousarray(delay), np.ascontiguousarray(taps), np.zeros((A, 2 * L)),
                                 np.zeros(1, np.int64))
+
+    def _tracker(self):
+        """The kernel's Tracker: an internal reference's frequency-locked loop, from f0 (empty otherwise)."""
+        if not self.tracked:
+            return kernels.Tracker(np.zeros(kernels.TRACKER_SLOTS), np.zeros((0, 6)), np.zeros(5))
+        ctl = self.rig.control
+        state = np.zeros(kernels.TRACKER_SLOTS)
+        state[kernels.TR_OMEGA] = 2 * np.pi * ctl.frequency_hz / self.rate_hz
+        k1 = 1.0 / (TRACK_S * self.rate_hz)
+        corner = max(TRACK_LOWPASS_HZ, 2 * ctl.track_hz)
+        span = ctl.track_hz + TRACK_MARGIN_HZ
+        lo, hi = (2 * np.pi * (ctl.frequency_hz + d) / self.rate_hz for d in (-span, span))
+        gains = np.array([k1, k1 * k1 / 4, np.exp(-2 * np.pi * corner / self.rate_hz), max(lo, 0.0), min(hi, np.pi)])
+        return kernels.Tracker(state, np.zeros((self.counts[0], 6)), gains)
+
+    @property
+    def evaluation_band_hz(self):
+        """The band whose power the evaluation reads: the broadband reference's, or the band a tracked tone may
+        move in (its margin included); None for a lock-in at the tones."""
+        if self.broadband:
+            return self.band_hz
+        if self.tracked:
+            ctl = self.rig.control
+            span = ctl.track_hz + TRACK_MARGIN_HZ
+            return (ctl.frequency_hz - span, ctl.frequency_hz + span)
+        return None
+
+    @property
+    def tracked_hz(self):
+        """The frequency an internal reference's loop follows now (Hz); None for another reference."""
+        return float(self.tracker.state[kernels.TR_OMEGA] * self.rate_hz / (2 * np.pi)) if self.tracked else None
 
     def _prediction(self, fir):
         """The kernel's Prediction from `fir` (None: empty, nothing predicted)."""
@@ -317,6 +356,8 @@ class Controller:
         tones = len(self.rig.control.frequencies)  # the mean of that many unit sines
         if self.generated:
             return NOISE_RMS**2 if self.broadband else 0.5 / tones
+        if self.tracked:  # a unit sine
+            return 0.5
         return 0.5 * self.primary_level**2 / tones
 
     # ---------------------------------------------------------- callback
@@ -352,7 +393,8 @@ class Controller:
     def _state_arrays(self):
         d, i, p = self.decimator.kernel_state(), self.interpolator.kernel_state(), self.watch.pred
         return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
-                self.noise.ring, self.noise.rng, self.feedback.hist, self.feedback.pos, self.fs, self.log, self.rec,
+                self.noise.ring, self.noise.rng, self.feedback.hist, self.feedback.pos, self.tracker.state,
+                self.tracker.lp, self.fs, self.log, self.rec,
                 self.watch.inputs, self.watch.lockin,
                 self.watch.snapshots, self.watch.taken, p.hist, p.pos, p.rings, p.sums, p.snapshots)
 
@@ -361,7 +403,7 @@ class Controller:
         """Take the error level so far as the baseline (and, with ``step: auto`` and a reference input, the
         reference's power for the step), then ramp in and adapt."""
         self.fs[BASELINE] = max(self.fs[LEVEL], 1e-30)
-        if self.auto and not self.generated:
+        if self.auto and not self.generated and not self.tracked:
             x = self.recorded()[2]
             power = float(np.mean(x[len(x) // 5:] ** 2)) if len(x) > 10 else 0.0
             if power > 0:

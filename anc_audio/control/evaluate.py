@@ -163,7 +163,27 @@ def evaluate(ctl, calibration, before, after, truth=None):
     """
     if len(ctl.tones) > 1:
         return _evaluate_tones(ctl, calibration, before, after, truth)
+    if ctl.tracked:
+        return _evaluate_tracked(ctl, before, after, truth)
     return _evaluate(ctl, calibration, before, after, truth)
+
+
+def _evaluate_tracked(ctl, before, after, truth):
+    """An internal reference: no reference relates the mics to the primary, so nothing measured reads its
+    scattered field (nor the optimum: the calibration has no primary's field) and the tone may move: the
+    estimate's power in the band the tone may move in, before and after control; the truth (`truth`: the
+    primary's scattered field alone and the residual, both in the last window) where the simulator tells it."""
+    fc = ctl.rate_hz
+    e = ctl.recorded()[1]
+    band = ctl.evaluation_band_hz
+    Eb, Ea = (band_amplitude(e[int(round(a * fc)):int(round(b * fc))], fc, band) for a, b in (before, after))
+    out = {"estimated_mean": reduction_db(Eb, Ea)[1], "band_hz": [float(band[0]), float(band[1])]}
+    per_mic = {}
+    if truth is not None:
+        t_per, out["truth_mean"] = reduction_db(*truth)
+        out["truth_min"] = float(t_per.min())
+        per_mic["truth_reduction_db"] = t_per
+    return out, per_mic
 
 
 def tone_indices(calibration, ctl):

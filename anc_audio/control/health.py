@@ -79,8 +79,8 @@ class Health:
         has_present = "present" in calibration.stages
         if ctl.broadband:
             self.available = has_present and ctl.watch.pred.h_rev.shape[2] > 0
-        else:
-            self.available = has_present and len(ctl.lockin_hz) > 0
+        else:  # (an internal reference: nothing relates the mics to the primary to predict its part)
+            self.available = has_present and len(ctl.lockin_hz) > 0 and not ctl.tracked
         self.history = []  # (time_s, inner_mismatch_db, outer_mismatch_db)
         self.warnings = []
         self.skipped = 0  # windows left out for an xrun in them

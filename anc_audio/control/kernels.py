@@ -31,10 +31,11 @@ from .slots import (  # noqa: F401 - the named slots, also read through this mod
     ALPHA, GAMMA,
     GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, BLOCKS, STATE_SLOTS,
     NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW, IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST,
-    IN_LOW_FROM, IN_POWER, IN_OK_FROM, INPUT_SLOTS, LOG_FIELDS, REF_TONE, REF_NOISE, OFF, RAMPING, ADAPTING, FROZEN,
-    DIVERGED, STOPPED, NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR, LOG_MODE, LOG_REASON, LOG_E_POWER,
-    LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN, LOG_FAULTS)
-from .reference_kernels import Feedback, Noise, Reference, feedback_push, gaussian, reference  # noqa: F401
+    IN_LOW_FROM, IN_POWER, IN_OK_FROM, INPUT_SLOTS, LOG_FIELDS, REF_TONE, REF_NOISE, REF_TRACK, OFF, RAMPING,
+    ADAPTING, FROZEN, DIVERGED, STOPPED, NO_REASON, REASON_NAN, REASON_NORM, REASON_ERROR, LOG_MODE, LOG_REASON,
+    LOG_E_POWER, LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN, LOG_FAULTS, TR_PHASE, TR_OMEGA, TR_RAMP, TR_ERROR,
+    TRACKER_SLOTS)
+from .reference_kernels import Feedback, Noise, Reference, Tracker, feedback_push, gaussian, reference  # noqa: F401
 from .watch_kernels import lock_in, watch_inputs
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
@@ -442,7 +443,8 @@ def block_types(t):
         io=tuple_type(Ports, in_cols=i, act_cols=i, primary_col=int64, ref_col=int64, inner=int64, outer=int64),
         dec=dec, ref=tuple_type(Reference, noise=tuple_type(Noise, h=float64[::1], ring=float64[::1], rng=uint64[::1],
                                                             tones=float64[::1]),
-                                feedback=tuple_type(Feedback, delay=i, h=m, hist=m, pos=i)),
+                                feedback=tuple_type(Feedback, delay=i, h=m, hist=m, pos=i),
+                                tracker=tuple_type(Tracker, state=float64[::1], lp=m, gains=float64[::1])),
         fe=felms_arrays_type(t),
         steer=tuple_type(Steering, state=float64[::1],
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),

@@ -1,14 +1,15 @@
 """Compiled stage of the block kernel that makes the reference x (docs/design.md section 6): read from the
-reference input, that of an acoustic reference with the loudspeakers' feedback into its mic removed, or
-generated (the mean of unit sines at the tones, or band-limited noise). Called by
-:func:`anc_audio.control.kernels.process_block`; numba only."""
+reference input, that of an acoustic reference with the loudspeakers' feedback into its mic removed,
+generated (the mean of unit sines at the tones, or band-limited noise), or synthesised at the frequency tracked
+from the inner mics (an internal reference). Called by :func:`anc_audio.control.kernels.process_block`; numba
+only."""
 
 from collections import namedtuple
 
 import numpy as np
 from numba import float64, njit, uint64
 
-from .slots import CONTROL_INDEX, REF_TONE
+from .slots import CONTROL_INDEX, REF_TONE, REF_TRACK, TR_ERROR, TR_OMEGA, TR_PHASE, TR_RAMP
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
 
@@ -21,8 +22,14 @@ Feedback.__doc__ = """The loudspeakers' feedback into an acoustic reference's mi
 actuator a FIR `h` (A x K) after `delay` (A, control samples, each at least a block's samples: the drives it needs
 are those of the blocks before), over the drives as played in the doubled ring `hist` (A x 2 L, L the longest
 delay + K; the newest sample at ``pos[0]``). No taps (K = 0): nothing removed."""
-Reference = namedtuple("Reference", "noise feedback")
-Reference.__doc__ = "The reference stage's arrays: the generated reference's (Noise) and the feedback's (Feedback)."
+Tracker = namedtuple("Tracker", "state lp gains")
+Tracker.__doc__ = """An internal reference's frequency-locked loop: the state (slots TR_PHASE ..), per inner mic its
+baseband (the mic times exp(-j phase) through two one-pole low-passes: re, im of each, then the last output's re,
+im: `lp`, mics x 6), and `gains`: k1, k2 (the loop's proportional and ramp gains), the low-pass's pole, the
+lowest and highest frequency allowed (rad per control sample)."""
+Reference = namedtuple("Reference", "noise feedback tracker")
+Reference.__doc__ = """The reference stage's arrays: the generated reference's (Noise), the feedback's (Feedback) and
+the tracker's (Tracker)."""
 
 
 @njit(float64(uint64[::1]), **_OPTS)
@@ -75,6 +82,38 @@ def feedback_push(fb, u, k):
 
 
 @njit(**_OPTS)
+def track(tr, mics, n_i):
+    """One control sample of the frequency-locked loop on the inner mics (`mics`, the first n_i used): each
+    mic's baseband z_m at the synthesised tone's phase; the frequency error, arg sum_m z_m(n) conj z_m(n - 1)
+    (the rate at which the primary's phasor turns against the tone: every mic's, weighted by its power), drives
+    the tone's frequency (proportional) and its rate of change (integral: a glide is followed without lag)."""
+    st, lp, g = tr.state, tr.lp, tr.gains
+    ph = st[TR_PHASE]
+    c, s = np.cos(ph), -np.sin(ph)
+    a = g[2]
+    d_re, d_im = 0.0, 0.0
+    for m in range(n_i):
+        v = mics[m]
+        lp[m, 0] = a * lp[m, 0] + (1.0 - a) * v * c
+        lp[m, 1] = a * lp[m, 1] + (1.0 - a) * v * s
+        lp[m, 2] = a * lp[m, 2] + (1.0 - a) * lp[m, 0]
+        lp[m, 3] = a * lp[m, 3] + (1.0 - a) * lp[m, 1]
+        zr, zi = lp[m, 2], lp[m, 3]
+        d_re += zr * lp[m, 4] + zi * lp[m, 5]  # z(n) conj z(n - 1)
+        d_im += zi * lp[m, 4] - zr * lp[m, 5]
+        lp[m, 4], lp[m, 5] = zr, zi
+    err = np.arctan2(d_im, d_re) if d_re != 0.0 or d_im != 0.0 else 0.0
+    st[TR_ERROR] = err
+    st[TR_RAMP] += g[1] * err
+    w = st[TR_OMEGA] + g[0] * err + st[TR_RAMP]
+    st[TR_OMEGA] = min(max(w, g[3]), g[4])
+    ph += st[TR_OMEGA]
+    if ph > np.pi:
+        ph -= 2.0 * np.pi
+    st[TR_PHASE] = ph
+
+
+@njit(**_OPTS)
 def reference(x, k, dec_out, io, ref, state, settings):
     """The block's k reference samples into `x`: read from the reference input (less the loudspeakers'
     feedback, for an acoustic reference), or generated (the mean of the tones, or the band-limited noise)."""
@@ -88,6 +127,9 @@ def reference(x, k, dec_out, io, ref, state, settings):
             x[n, 0] = dec_out[n, io.ref_col]
             if cancel:
                 x[n, 0] -= feedback_at(fb, n)
+        elif io.ref_col == REF_TRACK:
+            x[n, 0] = np.sin(ref.tracker.state[TR_PHASE])
+            track(ref.tracker, dec_out[n], io.inner)
         elif io.ref_col == REF_TONE:
             acc = 0.0
             for t in range(T):

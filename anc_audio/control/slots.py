@@ -29,8 +29,14 @@ INPUT_SLOTS = 7
 LOG_FIELDS = ("mode", "reason", "e_power", "w_norm2", "peak", "control_samples", "xrun", "faults")
 LOG_MODE, LOG_REASON, LOG_E_POWER, LOG_W_NORM2, LOG_PEAK, LOG_SAMPLES, LOG_XRUN, LOG_FAULTS = range(len(LOG_FIELDS))
 
-# where the reference comes from, when not from an input (ref_col >= 0)
-REF_TONE, REF_NOISE = -1, -2
+# where the reference comes from, when not from an input (ref_col >= 0): generated (a tone, noise) or tracked from
+# the inner mics (an internal reference)
+REF_TONE, REF_NOISE, REF_TRACK = -1, -2, -3
+
+# slots of the tracker's state (Tracker.state): the synthesised tone's phase (rad), its frequency and the rate of
+# change the loop has learnt (rad per control sample, and per sample squared), the last frequency error
+TR_PHASE, TR_OMEGA, TR_RAMP, TR_ERROR = range(4)
+TRACKER_SLOTS = 4
 
 # controller states (the MODE slot)
 OFF, RAMPING, ADAPTING, FROZEN, DIVERGED, STOPPED = 0, 1, 2, 3, 4, 5
