@@ -27,9 +27,10 @@ STUCK_MIN = 1e-6  # a flat input at or under this magnitude is dead (zero), abov
 
 def expected_gains(calibration, n_inner, band=None):
     """Mean square each mic should read per unit mean square of the primary's drive (or of the reference
-    input, for a primary that anc-audio does not drive, or an acoustic reference), from the calibration's FRFs of the primary: at f0, or
-    the mean over the calibration frequencies `band`. Inner mics as with the body present; outer mics the
-    smaller of the two stages (under control, what stays of the field at an outer mic is the incident one)."""
+    input, for a primary that anc-audio does not drive, or an acoustic reference), from the calibration's FRFs
+    of the primary: at f0, or the mean over the calibration frequencies `band`. Inner mics as with the body
+    present; outer mics the smaller of the two stages (under control, what stays of the field at an outer mic is
+    the incident one)."""
     idx = [calibration.f0_index] if band is None else band
     present, removed = (np.mean(np.abs(calibration.primary_per_reference(s, idx)) ** 2, axis=0)
                         for s in ("present", "removed"))
