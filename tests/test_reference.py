@@ -12,7 +12,7 @@ from anc_audio.control import kernels, reference_kernels
 from anc_audio.errors import RigError
 
 FAST = {"calibration": {"sweep_s": 1.0, "tail_s": 0.3}}
-REF_MIC = [1.0, 0.3, 0.0]  # 0.2 m from the nearest loudspeaker, 3 m from the primary: a strong feedback
+REF_MIC = [1.0, 0.3, 0.0]  # 0.36 m from the nearest loudspeaker, 3 m from the primary: a strong feedback
 
 
 def acoustic_rig(make_rig, at=REF_MIC, **changes):
