@@ -279,3 +279,23 @@ def test_an_internal_reference_controls_a_steady_and_a_gliding_tone(make_rig, sc
                     after_s=20.0, display=False, events=glide).summary
     assert s["state"] == "adapting" and s["reduction_db"]["truth_mean"] >= 10.0, s["reduction_db"]
     assert abs(s["tracked_hz"] - 290.0) < 0.1
+
+
+def test_an_acoustic_calibration_goes_out_and_back_with_its_reference_mic(calibrated, tmp_path):
+    """SOFA and WAV carry the reference mic as the last receiver; identify --from sets it apart again, and the
+    feedback FIRs come back as they were."""
+    pytest.importorskip("sofar")
+    pytest.importorskip("soundfile")
+    from anc_audio.calibration import identify_from
+    from anc_audio.calibration.exchange import export
+
+    rig, cal = calibrated["acoustic"]
+    tf, _ = export(cal.folder, sofa=tmp_path / "acoustic.sofa")
+    (wav,) = export(cal.folder, wav=tmp_path / "wav")
+    for source, out in ((tf, "from-tf"), (wav, "from-wav")):
+        back = identify_from(source, rig, tmp_path / out, lam=1e-3, figures=False, say=lambda line: None)
+        ref = back.stages["present"].reference_frf
+        assert ref is not None and back.stages["present"].frf.shape == cal.stages["present"].frf.shape
+        i = cal.f0_index
+        assert np.abs(ref[i] - cal.stages["present"].reference_frf[i]).max() < 1e-5 * np.abs(ref[i]).max()
+        np.testing.assert_allclose(back.firs["F"].response([280.0]), cal.firs["F"].response([280.0]), rtol=1e-4)

@@ -2,7 +2,7 @@
 
 Out (``anc-audio export``): the FRFs of both stages as SOFA (AES69) GeneralTF-E:
 measurements M = (body present, body removed), receivers R = the mics (inner,
-then outer, in the rig's order), emitters E = the loudspeakers (actuators, then
+then outer, in the rig's order; then an acoustic reference's mic), emitters E = the loudspeakers (actuators, then
 the primary), N = the calibration frequencies; the noise floors ride along as
 the custom variable ``NoiseFloor`` (MRNE), so that ``lambda: auto`` chooses the
 same lambda again. The impulse responses as GeneralFIR-E and as WAV files (one
@@ -77,10 +77,38 @@ def frequency_responses(ir, rate_hz, frequencies):
 
 
 # ------------------------------------------------------------------ names and places
+def _acoustic(key):
+    """True where the rig key's reference is an acoustic reference's mic: one more receiver."""
+    return key["control"].get("source") == "acoustic"
+
+
+def _receivers(key):
+    """The device inputs of the receivers: the mics, then an acoustic reference's mic."""
+    ch = key["channels"]
+    return list(ch["inner"]) + list(ch["outer"]) + ([ch["reference"]] if _acoustic(key) else [])
+
+
+def _rows(stage, name="frf"):
+    """A stage's FRFs (or noise floors) with an acoustic reference's mic as the last receiver."""
+    frf, ref = getattr(stage, name), getattr(stage, f"reference_{name}")
+    return frf if ref is None else np.concatenate([frf, ref[:, None, :]], axis=1)
+
+
+def _split(st, acoustic):
+    """The stage `st` read with every receiver as a mic, its last receiver (an acoustic reference's mic) set
+    apart as the reference's FRFs."""
+    if acoustic:
+        st.reference_frf, st.reference_noise = st.frf[:, -1].copy(), st.noise[:, -1].copy()
+        st.frf, st.noise = st.frf[:, :-1].copy(), st.noise[:, :-1].copy()
+    return st
+
+
 def _labels(key):
     """(receiver labels, emitter labels) of a rig key: 'input 3 (inner)', 'actuator 2 (output 2)', ..."""
     ch = key["channels"]
     mics = [f"input {c} (inner)" for c in ch["inner"]] + [f"input {c} (outer)" for c in ch["outer"]]
+    if _acoustic(key):
+        mics.append(f"input {ch['reference']} (reference mic)")
     emitters = [f"actuator {i + 1} (output {c})" for i, c in enumerate(ch["actuators"])]
     emitters.append("primary" + (f" (output {ch['primary']})" if ch.get("primary") else " (against the reference)"))
     return mics, emitters
@@ -90,11 +118,11 @@ def _positions(key):
     """(receiver, emitter) positions in m from the rig's scene; zeros where it has none (a plane wave's
     primary: the unit vector towards where it comes from)."""
     ch = key["channels"]
-    R, E = len(ch["inner"]) + len(ch["outer"]), len(ch["actuators"]) + 1
+    R, E = len(_receivers(key)), len(ch["actuators"]) + 1
     sc = key.get("scene")
     if not sc:
         return np.zeros((R, 3)), np.zeros((E, 3))
-    rec = np.asarray(sc["inner"] + sc["outer"], float)
+    rec = np.asarray(sc["inner"] + sc["outer"] + ([sc["reference_mic"]] if _acoustic(key) else []), float)
     pr = sc["primary"]
     prim = pr["position"] if pr.get("kind") == "point" else pr.get("direction") or [0.0, 0.0, 0.0]
     return rec, np.vstack([np.asarray(sc["actuators"], float), np.asarray(prim, float)[None]])
@@ -125,13 +153,13 @@ def export(folder, sofa=None, wav=None):
     if sofa is not None:
         tf = _sofa_object(key, meta, "GeneralTF-E")
         tf.N = stages["present"].frequencies
-        frf = np.stack([stages[s].frf.transpose(1, 0, 2) for s in STAGES])  # M R N E
+        frf = np.stack([_rows(stages[s]).transpose(1, 0, 2) for s in STAGES])  # M R N E
         tf.Data_Real, tf.Data_Imag = frf.real, frf.imag
-        noise = np.stack([stages[s].noise.transpose(1, 0, 2) for s in STAGES])
+        noise = np.stack([_rows(stages[s], "noise").transpose(1, 0, 2) for s in STAGES])
         tf.add_variable("NoiseFloor", np.nan_to_num(noise, nan=-1.0), "double", "MRNE")
         _write_sofa(tf, sofa)
         fir = _sofa_object(key, meta, "GeneralFIR-E")
-        ir = np.stack([impulse_responses(stages[s].frequencies, stages[s].frf, rate).transpose(1, 0, 2)
+        ir = np.stack([impulse_responses(stages[s].frequencies, _rows(stages[s]), rate).transpose(1, 0, 2)
                        for s in STAGES])  # M R N E
         fir.Data_IR = ir
         fir.Data_SamplingRate = float(rate)
@@ -232,14 +260,14 @@ def _export_wav(key, stages, out, rate):
         files = {}
         for s in STAGES:
             (tmp / s).mkdir(parents=True)
-            ir = impulse_responses(stages[s].frequencies, stages[s].frf, rate)
+            ir = impulse_responses(stages[s].frequencies, _rows(stages[s]), rate)
             files[s] = {}
             for e, label in enumerate(emitters):
                 name = f"{s}/{_file_name(label)}.wav"
                 sf.write(tmp / name, ir[:, :, e].astype(np.float32), rate, subtype="FLOAT")
                 files[s][label.split(" (")[0]] = name
         mapping = {"written_by": WRITTEN_BY, "rig": key["name"], "samplerate_hz": rate,
-                   "mics": list(key["channels"]["inner"]) + list(key["channels"]["outer"]), "stages": files}
+                   "mics": _receivers(key), "stages": files}
         (tmp / MAP).write_text("# impulse responses (one column per mic, in the order of `mics`), time zero at the\n"
                                "# drive's first sample; full scale recorded per full scale of drive\n"
                                + yaml.safe_dump(plain(mapping), sort_keys=False))
@@ -282,7 +310,7 @@ def read_stages(path, rig):
 
 def _expect(rig):
     ch = rig.channels
-    return len(ch.inner) + len(ch.outer), len(sources(rig))
+    return len(ch.inner) + len(ch.outer) + (rig.control.source == "acoustic"), len(sources(rig))
 
 
 def _read_sofa(path, rig):
@@ -316,7 +344,8 @@ def _read_sofa(path, rig):
     else:
         raise CalibrationError(f"{path}: SOFA convention {conv}: anc-audio reads GeneralTF-E and GeneralFIR-E")
     order = _stage_order(getattr(s, "GLOBAL_ANCAudioMeasurements", None), path)
-    return {name: _stage(name, grid, frf[i], noise[i], path) for i, name in enumerate(order)}
+    acoustic = rig.control.source == "acoustic"
+    return {name: _split(_stage(name, grid, frf[i], noise[i], path), acoustic) for i, name in enumerate(order)}
 
 
 def _stage_order(attribute, path):
@@ -334,7 +363,8 @@ def _check_shape(path, shape, R, E, rig):
     if M != 2:
         raise CalibrationError(f"{path}: {M} measurements: anc-audio needs 2, the body present and removed")
     if r != R:
-        raise CalibrationError(f"{path}: {r} receivers, rig {rig.name} has {R} mics (inner and outer)")
+        raise CalibrationError(f"{path}: {r} receivers, rig {rig.name} has {R} mics (inner and outer"
+                               + (", then the reference mic)" if rig.control.source == "acoustic" else ")"))
     if e != E:
         raise CalibrationError(f"{path}: {e} emitters, rig {rig.name} has {E} sources (the actuators and the primary)")
 
@@ -385,7 +415,7 @@ def _read_wav(folder, rig):
     if not isinstance(mapping.get("stages"), dict):
         raise CalibrationError(f"{map_path}: stages: missing: a mapping of present and removed to the WAV files")
     ch = rig.channels
-    mics = list(ch.inner + ch.outer)
+    mics = list(ch.inner + ch.outer) + ([ch.reference] if rig.control.source == "acoustic" else [])
     order = mapping.get("mics", mics)
     if not isinstance(order, list) or not all(isinstance(c, int) and not isinstance(c, bool) for c in order) \
             or sorted(order) != sorted(mics):
@@ -414,5 +444,5 @@ def _read_wav(folder, rig):
                 raise CalibrationError(f"{wav}: {ir.shape[1]} channels, rig {rig.name} has {len(mics)} mics")
             _check_band(wav, np.array([0.0, rate / 2]), grid)
             frf[:, :, e] = frequency_responses(ir[:, cols], rate, grid)
-        out[s] = _stage(s, grid, frf, np.full(frf.shape, np.nan), folder)
+        out[s] = _split(_stage(s, grid, frf, np.full(frf.shape, np.nan), folder), rig.control.source == "acoustic")
     return out
