@@ -273,6 +273,10 @@ class Measurement:
         if self.ref_col is None:
             out.notes.append(f"{out.stage}/primary: no output and no reference input: not measured (no validation)")
             return
+        if self.acoustic:
+            out.notes.append(f"{out.stage}/primary: against the acoustic reference's mic, which the body scatters "
+                             "too: the primary's scattered field (validation, evaluation) is off by that, the "
+                             "control is not (give the primary an output for exact figures)")
         if self.simulator is not None:
             self._primary("noise")
         else:
