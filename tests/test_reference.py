@@ -197,26 +197,16 @@ def test_a_tracked_band_is_a_tones(make_rig):
     assert (rig.control.source, rig.control.reference, rig.control.track_hz) == ("internal", "tonal", 15.0)
 
 
-def _tracker(f0, track, n_i, rate=1200.0):
-    from anc_audio.control.controller import TRACK_LOWPASS_HZ, TRACK_MARGIN_HZ, TRACK_S
-
-    state = np.zeros(kernels.TRACKER_SLOTS)
-    state[kernels.TR_OMEGA] = 2 * np.pi * f0 / rate
-    k1 = 1 / (TRACK_S * rate)
-    span = track + TRACK_MARGIN_HZ
-    gains = np.array([k1, k1 * k1 / 4, np.exp(-2 * np.pi * TRACK_LOWPASS_HZ / rate),
-                      2 * np.pi * (f0 - span) / rate, 2 * np.pi * (f0 + span) / rate])
-    return reference_kernels.Tracker(state, np.zeros((n_i, 6)), gains)
-
-
 def test_the_tracker_locks_on_the_inner_mics_tone_and_follows_a_glide():
     """The frequency-locked loop starts at f0 and locks on a tone 8 Hz off within a second (every mic's phase
     and level its own, noise 40 dB under, and the loudspeakers' tone at the loop's own frequency in the mics,
     as under control) within 0.02 Hz in 2 s; then follows a glide of 20 Hz in 60 s within 0.02 Hz (its integral
     learns the rate)."""
+    from anc_audio.control.controller import tracker
+
     rate, n_i = 1200.0, 4
     rng = np.random.default_rng(5)
-    tr = _tracker(280.0, 15.0, n_i)
+    tr = tracker(280.0, 15.0, rate, n_i)
     amp, phase = rng.uniform(0.5, 1.5, n_i), rng.uniform(0, 2 * np.pi, n_i)
     N = int(70 * rate)
     t = np.arange(N) / rate

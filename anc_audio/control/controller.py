@@ -83,6 +83,25 @@ def paths(calibration, firs=None):
     return out
 
 
+def track_band_hz(f0, track_hz):
+    """Where an internal reference's loop may take the tone: f0 +- (track_hz + TRACK_MARGIN_HZ)."""
+    span = track_hz + TRACK_MARGIN_HZ
+    return max(f0 - span, 0.0), f0 + span
+
+
+def tracker(f0, track_hz, rate_hz, inner):
+    """A frequency-locked loop (kernels.Tracker) on `inner` mics at control rate `rate_hz`, from f0: its
+    proportional gain for a time constant TRACK_S, its integral critically damped (k1^2 / 4), its basebands'
+    low-pass at TRACK_LOWPASS_HZ (or twice the band), its frequency kept within :func:`track_band_hz`."""
+    state = np.zeros(kernels.TRACKER_SLOTS)
+    state[kernels.TR_OMEGA] = 2 * np.pi * f0 / rate_hz
+    k1 = 1.0 / (TRACK_S * rate_hz)
+    corner = max(TRACK_LOWPASS_HZ, 2 * track_hz)
+    lo, hi = (2 * np.pi * f / rate_hz for f in track_band_hz(f0, track_hz))
+    gains = np.array([k1, k1 * k1 / 4, np.exp(-2 * np.pi * corner / rate_hz), lo, min(hi, np.pi)])
+    return kernels.Tracker(state, np.zeros((inner, 6)), gains)
+
+
 def noise_filter(band_hz, rate_hz, rms=NOISE_RMS, taps=NOISE_TAPS):
     """Band-pass FIR at the control rate that turns unit white noise into the broadband drive (`rms`; None:
     the filter of unit gain in the band, for the health's comparison over it)."""
@@ -243,18 +262,11 @@ class Controller:
                                 np.zeros(1, np.int64))
 
     def _tracker(self):
-        """The kernel's Tracker: an internal reference's frequency-locked loop, from f0 (empty otherwise)."""
+        """The kernel's Tracker: an internal reference's frequency-locked loop (empty otherwise)."""
         if not self.tracked:
             return kernels.Tracker(np.zeros(kernels.TRACKER_SLOTS), np.zeros((0, 6)), np.zeros(5))
         ctl = self.rig.control
-        state = np.zeros(kernels.TRACKER_SLOTS)
-        state[kernels.TR_OMEGA] = 2 * np.pi * ctl.frequency_hz / self.rate_hz
-        k1 = 1.0 / (TRACK_S * self.rate_hz)
-        corner = max(TRACK_LOWPASS_HZ, 2 * ctl.track_hz)
-        span = ctl.track_hz + TRACK_MARGIN_HZ
-        lo, hi = (2 * np.pi * (ctl.frequency_hz + d) / self.rate_hz for d in (-span, span))
-        gains = np.array([k1, k1 * k1 / 4, np.exp(-2 * np.pi * corner / self.rate_hz), max(lo, 0.0), min(hi, np.pi)])
-        return kernels.Tracker(state, np.zeros((self.counts[0], 6)), gains)
+        return tracker(ctl.frequency_hz, ctl.track_hz, self.rate_hz, self.counts[0])
 
     @property
     def evaluation_band_hz(self):
@@ -263,9 +275,7 @@ class Controller:
         if self.broadband:
             return self.band_hz
         if self.tracked:
-            ctl = self.rig.control
-            span = ctl.track_hz + TRACK_MARGIN_HZ
-            return (ctl.frequency_hz - span, ctl.frequency_hz + span)
+            return track_band_hz(self.rig.control.frequency_hz, self.rig.control.track_hz)
         return None
 
     @property
