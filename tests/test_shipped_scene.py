@@ -26,3 +26,16 @@ def test_shipped_cache_matches_a_recomputation_at_two_frequencies():
         assert elements == shipped.elements[i]
         assert np.allclose(present, shipped.present[i], rtol=1e-7, atol=1e-12)
         assert np.allclose(removed, shipped.removed[i], rtol=1e-12, atol=0)
+
+
+def test_the_acoustic_variants_scene_is_shipped_and_is_paper_config3s_with_one_more_receiver():
+    """paper-config3-acoustic's scene (its reference mic one more receiver) is shipped, and its mics' transfer
+    matrices are paper-config3's own: the same BEM solutions evaluated at one more point."""
+    base, acoustic = (rig.load(RIG.with_name(f"{n}.yaml")) for n in ("paper-config3", "paper-config3-acoustic"))
+    freqs = scene.frequency_grid(base.scene.band_hz, base.scene.frequency_step_hz)
+    a, b = (scene.cached(scene.spec_from_rig(r), freqs, scene.default_cache_dir(r), r.name) for r in (base, acoustic))
+    assert a is not None and b is not None, "a shipped scene is missing: run `anc-audio scene RIG` and commit it"
+    mics = a.present.shape[1]
+    assert b.present.shape[1] == mics + 1
+    for x, y in ((a.present, b.present), (a.removed, b.removed)):
+        assert np.allclose(y[:, :mics], x, rtol=1e-7, atol=1e-12)
