@@ -21,6 +21,7 @@ def check_summary(rig):
         "channels": {"inner": list(rig.channels.inner), "outer": list(rig.channels.outer),
                      "actuators": list(rig.channels.actuators), "primary": rig.channels.primary,
                      "reference": rig.channels.reference},
+        "reference_source": rig.control.source, "track_hz": rig.control.track_hz,
         "hash": rig.hash(),
     }
     sc = rig.scene
@@ -35,6 +36,7 @@ def check_summary(rig):
     out["positions"] = {
         "inner": sc.inner.tolist(), "outer": sc.outer.tolist(), "actuators": sc.actuators.tolist(),
         "primary": {"point": list(pr.position)} if pr.kind == "point" else {"plane_wave_from": list(pr.direction)},
+        "reference_mic": None if sc.reference_mic is None else list(sc.reference_mic),
     }
     out["solver"] = spec_from_rig(rig).solver
     out["min_distance_to_body_m"] = {g: float(np.min(b.distance(getattr(sc, g)))) if b.shape != "none" else None
@@ -63,6 +65,13 @@ def print_check(rig, summary):
     console.print(f"device {rig.device.samplerate_hz} Hz, block {rig.device.blocksize}; control {what} at "
                   f"{c.rate_hz:g} Hz, {c.taps} taps (paths {c.path_taps}), W updated every {c.update} sample(s), "
                   f"{c.precision}, step {c.step}")
+    ch = rig.channels
+    source = {"acoustic": f"acoustic: the mic on input {ch.reference}, the loudspeakers' feedback into it removed",
+              "internal": "internal: the tone tracked from the inner mics"
+                          + (f" within {c.track_hz:g} Hz of {c.frequency_hz:g} Hz" if c.track_hz else "")}.get(
+        c.source, f"the primary's electric drive on input {ch.reference}" if ch.primary is None else
+        "the primary's drive, generated on output " + str(ch.primary))
+    console.print(f"reference: {source}")
     if rig.scene is not None:
         sc = rig.scene
         console.print(f"body {sc.body.shape} {tuple(sc.body.size)} m, c = {sc.speed_of_sound:.1f} m/s, "
