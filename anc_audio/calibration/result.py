@@ -95,6 +95,16 @@ class Calibration:
             return None
         return np.flatnonzero(fit.in_pass_band(self.frequencies, ctl["rate_hz"], self.rig["calibration"]["band_hz"][0]))
 
+    def fitted_band(self):
+        """Indices of the calibration frequencies the FIRs are fitted over beyond f0: the broadband control band,
+        or the band a tone may move in (f0 +- control.track_hz); None for a tone at f0 (or at its tones)."""
+        band = self.control_band()
+        track = self.rig["control"].get("track_hz", 0.0)
+        if band is None and track:
+            f0 = self.rig["control"]["frequency_hz"]
+            band = np.flatnonzero(np.abs(self.frequencies - f0) <= track + 1e-9)
+        return band
+
     def summary(self):
         """The JSON summary of `anc-audio calibrate` and `identify`."""
         i = self.f0_index
@@ -108,6 +118,6 @@ class Calibration:
                 "measurement_seconds": round(self.measurement_seconds, 3),
                 "wall_seconds": round(self.wall_seconds, 3),
                 "fir_error_at_f0": self.fir_errors(),
-                **({} if self.control_band() is None else
-                   {"fir_error_band_median": self.fir_errors(self.control_band())}),
+                **({} if self.fitted_band() is None else
+                   {"fir_error_band_median": self.fir_errors(self.fitted_band())}),
                 "temperature_c": self.temperature_c, "notes": list(self.notes)}
