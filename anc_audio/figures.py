@@ -150,16 +150,21 @@ def run_figure(result, path):
         a.set_title(f"{s['name']} at {where}: stopped before control ran long enough to evaluate", fontsize=9)
     a.grid(alpha=0.3)
     pm = result.per_mic
-    unit = "dB FS"
+    unit = pm.get("level_unit", "dB FS") if pm else "dB FS"
+    label = (f"scattered field in the band ({unit})" if s.get("band_hz") else
+             f"scattered field at f0 ({unit})" if len(tones) == 1 else f"scattered field, all tones ({unit})")
     if pm and "scattered_before" in pm:
         mics = np.arange(1, len(pm["scattered_before"]) + 1)
-        unit = pm["level_unit"]
         b.plot(mics, pm["scattered_before_level"], "o-", label="without control")
         b.plot(mics, pm["scattered_after_level"], "s-", label="with control")
         b.legend()
+    elif pm and "truth_reduction_db" in pm:  # an internal reference: nothing measured, the simulator's truth
+        mics = np.arange(1, len(pm["truth_reduction_db"]) + 1)
+        b.plot(mics, pm["truth_reduction_db"], "o-", label="truth (simulator)")
+        b.legend()
+        label = "scattered field: dB quieter"
     b.set_xlabel("outer mic")
-    b.set_ylabel(f"scattered field in the band ({unit})" if s.get("band_hz") else
-                 f"scattered field at f0 ({unit})" if len(tones) == 1 else f"scattered field, all tones ({unit})")
+    b.set_ylabel(label)
     b.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
