@@ -124,3 +124,26 @@ def test_sim_jack_commands_are_the_same_events(make_rig):
         ev.parse_command("fault dead_mic 9", rig)
     with pytest.raises(RigError, match="unknown command 'melt'"):
         ev.parse_command("melt", rig)
+
+
+def test_a_primary_the_simulator_plays_is_switched_off_and_on(make_rig, scene_cache):
+    """`primary off|on` (sim-jack) and the events primary_off / primary_on: what a calibration without a
+    primary output asks of the person in the room; refused where anc-audio plays the primary itself."""
+    from anc_audio.backends.simulator import Simulator
+
+    rig = make_rig(channels__primary=None)
+    assert ev.parse_command("primary off", rig) == ev.Event(0.0, "primary_off")
+    assert ev.parse_command("primary on", rig) == ev.Event(0.0, "primary_on")
+    with pytest.raises(RigError, match="expected remove"):
+        ev.parse_command("primary loud", rig)
+    sim = Simulator(rig, cache_dir=scene_cache, noise=False)
+    silence = np.zeros((256, sim.outputs), np.float32)
+    level = [float(np.abs(sim.process(silence)[:, :7]).max()) for _ in range(20)][-1]
+    ev.apply(sim, ev.parse_command("primary off", rig))
+    off = [float(np.abs(sim.process(silence)[:, :7]).max()) for _ in range(20)][-1]
+    ev.apply(sim, ev.parse_command("primary on", rig))
+    on = [float(np.abs(sim.process(silence)[:, :7]).max()) for _ in range(20)][-1]
+    assert level > 0.01 and off == 0.0 and abs(on - level) < 0.05 * level
+    with pytest.raises(RigError, match="the primary is played by anc-audio on output 4: its tone is the "
+                                       r"controller's \(primary_off is for a primary the simulator plays\)"):
+        ev.parse_command("primary off", make_rig())

@@ -64,10 +64,13 @@ def test_takes_through_sounddevice_match_the_loopback_simulator(sim_jack):
     assert clean == 2, xruns
 
 
-def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_server, tmp_path):
+@pytest.mark.parametrize("name, figure", [("paper-config3", "measured_mean"),
+                                          ("paper-config3-internal", "estimated_mean")])
+def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_server, tmp_path, name, figure):
     """Calibrate and run paper-config3 through PortAudio on the JACK dummy server, the simulator a JACK
     client in its own process (the body moved by sim-jack's stdin commands when calibrate asks), then
-    the same on the loopback backend."""
+    the same on the loopback backend; and the same rig without any reference (the tone tracked from the
+    inner mics: nothing measured, the estimate's reduction compared)."""
     import os
 
     import yaml
@@ -77,7 +80,7 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
     from anc_audio.backends import open_backend
     from anc_audio.calibration import calibrate
 
-    data = yaml.safe_load((Path(__file__).resolve().parent.parent / "rigs" / "paper-config3.yaml").read_text())
+    data = yaml.safe_load((Path(__file__).resolve().parent.parent / "rigs" / f"{name}.yaml").read_text())
     # real-time takes: keep them short; retaken after an xrun of the dummy driver, as on a busy machine
     data["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3, "retakes": 4}
     path = tmp_path / "config3-fast.yaml"
@@ -90,8 +93,10 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
         assert "ready" in proc.stdout.readline()
         proc.stdout.readline()
 
-        def prompt(message):
-            proc.stdin.write(("remove" if "Remove" in message else "insert") + "\n")
+        def prompt(message):  # as a person in the room: the body, and a primary anc-audio does not drive
+            command = ("remove" if "Remove" in message else "primary off" if "primary source off" in message
+                       else "primary on" if "primary source on" in message else "insert")
+            proc.stdin.write(command + "\n")
             proc.stdin.flush()
             assert proc.stdout.readline().startswith("ok ")
 
@@ -113,7 +118,7 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
     xrun_blocks = np.flatnonzero(jack_run.controller.log[:jack_run.controller.block, LOG_FIELDS.index("xrun")])
     assert jack_run.summary["xruns"] <= 12 and jack_run.exit_code == 0, xrun_blocks
     assert jack_run.summary["callback"]["p99_ms"] < 0.5 * jack_run.summary["callback"]["block_ms"]
-    a, b = jack_run.summary["reduction_db"]["measured_mean"], loop_run.summary["reduction_db"]["measured_mean"]
+    a, b = jack_run.summary["reduction_db"][figure], loop_run.summary["reduction_db"][figure]
     assert b >= 10.0 and abs(a - b) <= 1.0, (a, b, jack_run.summary["xruns"], last)
 
 

@@ -18,6 +18,10 @@ primary_        hz, over_s (0)              the primary's tone glides to hz (sev
 frequency                                   to hz, the others in proportion) over over_s, the phase
                                             continuous; for a primary the simulator plays (no
                                             channels.primary)
+primary_off                                 the primary the simulator plays falls silent (a machine
+                                            switched off, as a calibration without a primary output
+                                            asks) ...
+primary_on                                  ... and plays its tone again (the rig's control tones)
 ==============  ==========================  ==================================================
 
 ``channel`` is the 1-based input channel of a mic or of the reference. :func:`load` reads a YAML list of them
@@ -43,6 +47,8 @@ KINDS = {  # event: (required keys, optional keys)
     "xrun": ((), ()),
     "clear_faults": ((), ()),
     "primary_frequency": (("hz",), ("over_s",)),
+    "primary_off": ((), ()),
+    "primary_on": ((), ()),
 }
 
 
@@ -109,10 +115,11 @@ def _event(r, item, key, mics, rig=None):
     celsius = None if d.get("celsius") is None else r.number(d["celsius"], sub("celsius"), "degC", low=-50.0,
                                                               high=60.0)
     hz = over_s = None
+    if kind in ("primary_frequency", "primary_off", "primary_on") and rig is not None \
+            and rig.channels.primary is not None:
+        r.fail(sub("event"), f"the primary is played by anc-audio on output {rig.channels.primary}: its tone is the "
+                             f"controller's ({kind} is for a primary the simulator plays)")
     if kind == "primary_frequency":
-        if rig is not None and rig.channels.primary is not None:
-            r.fail(sub("event"), f"the primary is played by anc-audio on output {rig.channels.primary}: its tone is "
-                                 "the controller's (primary_frequency is for a primary the simulator plays)")
         top = rig.scene.band_hz[1] if rig is not None and rig.scene is not None else None
         hz = r.number(d["hz"], sub("hz"), "Hz", low=0.0, open_low=True, high=top)
         over_s = r.number(d.get("over_s", 0.0), sub("over_s"), "s", low=0.0)
@@ -144,8 +151,8 @@ def load(path, rig):
 
 def parse_command(line, rig):
     """An event (at time 0) from one command line: ``remove``, ``insert [DX DY DZ]``, ``temperature C``,
-    ``fault dead_mic|stuck_mic|clipping|xrun [CHANNEL]``, ``frequency HZ [OVER_S]``, ``clear``; None for an
-    empty line.
+    ``fault dead_mic|stuck_mic|clipping|xrun [CHANNEL]``, ``frequency HZ [OVER_S]``, ``primary off|on``,
+    ``clear``; None for an empty line.
 
     Raises
     ------
@@ -172,6 +179,10 @@ def parse_command(line, rig):
         elif cmd == "frequency":
             item = {"event": "primary_frequency", "hz": float(rest[0]),
                     **({"over_s": float(rest[1])} if len(rest) > 1 else {})}
+        elif cmd == "primary":
+            if rest[:1] not in (["off"], ["on"]):
+                raise ValueError(cmd)
+            item = {"event": f"primary_{rest[0]}"}
         else:
             raise RigError(f"unknown command {cmd!r}")
     except (ValueError, IndexError):
@@ -182,7 +193,7 @@ def parse_command(line, rig):
 
 
 COMMANDS = (f"remove | insert [DX DY DZ] | temperature C | fault {'|'.join(FAULTS)} [CHANNEL] | frequency HZ "
-            "[OVER_S] | clear | quit")
+            "[OVER_S] | primary off|on | clear | quit")
 
 
 def prepare(events, simulator):
@@ -208,5 +219,11 @@ def apply(simulator, event):
         tones = np.asarray(simulator.rig.control.frequencies, float)
         simulator.set_primary("tone", tones * (event.hz / tones[0]), level=simulator.primary_level,
                               over_s=event.over_s or 0.0)
+    elif event.kind == "primary_off":
+        simulator.set_primary("off")
+    elif event.kind == "primary_on":
+        from .sim_paths import PRIMARY_DRIVE
+
+        simulator.set_primary("tone", level=PRIMARY_DRIVE)
     else:  # pragma: no cover - load and parse_command accept only KINDS
         raise AncError(f"unknown event {event.kind!r}")

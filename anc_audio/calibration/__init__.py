@@ -74,6 +74,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
         measured = {n: m.stage(n) for n in names}
     finally:
         m.restore()
+    m.finish()
     stages = {**have, **measured}
     cal = None
     if all(n in stages for n in STAGES):

@@ -156,6 +156,8 @@ class Measurement:
         swept = [i for i, s in enumerate(self.sources) if s.output is not None]
         sweep = self.sweep()
         self._primary("off")
+        if self.simulator is None and self.sources[-1].output is None:  # a primary that anc-audio does not drive
+            self.prompt("Switch the primary source off (the sweeps must not hear it), then press Enter")
         total = len(swept) + 2
         # noise floor of the FRFs: a silent take, as if divided by the nominal sweep
         silence = np.zeros((len(sweep) + self.tail, self.backend.outputs), np.float32)
@@ -322,6 +324,11 @@ class Measurement:
         if self.simulator is not None:
             self.simulator.insert_body()
             self._primary("tone")
+
+    def finish(self):
+        """After the stages: on hardware, a primary that anc-audio does not drive is switched on again (asked)."""
+        if self.simulator is None and self.sources[-1].output is None:
+            self.prompt("Switch the primary source on again for the run, then press Enter")
 
     def _primary(self, kind):
         if self.simulator is not None and self.simulator.primary_internal:
