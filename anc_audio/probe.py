@@ -61,6 +61,12 @@ def roles(rig):
     return out
 
 
+def reference_is_mic(rig):
+    """True where ``channels.reference`` is a mic (an acoustic reference, or a simulated scene's reference mic),
+    not the primary's drive looped back."""
+    return rig.control.source == "acoustic" or (rig.scene is not None and rig.scene.reference_mic is not None)
+
+
 def outputs(rig):
     """The outputs a probe plays, in order: (device output channel, its role), the actuators then the primary."""
     ch = rig.channels
@@ -102,7 +108,7 @@ def survey_inputs(rig, recording, rate_hz):
         entry["floor_db_spl"] = None if sens is None else entry["floor_dbfs"] - sens + SPL_94
         if np.ptp(col) == 0:
             # a silent drive's loopback reads zero: the reference is judged by the primary's sweep
-            loopback = entry["role"] == "reference" and rig.control.source != "acoustic"
+            loopback = entry["role"] == "reference" and not reference_is_mic(rig)
             entry["state"] = "stuck" if abs(col[0]) > STUCK_MIN else "ok" if loopback else "dead"
         elif peak >= 10 ** (CLIP_DBFS / 20):
             entry["state"] = "clipping"
@@ -194,7 +200,7 @@ def expected(rig, calibration=None):
         nearest = mics[int(np.argmin(d))]
         first[c] = (near, f"actuator {a + 1}'s nearest mic is input {nearest} ({role[nearest]})")
     if ch.primary is not None:
-        if ch.reference is not None and sc.reference_mic is None:
+        if ch.reference is not None and not reference_is_mic(rig):
             first[ch.primary] = ([ch.reference], f"the primary's drive is looped back to input {ch.reference} "
                                                  "(reference)")
         elif sc.primary.kind == "point":  # an acoustic reference's mic among the mics
@@ -227,16 +233,16 @@ def calibration_delays(calibration):
     return out
 
 
-def wiring_checks(rig, wiring, calibration=None):
+def wiring_checks(rig, wiring, calibration=None, exp=None):
     """Mismatches between what was heard (`wiring`, from :func:`probe`) and what the rig says (its calibration,
     else its scene: :func:`expected`): lines.
 
     An actuator's output whose first input is not one that should hear it first is named, with the actuator
     whose delays to every mic (the calibration's, or the scene's distances over the speed of sound, plus one
     offset: the round trip) its own delays fit best; then, over the outputs that fit their own place, a mic
-    whose delays fit another mic's place better than its own."""
+    whose delays fit another mic's place better than its own. `exp`: that Expected, where the caller has it."""
     lines = []
-    exp = expected(rig, calibration)
+    exp = expected(rig, calibration) if exp is None else exp
     places = _places(rig, wiring, exp.delays)
     for w in wiring:
         if not w["heard"]:
@@ -324,7 +330,7 @@ def round_trip(rig, wiring):
     ch = rig.channels
     by_output = {w["output"]: w for w in wiring}
     if ch.primary is not None and ch.reference is not None and ch.primary in by_output and \
-            rig.control.source != "acoustic":  # (an acoustic reference's mic is no loopback)
+            not reference_is_mic(rig):
         for h in by_output[ch.primary]["heard"]:
             if h["input"] == ch.reference:
                 return h["delay_s"], "the reference input's loopback of the primary's drive"
@@ -433,11 +439,12 @@ class Probe:
             elif e["state"] == "dead" and e["input"] in answered:  # a silent input that hears: a noiseless one
                 e["state"] = "ok"
         trip, how = round_trip(rig, wiring)
+        exp = expected(rig, self.calibration)  # (from a calibration: its impulse responses, read once)
         summary = {"rig": rig.name, "samplerate_hz": self.rate, "inputs": inputs, "wiring": wiring,
                    "round_trip_s": trip, "round_trip_from": how,
                    "earliest_arrival_s": min((w["heard"][0]["delay_s"] for w in wiring if w["heard"]), default=None),
-                   "mismatches": wiring_checks(rig, wiring, self.calibration),
-                   "expected_from": expected(rig, self.calibration).source, "faults": _faults(inputs)}
+                   "mismatches": wiring_checks(rig, wiring, exp=exp), "expected_from": exp.source,
+                   "faults": _faults(inputs)}
         if calibrator_db is not None:
             summary["sensitivity"] = self.calibrator(calibrator_db, calibrator_hz, total)
         if self.simulator is not None and self.simulator.primary_internal:
