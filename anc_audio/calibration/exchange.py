@@ -88,18 +88,11 @@ def _receivers(key):
     return list(ch["inner"]) + list(ch["outer"]) + ([ch["reference"]] if _acoustic(key) else [])
 
 
-def _rows(stage, name="frf"):
-    """A stage's FRFs (or noise floors) with an acoustic reference's mic as the last receiver."""
-    frf, ref = getattr(stage, name), getattr(stage, f"reference_{name}")
-    return frf if ref is None else np.concatenate([frf, ref[:, None, :]], axis=1)
-
-
 def _split(st, acoustic):
     """The stage `st` read with every receiver as a mic, its last receiver (an acoustic reference's mic) set
     apart as the reference's FRFs."""
     if acoustic:
-        st.reference_frf, st.reference_noise = st.frf[:, -1].copy(), st.noise[:, -1].copy()
-        st.frf, st.noise = st.frf[:, :-1].copy(), st.noise[:, :-1].copy()
+        st.set_reference_apart()
     return st
 
 
@@ -153,13 +146,13 @@ def export(folder, sofa=None, wav=None):
     if sofa is not None:
         tf = _sofa_object(key, meta, "GeneralTF-E")
         tf.N = stages["present"].frequencies
-        frf = np.stack([_rows(stages[s]).transpose(1, 0, 2) for s in STAGES])  # M R N E
+        frf = np.stack([stages[s].with_reference().transpose(1, 0, 2) for s in STAGES])  # M R N E
         tf.Data_Real, tf.Data_Imag = frf.real, frf.imag
-        noise = np.stack([_rows(stages[s], "noise").transpose(1, 0, 2) for s in STAGES])
+        noise = np.stack([stages[s].with_reference("noise").transpose(1, 0, 2) for s in STAGES])
         tf.add_variable("NoiseFloor", np.nan_to_num(noise, nan=-1.0), "double", "MRNE")
         _write_sofa(tf, sofa)
         fir = _sofa_object(key, meta, "GeneralFIR-E")
-        ir = np.stack([impulse_responses(stages[s].frequencies, _rows(stages[s]), rate).transpose(1, 0, 2)
+        ir = np.stack([impulse_responses(stages[s].frequencies, stages[s].with_reference(), rate).transpose(1, 0, 2)
                        for s in STAGES])  # M R N E
         fir.Data_IR = ir
         fir.Data_SamplingRate = float(rate)
@@ -260,7 +253,7 @@ def _export_wav(key, stages, out, rate):
         files = {}
         for s in STAGES:
             (tmp / s).mkdir(parents=True)
-            ir = impulse_responses(stages[s].frequencies, _rows(stages[s]), rate)
+            ir = impulse_responses(stages[s].frequencies, stages[s].with_reference(), rate)
             files[s] = {}
             for e, label in enumerate(emitters):
                 name = f"{s}/{_file_name(label)}.wav"

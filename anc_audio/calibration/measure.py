@@ -68,6 +68,17 @@ class Stage:
     reference_frf: np.ndarray = None
     reference_noise: np.ndarray = None
 
+    def with_reference(self, name="frf"):
+        """The FRFs (`name` 'frf') or noise floors ('noise') with an acoustic reference's mic as the last
+        receiver, as they were measured (and as SOFA and WAV carry them)."""
+        rows, ref = getattr(self, name), getattr(self, f"reference_{name}")
+        return rows if ref is None else np.concatenate([rows, ref[:, None, :]], axis=1)
+
+    def set_reference_apart(self):
+        """Measured (or read) with the reference mic as the last receiver: its row becomes the reference's."""
+        self.reference_frf, self.reference_noise = self.frf[:, -1].copy(), self.noise[:, -1].copy()
+        self.frf, self.noise = self.frf[:, :-1].copy(), self.noise[:, :-1].copy()
+
     @property
     def snr_db(self):
         """SNR of every FRF, dB: -inf where a mic reads a flat zero."""
@@ -120,7 +131,6 @@ class Measurement:
         # the inputs whose FRFs are measured: the mics, then an acoustic reference's mic (its paths from the
         # loudspeakers are the feedback the controller removes from it)
         self.acoustic = rig.control.source == "acoustic"
-        self.mics = len(ch.inner + ch.outer)
         self.mic_channels = list(ch.inner + ch.outer) + ([ch.reference] if self.acoustic else [])
         self.mic_cols = np.array(self.mic_channels) - 1
         self.sources = sources(rig)
@@ -181,9 +191,7 @@ class Measurement:
         self._report(stage, total, total, "primary")
         self._check_mics(out)
         if self.acoustic:  # the reference mic's row kept beside the mics'
-            M = self.mics
-            out.reference_frf, out.reference_noise = out.frf[:, M].copy(), out.noise[:, M].copy()
-            out.frf, out.noise = out.frf[:, :M].copy(), out.noise[:, :M].copy()
+            out.set_reference_apart()
         out.wall_seconds = time.perf_counter() - t0
         return out
 
