@@ -35,7 +35,6 @@ import numpy as np
 from .calibration.measure import CLIP_DBFS
 from .control.inputs import DEAD_DB, STUCK_MIN
 from .dsp.sweep import deconvolve, exponential_sweep
-from .errors import AncError
 from .levels import SPL_94, dbfs
 
 SILENCE_S = 2.5  # the inputs' take
@@ -385,15 +384,9 @@ class Probe:
         self.simulator = getattr(backend, "simulator", None)
 
     def _take(self, signal, name):
-        from .backends.stream import playrec
+        from .backends.stream import clean_take
 
-        take = playrec(self.backend, signal)
-        if not take.clean:  # once more: an xrun spoils a response
-            take = playrec(self.backend, signal)
-            if not take.clean:
-                raise AncError(f"probe: take {name!r}: xruns twice: raise device.blocksize or close other audio "
-                               "programs")
-        return take.recording
+        return clean_take(self.backend, signal, self.rig.calibration.retakes, name)  # an xrun spoils a response
 
     def _responses(self, rec):
         ir = deconvolve(rec.astype(float), self.sweep, self.rate, self.f1, self.f2)

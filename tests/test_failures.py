@@ -302,6 +302,39 @@ def test_a_take_with_nan_or_inf_is_retaken_like_one_with_an_xrun(make_rig, scene
     assert np.all(np.isfinite(cal.G))
 
 
+
+def test_probe_retakes_after_an_xrun_as_calibrate_does_then_names_the_take(make_rig, scene_cache):
+    """`calibration.retakes` governs probe's takes too: a take that keeps an xrun is retaken that many
+    times (a busy machine), then refused in one line naming the take."""
+    from anc_audio.probe import probe
+
+    rig = make_rig(**FAST, calibration__retakes=3)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    real, takes = backend.simulator.take_xrun, {"spoiled": 3}
+
+    def xrun_in_the_first_takes():  # one block dropped in each of the first three takes
+        if takes["spoiled"] and not backend.simulator.xrun_taken:
+            backend.simulator.xrun_taken = True
+            takes["spoiled"] -= 1
+            return True
+        return real()
+
+    backend.simulator.xrun_taken = False
+    backend.simulator.take_xrun = xrun_in_the_first_takes
+    real_stream = backend.stream
+
+    def stream(*args, **kwargs):  # a new take: a new xrun may come
+        backend.simulator.xrun_taken = False
+        return real_stream(*args, **kwargs)
+
+    backend.stream = stream
+    assert probe(rig, backend, prompt=lambda message: None)["mismatches"] == []
+    assert takes["spoiled"] == 0
+    takes["spoiled"] = 4
+    with pytest.raises(DeviceError, match=r"^take 'silence': xruns in all 4 attempts: raise device.blocksize or "
+                                          r"close other audio programs$"):
+        probe(rig, backend, prompt=lambda message: None)
+
 def test_a_json_file_that_cannot_be_written_is_refused_first(tmp_path):
     res = _cli("check", "paper-config3", "--json", tmp_path / "no" / "such" / "x.json")
     assert res.returncode == 1

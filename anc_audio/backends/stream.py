@@ -332,6 +332,21 @@ def playrec(backend, signal, extra_frames=0, timeout_s=None):
     return Take(recording, backend.samplerate_hz, state["xruns"], flags, invalid)
 
 
+def clean_take(backend, signal, retakes, name, noted=None, extra_frames=0):
+    """:func:`playrec` again after a take that lost or invented something, at most `retakes` times.
+
+    ``noted(what)`` hears of each spoiled take (``"3 xrun(s)"``); after the last one spoils too, a
+    :class:`DeviceError` names the take. Returns the clean take's recording.
+    """
+    for _ in range(retakes + 1):
+        take = playrec(backend, signal, extra_frames)
+        if take.clean:
+            return take.recording
+        if noted is not None:
+            noted(f"{take.xruns} xrun(s)" if take.xruns else f"{take.invalid_frames} frames of NaN or Inf")
+    raise DeviceError(f"take {name!r}: xruns in all {retakes + 1} attempts: raise device.blocksize or close other "
+                      "audio programs")
+
 def prefault(*arrays):
     """Write every page of `arrays` before a stream runs, so that the callback never waits on the kernel.
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..backends.stream import playrec
+from ..backends.stream import clean_take
 from ..dsp.spectral import aligned_response
 from ..dsp.sweep import deconvolve, exponential_sweep, spectrum
 from ..errors import CalibrationError
@@ -239,19 +239,18 @@ class Measurement:
         raise AssertionError("unreachable")
 
     def _take(self, out, name, signal):
-        """Play and record, retaking after an xrun."""
+        """Play and record, retaking after an xrun (each one in the stage's notes)."""
         cal = self.rig.calibration
-        for attempt in range(cal.retakes + 1):
-            take = playrec(self.backend, signal)
+
+        def noted(what):
             out.measurement_seconds += len(signal) / self.rate
-            if take.clean:
-                if cal.keep_raw:
-                    out.recordings[name] = take.recording
-                return take.recording
-            what = f"{take.xruns} xrun(s)" if take.xruns else f"{take.invalid_frames} frames of NaN or Inf"
             out.notes.append(f"{out.stage}/{name}: {what}, retaken")
-        raise CalibrationError(f"take {name!r}: xruns in all {cal.retakes + 1} attempts: raise device.blocksize or "
-                               "close other audio programs")
+
+        recording = clean_take(self.backend, signal, cal.retakes, name, noted)
+        out.measurement_seconds += len(signal) / self.rate
+        if cal.keep_raw:
+            out.recordings[name] = recording
+        return recording
 
     def sweep(self):
         """The exponential sweep every source gets (before a retake lowers it)."""
