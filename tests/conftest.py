@@ -19,6 +19,10 @@ C = 343.2
 # A fixed name, not one per run: a server that dies without unregistering (SIGKILL) leaves its entry in
 # libjack's registry of at most 8 servers, and only a later server of the same name reclaims it.
 JACK_SERVER = "anc-audio-test"
+# Frames per JACK period of the tests' dummy servers. The rigs' blocks are 256: PortAudio splits each period
+# into those. Measured here with jackd not real-time and two busy processes beside it: 256-frame periods
+# spoiled 8 of 16 takes of 1.3 s through sim-jack, 1024-frame ones none of 11 (a shared CI machine is busier).
+JACK_PERIOD = 1024
 os.environ["JACK_DEFAULT_SERVER"] = JACK_SERVER
 
 
@@ -91,7 +95,7 @@ def _jack_client(name="anc-audio-probe", server=None):
         return None
 
 
-def start_jackd(name, rate=48000, period=256):
+def start_jackd(name, rate=48000, period=JACK_PERIOD):
     """Start ``jackd -n NAME -d dummy`` (real-time scheduling where the machine allows it); returns the process.
 
     Skips where JACK is not installed, except under CI (``CI`` set), where that is a failure.
@@ -141,7 +145,7 @@ def _reread_portaudio():
 
 @pytest.fixture(scope="session")
 def jack_server():
-    """Our own JACK server (``JACK_SERVER``, dummy driver, 48 kHz, 256 frames) for the whole session."""
+    """Our own JACK server (``JACK_SERVER``, dummy driver, 48 kHz, ``JACK_PERIOD`` frames) for the session."""
     proc = start_jackd(JACK_SERVER)
     _reread_portaudio()
     yield JACK_SERVER

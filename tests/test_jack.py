@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import JACK_PERIOD
 
 from anc_audio.backends import playrec
 from anc_audio.backends.simulator import Simulator
@@ -55,7 +56,8 @@ def test_takes_through_sounddevice_match_the_loopback_simulator(sim_jack):
         if take.xruns:
             continue
         # JACK's graph and sim-jack's worker add whole periods of latency: align on them
-        errors = {lag: np.abs(take.recording[lag:] - ref[:len(ref) - lag]).max() for lag in range(0, 4097, 256)}
+        errors = {lag: np.abs(take.recording[lag:] - ref[:len(ref) - lag]).max()
+                  for lag in range(0, 8 * JACK_PERIOD + 1, 256)}
         lag = min(errors, key=errors.get)
         assert errors[lag] < 1e-4, errors
         clean += 1
@@ -82,7 +84,7 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
 
     data = yaml.safe_load((Path(__file__).resolve().parent.parent / "rigs" / f"{name}.yaml").read_text())
     # real-time takes: keep them short; retaken after an xrun of the dummy driver, as on a busy machine
-    data["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3, "retakes": 4}
+    data["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3, "retakes": 10}
     path = tmp_path / "config3-fast.yaml"
     path.write_text(yaml.safe_dump(data))
     os.symlink(Path(__file__).resolve().parent.parent / "rigs" / "cache", tmp_path / "cache")  # the shipped scene
@@ -205,8 +207,9 @@ def test_probe_through_jack_names_the_cables_swapped_against_the_rig_file(jack_s
 
     rig_file, wired_file = tmp_path / "sphere-test.yaml", tmp_path / "wired" / "sphere-test.yaml"
     wired_file.parent.mkdir()
-    rig_file.write_text(yaml.safe_dump(SPHERE_RIG))
-    wired = json.loads(json.dumps(SPHERE_RIG))
+    rig = dict(SPHERE_RIG, calibration={"retakes": 10})  # retaken after an xrun of the dummy driver
+    rig_file.write_text(yaml.safe_dump(rig))
+    wired = json.loads(json.dumps(rig))
     wired["channels"]["actuators"] = [3, 2, 1]
     wired_file.write_text(yaml.safe_dump(wired))
     sim = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", str(wired_file), "--name", "anc-sim-wired"],
@@ -227,4 +230,4 @@ def test_probe_through_jack_names_the_cables_swapped_against_the_rig_file(jack_s
                                                          "output 3 is heard first at input 1"]
     assert all("(it sounds like actuator" in m for m in s["mismatches"])
     # JACK's graph adds whole periods to the loopback's round trip, never less than it
-    assert s["round_trip_s"] >= 0.003 + 256 / 48000 and s["wiring"][3]["first"] == [8]
+    assert s["round_trip_s"] >= 0.003 + JACK_PERIOD / 48000 and s["wiring"][3]["first"] == [8]
