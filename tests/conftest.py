@@ -175,3 +175,18 @@ def calibrated_sphere(tmp_path_factory):
     rig = rigs.from_dict(d, str(tmp / "sphere-test.yaml"))
     cal = calibrate(rig, open_backend(rig, cache_dir=tmp), tmp / "cal", figures=False, say=lambda line: None)
     return rig, cal, tmp
+
+
+@pytest.fixture
+def calibrated(make_rig, scene_cache, calibrated_sphere, tmp_path):
+    """The sphere test rig (short sweeps), a fresh loopback backend and a copy of the session's calibration
+    of it in ``tmp_path / "cal"`` (a test may damage or replace it): (rig, backend, calibration)."""
+    import shutil
+
+    from anc_audio.backends import open_backend
+    from anc_audio.calibration import store
+
+    rig = make_rig(calibration__sweep_s=1.0, calibration__tail_s=0.3)
+    shutil.copytree(calibrated_sphere[2] / "cal", tmp_path / "cal")
+    backend = open_backend(rig, cache_dir=scene_cache)
+    return rig, backend, store.load(tmp_path / "cal", rig, backend)

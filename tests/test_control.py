@@ -51,14 +51,6 @@ def test_felms_settles_at_the_frequency_domain_optimum(update):
     assert reduction_db(E_p, reached)[1] > 3.0  # and that is a real reduction
 
 
-@pytest.fixture
-def calibrated(make_rig, scene_cache, tmp_path):
-    rig = make_rig(**FAST)
-    backend = open_backend(rig, cache_dir=scene_cache)
-    cal = calibrate(rig, backend, tmp_path / "cal", figures=False)
-    return rig, backend, cal
-
-
 def watch_outputs(backend):
     """Record the peak of every block the loudspeakers get (and whether it was finite)."""
     sim = backend.simulator

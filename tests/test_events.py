@@ -8,8 +8,6 @@ import yaml
 
 from anc_audio import cli, monitor
 from anc_audio.backends import events as ev
-from anc_audio.backends import open_backend
-from anc_audio.calibration import calibrate
 from anc_audio.errors import RigError
 
 FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
@@ -21,13 +19,6 @@ SCRIPT = [{"at_s": 3.0, "event": "dead_mic", "channel": 2},
           {"at_s": 6.5, "event": "xrun"},
           {"at_s": 7.0, "event": "clear_faults"},
           {"at_s": 3.5, "event": "clipping", "gain_db": 12}]
-
-
-@pytest.fixture
-def calibrated(make_rig, scene_cache, tmp_path):
-    rig = make_rig(**FAST)
-    backend = open_backend(rig, cache_dir=scene_cache)
-    return rig, backend, calibrate(rig, backend, tmp_path / "cal", figures=False, say=lambda line: None)
 
 
 def test_each_event_lands_on_the_first_sample_of_its_block(calibrated, tmp_path):

@@ -35,13 +35,6 @@ def _cli(*args, **kw):
 
 
 @pytest.fixture
-def calibrated(make_rig, scene_cache, tmp_path):
-    rig = make_rig(**FAST)
-    backend = open_backend(rig, cache_dir=scene_cache)
-    return rig, backend, calibrate(rig, backend, tmp_path / "cal", figures=False, say=lambda line: None)
-
-
-@pytest.fixture
 def sphere_file(tmp_path, scene_cache):
     """The sphere rig as a file, its scene cache beside it (for commands run as processes)."""
     d = dict(SPHERE_RIG, calibration={"sweep_s": 1.0, "tail_s": 0.3})
@@ -149,9 +142,11 @@ def test_a_calibration_moved_aside_by_a_killed_write_is_put_back(calibrated, tmp
     assert store.load(out, rig).estimation_error == pytest.approx(cal.estimation_error)
 
 
-def test_a_stored_calibration_reads_its_raw_recordings_only_when_asked(calibrated, tmp_path, monkeypatch):
+def test_a_stored_calibration_reads_its_raw_recordings_only_when_asked(make_rig, scene_cache, tmp_path, monkeypatch):
     """A run needs the paths, not the takes (about 290 MB per stage of paper-config3 with keep_raw)."""
-    rig, backend, cal = calibrated
+    rig = make_rig(**FAST)
+    backend = open_backend(rig, cache_dir=scene_cache)
+    cal = calibrate(rig, backend, tmp_path / "cal", figures=False, say=lambda line: None)  # the takes in memory
     reads = []
     real = np.lib.npyio.NpzFile.__getitem__
 

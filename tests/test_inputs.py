@@ -105,16 +105,6 @@ def test_fault_lines_group_inputs_of_one_kind_and_time():
                                    "inner 1-18, outer 19-34 clipping from 35.00 s to the end"]
 
 
-@pytest.fixture
-def calibrated(make_rig, scene_cache, tmp_path):
-    from anc_audio.backends import open_backend
-    from anc_audio.calibration import calibrate
-
-    rig = make_rig(calibration__sweep_s=1.0, calibration__tail_s=0.3)
-    backend = open_backend(rig, cache_dir=scene_cache)
-    return rig, backend, calibrate(rig, backend, tmp_path / "cal", figures=False, say=lambda line: None)
-
-
 def _events(tmp_path, rig, items):
     from anc_audio.backends import events as ev
 
