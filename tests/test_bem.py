@@ -77,9 +77,9 @@ def test_no_spurious_peak_at_the_box_interior_resonance():
     pts = np.array([[0.0, 1.5, 0.2], [-2.0, 0.0, 0.0], [1.2, -0.8, 0.3]])
     freqs = f_res + np.array([-6.0, -3.0, 0.0, 3.0, 6.0])
 
-    def response(coupling):
+    def response(coupling, fs=freqs):
         return np.array([bem.BemSolver(verts, elems, 2 * np.pi * f / C, coupling=coupling).scattered(pts, src)[:, 0]
-                         for f in freqs])
+                         for f in fs])
 
     def roughness(r):
         # departure of each inner frequency from the straight line through its neighbours
@@ -89,9 +89,10 @@ def test_no_spurious_peak_at_the_box_interior_resonance():
     # as smooth at the resonance as beside it (the rest is the phase turning with the delay)
     assert bm.max() < 0.05
     assert np.all(bm[1] < 1.3 * np.maximum(bm[0], bm[2]))
-    # the plain direct formulation does go wrong there: this test can see a spurious peak
-    cbie = roughness(response(0.0))
-    assert cbie[1].max() > 3 * bm[1].max()
+    # the plain direct formulation does go wrong there: this test can see a spurious peak (the resonance and
+    # its two neighbours are enough for that, two solves fewer)
+    cbie = roughness(response(0.0, freqs[1:4]))
+    assert cbie[0].max() > 3 * bm[1].max()
 
 
 def test_a_scene_computes_in_its_process_pool_after_a_bem_solve_in_this_process():
