@@ -347,6 +347,7 @@ def clean_take(backend, signal, retakes, name, noted=None, extra_frames=0):
     raise DeviceError(f"take {name!r}: xruns in all {retakes + 1} attempts: raise device.blocksize or close other "
                       "audio programs")
 
+
 def prefault(*arrays):
     """Write every page of `arrays` before a stream runs, so that the callback never waits on the kernel.
 
