@@ -297,7 +297,6 @@ def test_a_take_with_nan_or_inf_is_retaken_like_one_with_an_xrun(make_rig, scene
     assert np.all(np.isfinite(cal.G))
 
 
-
 def test_probe_retakes_after_an_xrun_as_calibrate_does_then_names_the_take(make_rig, scene_cache):
     """`calibration.retakes` governs probe's takes too: a take that keeps an xrun is retaken that many
     times (a busy machine), then refused in one line naming the take."""
@@ -329,6 +328,7 @@ def test_probe_retakes_after_an_xrun_as_calibrate_does_then_names_the_take(make_
     with pytest.raises(DeviceError, match=r"^take 'silence': xruns in all 4 attempts: raise device.blocksize or "
                                           r"close other audio programs$"):
         probe(rig, backend, prompt=lambda message: None)
+
 
 def test_a_json_file_that_cannot_be_written_is_refused_first(tmp_path):
     res = _cli("check", "paper-config3", "--json", tmp_path / "no" / "such" / "x.json")
