@@ -98,6 +98,22 @@ def test_three_tones_on_the_sphere_each_quieter(make_rig, scene_cache, tmp_path)
     h = s["health"]
     assert h["warnings"] == [] and h["inner_mismatch_max_db"] < -20 and h["outer_mismatch_max_db"] < -20, h
     assert list(res.controller.lockin_hz) == TONES
+    # the input watch expects each mic's level of all three tones (each 1/3 of the reference's power), not of
+    # the first: before control an outer mic reads its floor + DEAD_DB (times present / removed where the body
+    # makes it louder: the watch expects the smaller, what stays under control)
+    from anc_audio.control.inputs import DEAD_DB
+    from anc_audio.control.evaluate import tone_indices
+
+    ctl = res.controller
+    n_i, n_o = ctl.counts[:2]
+    idx = tone_indices(cal, ctl)
+    present, removed = (np.mean(np.abs(cal.primary_per_reference(st, idx)[:, n_i:]) ** 2, axis=0)
+                        for st in ("present", "removed"))
+    outer = ctl.recorded()[0]
+    level = np.mean(outer[int(1.5 * ctl.rate_hz):int(4.0 * ctl.rate_hz)].astype(float) ** 2, axis=0)
+    expected = ctl.watch.floor[n_i:n_i + n_o] * 10 ** (DEAD_DB / 10)
+    off_db = 10 * np.log10(level / (expected * np.maximum(1.0, present / removed)))
+    assert np.all(np.abs(off_db) < 0.1), off_db  # 0.007 dB here; the first tone's levels: 0.07-0.33 dB off
     # and warns when the body is taken away
     from anc_audio.backends.events import Event
 

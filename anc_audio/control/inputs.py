@@ -20,6 +20,7 @@ import numpy as np
 
 from .._schema import ranges
 from . import kernels
+from .evaluate import tone_indices
 
 DEAD_DB = 30.0  # an input this far under its expected level, block after block, is dead
 STUCK_MIN = 1e-6  # a flat input at or under this magnitude is dead (zero), above it stuck
@@ -28,7 +29,8 @@ STUCK_MIN = 1e-6  # a flat input at or under this magnitude is dead (zero), abov
 def expected_gains(calibration, n_inner, band=None):
     """Mean square each mic should read per unit mean square of the primary's drive (or of the reference
     input, for a primary that anc-audio does not drive, or an acoustic reference), from the calibration's FRFs
-    of the primary: at f0, or the mean over the calibration frequencies `band`. Inner mics as with the body
+    of the primary: at f0, or the mean over the calibration frequencies `band` (a broadband band, or several
+    tones, which share the reference's power equally). Inner mics as with the body
     present; outer mics the smaller of the two stages (under control, what stays of the field at an outer mic is
     the incident one)."""
     idx = [calibration.f0_index] if band is None else band
@@ -56,7 +58,10 @@ class InputWatch:
         self._gains = None
         if calibration is not None:
             n_i = controller.counts[0]
-            self._gains = expected_gains(calibration, n_i, calibration.control_band())
+            band = calibration.control_band()
+            if band is None and len(controller.tones) > 1:  # several tones: each carries 1/K of the reference
+                band = tone_indices(calibration, controller)
+            self._gains = expected_gains(calibration, n_i, band)
         self.floors_set = False
 
     def set_floors(self, x_power):
