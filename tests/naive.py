@@ -16,14 +16,15 @@ def interpolate(z, g, factor):
     return np.stack([np.convolve(up[:, c], factor * g)[: len(up)] for c in range(z.shape[1])], axis=1)
 
 
-def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1, precondition=None):
+def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1, precondition=None, equalise=None):
     """The FELMS of docs/design.md section 6, sample by sample, on whole signals (zero initial state).
 
     p (N x N_i), x (N x R), G (L_g, M_o, N_i), H_i (L_i, M_o, A), H (J, M_o, A), W0 (K, A, R).
     With `update` > 1, W changes at the end of every `update` samples: leakage gamma per sample and the
     summed gradient of those samples. With `precondition` (P, D), P (Lp, A, A), the filtered error f(n)
-    becomes sum_l P_l f(n - l) before the gradient, which meets x D samples later. Returns u (N x A),
-    e (N x M_o) and the final W.
+    becomes sum_l P_l f(n - l) before the gradient, which meets x D samples later. With `equalise` Q
+    (R K x R K, row r K + k: lag k of reference r), each update's summed gradient over the taps is times Q.
+    Returns u (N x A), e (N x M_o) and the final W.
     """
     W = W0.copy()
     N = len(p)
@@ -48,6 +49,9 @@ def felms(p, x, G, H_i, H, W0, alpha, gamma, adapt=True, update=1, precondition=
             for k in range(K):
                 step[k] += np.outer(f, past(x, n, J - 1 + D + k))
         if (n + 1) % update == 0:
+            if equalise is not None:  # (K, A, R) -> A x (R K), times Q, and back
+                flat = step.transpose(1, 2, 0).reshape(A, R * K) @ equalise
+                step = flat.reshape(A, R, K).transpose(2, 0, 1).copy()
             W = gamma ** (update if adapt else 0) * W - alpha * step
             step[...] = 0.0
     return u, e, W

@@ -285,6 +285,9 @@ def test_paper_config3_broadband_whole_pipeline(tmp_path):
     assert red["measured_mean"] >= 10.0 and red["measured_min"] >= 5.0
     assert abs(red["truth_mean"] - red["measured_mean"]) <= 1.0
     assert red["optimum_mean"] - 2.0 <= red["measured_mean"] <= red["optimum_mean"] + 0.5
+    # the reference's eigenmodes equalised as well as H's: 5.9 s here (15.8 s with H's alone, the band's edges
+    # creeping; the plain FELMS 26 s)
+    assert res.summary["converged_after_s"] <= 8.0
 
 
 def test_convergence_of_a_noise_reference_reads_its_level_over_seconds():

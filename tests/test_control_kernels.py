@@ -23,13 +23,15 @@ def case():
     return p, x, G, H_i, H, W0
 
 
-def run_kernel(case, blocks, update=1, precision="float64", rows=64, alpha=1e-3, gamma=0.9999, precondition=None):
+def run_kernel(case, blocks, update=1, precision="float64", rows=64, alpha=1e-3, gamma=0.9999, precondition=None,
+               equalise=None):
     """The kernel called on consecutive `blocks` (each cut into calls of at most `rows` samples: from 16 on,
     the windows are columns of its products, below they are rows)."""
     p, x, G, H_i, H, W0 = case
     fe = Felms(G, H_i, H, K, R, update=update, max_rows=rows, precision=precision, precondition=precondition)
     assert fe.across == (rows >= 16)
     fe.W = W0
+    fe.equalise(equalise)
     u, e, i = np.zeros((len(p), A)), np.zeros((len(p), M_O)), 0
     for b in blocks:
         u[i:i + b], e[i:i + b] = fe.run(p[i:i + b], x[i:i + b], alpha, gamma)
@@ -68,6 +70,43 @@ def test_preconditioned_felms_kernel_equals_numpy_for_any_split(case, update, ro
     assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
     plain = run_kernel(case, [37] * 270 + [10], update, rows=rows)[2]
     assert np.abs(W - plain).max() > 1e-3  # the preconditioner changed the path it took
+
+
+@pytest.mark.parametrize("update, rows, taps, delay", [(1, 64, 1, 0), (16, 64, 1, 0), (16, 8, 7, 3), (1, 4, 7, 3),
+                                                      (32, 64, 12, 6)])
+def test_equalised_felms_kernel_equals_numpy_for_any_split(case, update, rows, taps, delay):
+    """Each update's summed gradient times Q over the taps (a Q of no symmetry: the lag order must be right),
+    with and without the path's preconditioner: the kernel against the NumPy form."""
+    rng = np.random.default_rng(7)
+    Q = np.eye(R * K) + 0.3 * rng.standard_normal((R * K, R * K))
+    P = None if taps == 1 else (rng.standard_normal((taps, A, A)) / taps, delay)
+    u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-3, gamma=0.9999, update=update, precondition=P,
+                                          equalise=Q)
+    u, e, W = run_kernel(case, [37] * 270 + [10], update, rows=rows, precondition=P, equalise=Q)
+    assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
+    plain = run_kernel(case, [37] * 270 + [10], update, rows=rows, precondition=P)[2]
+    assert np.abs(W - plain).max() > 1e-3  # the equaliser changed the path it took
+
+
+def test_the_reference_equaliser_gives_every_mode_of_band_limited_noise_nearly_one_gain():
+    """Band-limited noise (a 40-480 Hz band-pass at 1.2 kHz) has eigenmodes over 32 taps from its full power
+    down to nothing (its band's edges and beyond): equalised, every mode with a tenth of the strongest's power or
+    more has a gain of at least 0.9, the strongest 1, none more."""
+    from scipy.linalg import toeplitz
+
+    from anc_audio.control.controller import noise_filter
+    from anc_audio.control.felms import reference_equaliser
+
+    h = noise_filter((40.0, 480.0), 1200.0)
+    r = np.correlate(h, h, "full")[len(h) - 1:]
+    Rxx = toeplitz(r[:32])
+    lam, vec = np.linalg.eigh(Rxx)
+    assert lam[0] < 1e-3 * lam[-1]  # the spread the plain FELMS converges through
+    Q = reference_equaliser(r, 32, 1e-2)
+    gains = np.einsum("ik,ij,jk->k", vec, Rxx @ Q, vec)
+    assert gains.max() == pytest.approx(1.0, abs=1e-9) and np.all(gains <= 1 + 1e-9)
+    assert np.all(gains[lam >= 0.1 * lam[-1]] >= 0.9)
+    assert np.allclose(Rxx @ Q, (Rxx @ Q).T, atol=1e-9)  # Q commutes with R_xx: the modes stay R_xx's
 
 
 def test_the_tonal_preconditioner_inverts_h_at_f0_on_the_modes_it_keeps():

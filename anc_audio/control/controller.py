@@ -19,7 +19,7 @@ from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from ..xrun import is_xrun
 from . import kernels
-from .felms import Felms, band_preconditioner, tonal_preconditioner
+from .felms import Felms, band_preconditioner, reference_equaliser, tonal_preconditioner
 from .kernels import (ADAPTING, ALPHA, BASELINE, BLOCKS, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, HOLD_CAUSE, HOLD_INPUT,
                       INPUT_SLOTS, LEVEL, LOG_FIELDS, LOG_PEAK, MODE, OFF, RAMPING, REASON, STATE_SLOTS, STOPPED)
 
@@ -43,6 +43,7 @@ PRECONDITION_DELTA = 1e-4  # modes of H(f0) weaker than this (in gain s^2 relati
 RETRY_SCALES = (10.0, 100.0)  # after a divergence of the preconditioned FELMS (step auto): delta times these
 RETRY_LEVEL = 2.0  # ... once the error's smoothed level is back within this factor of its level before control
 BAND_DELTA = 1e-3  # broadband: (H^H H + delta I)^-1 with delta this times the band's largest s^2
+EQUALISE_EPS = 1e-2  # broadband: the reference's equaliser (R_xx + eps lambda_max I)^-1
 NOISE_RMS = 0.25  # of the generated broadband reference (full scale 1: peaks beyond 4 sigma are clipped)
 NOISE_TAPS = 129  # of its band-pass at the control rate
 TRACK_S = 0.1  # an internal reference: the time constant of its frequency-locked loop
@@ -183,6 +184,12 @@ class Controller:
         rng = np.array([np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] | np.uint64(1), 0], np.uint64)
         self.tones = np.asarray(ctl.frequencies, float)
         self.noise = kernels.Noise(self.noise_h, np.zeros(2 * len(self.noise_h)), rng, self.tones)
+        # preconditioned broadband: the reference's eigenmodes equalised too (the generated noise's from its
+        # filter; a reference input's measured before control)
+        self.equalised = self.broadband and self.algorithm == "preconditioned"
+        if self.equalised and self.generated:
+            self.felms.equalise(reference_equaliser(np.correlate(self.noise_h, self.noise_h, "full")[
+                len(self.noise_h) - 1:], K, EQUALISE_EPS))
         self.feedback = self._feedback(paths.get("F") if self.acoustic else None)
         self.tracker = self._tracker()
         # multirate front-end, with the calibration's own chain: the dsp classes hold the state, the block
@@ -337,7 +344,9 @@ class Controller:
         tone or noise; measured before control for a reference input (until
         then, that of a tone at `control.primary_level`). Preconditioned, every
         mode of H kept has the gain 1 instead of s^2, and the preconditioner's
-        second tap adds a sample of delay.
+        second tap adds a sample of delay; for broadband, with the reference
+        equalised too, every mode's gain is at most 1 whatever the reference's
+        power.
         """
         J = self.H.shape[0] + self.rig.control.update - 1
         K = self.rig.control.taps
@@ -345,6 +354,8 @@ class Controller:
             x_power = self.reference_power()
         if self.algorithm == "preconditioned" and self.broadband:
             J += self.felms.delay
+            if self.felms.ist[kernels.EQUALISE]:  # every mode's gain at most 1
+                return float(AUTO_MU * (np.pi / (2 * J + 1)))
             return float(AUTO_MU * (np.pi / (2 * J + 1)) / (x_power * (self.rate_hz / 2) /
                                                              (self.band_hz[1] - self.band_hz[0])))
         if self.algorithm == "preconditioned":  # its taps after the first delay the gradient (one tone: 1)
@@ -413,10 +424,15 @@ class Controller:
         """Take the error level so far as the baseline (and, with ``step: auto`` and a reference input, the
         reference's power for the step), then ramp in and adapt."""
         self.fs[BASELINE] = max(self.fs[LEVEL], 1e-30)
-        if self.auto and not self.generated and not self.tracked:
-            x = self.recorded()[2]
-            power = float(np.mean(x[len(x) // 5:] ** 2)) if len(x) > 10 else 0.0
-            if power > 0:
+        if not self.generated and not self.tracked:
+            x = self.recorded()[2].astype(float)
+            x = x[len(x) // 5:] if len(x) > 10 else x[:0]
+            power = float(np.mean(x**2)) if len(x) else 0.0
+            K = self.rig.control.taps
+            if self.equalised and power > 0 and len(x) > 10 * K:
+                r = np.array([np.dot(x[:len(x) - lag], x[lag:]) for lag in range(K)]) / len(x)
+                self.felms.equalise(reference_equaliser(r, K, EQUALISE_EPS))
+            if self.auto and power > 0:
                 self._x_power = power
                 self.set_step(self.auto_step(power))
         self.fs[MODE] = RAMPING

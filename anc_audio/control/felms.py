@@ -26,7 +26,7 @@ import numpy as np
 
 from . import kernels
 from ..dsp.fir import response
-from .kernels import ACROSS, FELMS_SLOTS, FILLED, PRE_DELAY, PRECONDITION, TAPS_W, UPDATE, WIN_E, WIN_Z
+from .kernels import ACROSS, EQUALISE, FELMS_SLOTS, FILLED, PRE_DELAY, PRECONDITION, TAPS_W, UPDATE, WIN_E, WIN_Z
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
 ACROSS_ROWS = 16  # samples per product from which the windows are columns
@@ -91,8 +91,9 @@ class Felms:
         self.ist[PRECONDITION] = int(precondition is not None)
         self.ist[PRE_DELAY] = D
         self.fh, self.fw = np.zeros((max(P.shape[0] - 1, 0), A), dt), np.zeros(3 * rows * A, dt)
+        self.Q = np.eye(R * K, dtype=dt)  # the reference's equaliser, in the layout of WmT's columns (off: unused)
         self.arrays = kernels.FelmsArrays(GH, Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh, self.work,
-                                          self.uo, self.eo, self.fo, self.GtT, self.ist, P, self.fh, self.fw)
+                                          self.uo, self.eo, self.fo, self.GtT, self.ist, P, self.fh, self.fw, self.Q)
 
     @property
     def GH(self):
@@ -145,6 +146,21 @@ class Felms:
             raise ValueError(f"preconditioner of shape {P.shape}, delay {D}: expected taps x {A} x {A}, delay >= 0")
         return np.ascontiguousarray(P if self.across else P.transpose(0, 2, 1), self.dtype), D
 
+    def equalise(self, Q):
+        """Multiply each update block's summed gradient over the taps by `Q` (R K x R K, lag-first: row r K + k
+        is lag k of reference r; see :func:`reference_equaliser`), from the kernel's next update on; None: not.
+        Written in place (the main thread, before adaptation starts or while it is held)."""
+        if Q is None:
+            self.ist[EQUALISE] = 0
+            return
+        K, R = self.shape["taps"], self.shape["references"]
+        Q = np.asarray(Q, float)
+        if Q.shape != (R * K, R * K):
+            raise ValueError(f"an equaliser of shape {Q.shape} for {R} reference(s) of {K} taps")
+        order = (np.arange(R)[:, None] * K + np.arange(K)[::-1][None, :]).ravel()  # WmT's column r K + k': lag K-1-k'
+        self.Q[...] = Q[np.ix_(order, order)]
+        self.ist[EQUALISE] = 1
+
     def run(self, p, x, alpha, gamma, adapt=True):
         """Run the kernel over whole signals (any length: in calls of at most `max_rows`); returns u and e."""
         p, x = np.ascontiguousarray(p, float), np.ascontiguousarray(x, float)
@@ -177,8 +193,25 @@ class Felms:
         C = s["inner"] + s["actuators"]
         taps = self.arrays.P.shape[0] if self.ist[PRECONDITION] else 0
         precondition = taps * s["actuators"] ** 2  # sum_l P_l f(n - l)
+        KR = s["taps"] * s["references"]
+        equalise = s["actuators"] * KR * KR / self.ist[UPDATE] if self.ist[EQUALISE] else 0.0  # once per update
         return 2 * (s["L"] * C * s["outer"] + s["J"] * s["outer"] * s["actuators"]
-                    + 2 * s["taps"] * s["references"] * s["actuators"] + precondition)
+                    + 2 * KR * s["actuators"] + precondition + equalise)
+
+
+def reference_equaliser(autocorrelation, taps, eps):
+    """Q = (1 + eps) (R_xx + eps lambda_max I)^-1: R_xx the K x K Toeplitz matrix of one reference's
+    `autocorrelation` (lags 0 .. K-1 at least), its eigenvalues lambda; the equalised gradient's modes then have
+    the gains lambda (1 + eps) / (lambda + eps lambda_max) <= 1, 1 for the strongest, and those of the band's edges,
+    where band-limited noise has little power for a K-tap filter, nearly as much instead of a tenth."""
+    from scipy.linalg import toeplitz
+
+    r = np.asarray(autocorrelation, float)[:taps]
+    Rxx = toeplitz(r)
+    lam = np.linalg.eigvalsh(Rxx)[-1]
+    if not lam > 0:
+        raise ValueError("a reference without power cannot be equalised")
+    return (1.0 + eps) * np.linalg.inv(Rxx + eps * lam * np.eye(taps))
 
 
 TONE_TAPS = 4  # taps of the preconditioner per tone, for several tones

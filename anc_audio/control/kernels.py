@@ -10,7 +10,10 @@ with the scattered-error estimator::
 
 with W changing once per update block of B control samples (B = 1: the
 per-sample form), so that each product runs over a block's samples at once as
-a matrix product (BLAS).
+a matrix product (BLAS). Equalised, the gradient over the taps is multiplied by
+Q = (R_xx + eps I)^-1, R_xx the reference's K R x K R autocorrelation: each of
+its eigenmodes then converges at one rate (band-limited noise has weak ones at
+its band's edges).
 
 :func:`process_block` is the whole per-block work that the stream callback
 calls once: decimation of the inputs to the control rate, reference, FELMS,
@@ -27,7 +30,8 @@ from numba import float32, float64, int64, njit, types, uint64
 
 from ..dsp import kernels as dsp
 from .slots import (  # noqa: F401 - the named slots, also read through this module
-    FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, FELMS_SLOTS, MODE,
+    FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, EQUALISE, FELMS_SLOTS,
+    MODE,
     ALPHA, GAMMA,
     GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, BLOCKS, STATE_SLOTS,
     NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW, IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST,
@@ -49,7 +53,7 @@ none), `ref_col` the reference's position in `in_cols` or REF_TONE / REF_NOISE; 
 Signals = namedtuple("Signals", "x u e")
 Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
 column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
-FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P fh fw")
+FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P fh fw Q")
 FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid out by :class:`~.felms.Felms`."
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
@@ -159,7 +163,7 @@ def felms_arrays_type(t):
     """The numba type of FelmsArrays in precision `t` (float64 or float32)."""
     m, v = t[:, ::1], t[::1]
     return tuple_type(FelmsArrays, GH=m, Hm=m, WmT=m, GamT=m, zh=m, eh=m, xh=m, work=v, uo=v, eo=v, fo=v, GtT=m,
-                      ist=int64[::1], P=t[:, :, ::1], fh=m, fw=v)
+                      ist=int64[::1], P=t[:, :, ::1], fh=m, fw=v, Q=m)
 
 
 @njit(**_OPTS)
@@ -301,9 +305,13 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
         if ist[SINCE_UPDATE] >= B:  # the end of an update block: W <- gamma^n W - alpha sum of gradients
             if ist[LEAK] > 0:
                 g = gamma ** ist[LEAK]
+                step = GamT
+                if ist[EQUALISE] != 0:  # (times Q, over the taps: GtT is free until the next gradient)
+                    np.dot(GamT, fe.Q, GtT)
+                    step = GtT
                 for a in range(A):
                     for q in range(K * R):
-                        WmT[a, q] = g * WmT[a, q] - alpha * GamT[a, q]
+                        WmT[a, q] = g * WmT[a, q] - alpha * step[a, q]
                         GamT[a, q] = 0.0
             ist[SINCE_UPDATE] = 0
             ist[LEAK] = 0
