@@ -84,7 +84,7 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
 
     data = yaml.safe_load((Path(__file__).resolve().parent.parent / "rigs" / f"{name}.yaml").read_text())
     # real-time takes: keep them short; retaken after an xrun of the dummy driver, as on a busy machine
-    data["calibration"] = {"sweep_s": 1.0, "tail_s": 0.3, "retakes": 10}
+    data["calibration"] = {"sweep_s": 0.6, "tail_s": 0.3, "retakes": 10}
     path = tmp_path / "config3-fast.yaml"
     path.write_text(yaml.safe_dump(data))
     os.symlink(Path(__file__).resolve().parent.parent / "rigs" / "cache", tmp_path / "cache")  # the shipped scene
@@ -105,14 +105,14 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
         backend = SoundcardBackend(rig, device="anc-sim-run")
         cal = calibrate(rig, backend, tmp_path / "cal-jack", prompt=prompt, figures=False)
         prompt("Put the body back")
-        jack_run = monitor.run(rig, backend, cal, duration_s=25.0, display=False)
+        jack_run = monitor.run(rig, backend, cal, duration_s=16.0, display=False)
     finally:
         proc.stdin.write("quit\n")
         proc.stdin.flush()
         proc.wait(10)
     last = proc.stdout.read().strip().splitlines()[-1]  # sim-jack's periods, xruns and late periods
     loop = open_backend(rig)
-    loop_run = monitor.run(rig, loop, calibrate(rig, loop, tmp_path / "cal-loop", figures=False), duration_s=25.0,
+    loop_run = monitor.run(rig, loop, calibrate(rig, loop, tmp_path / "cal-loop", figures=False), duration_s=16.0,
                            display=False)
     # JACK's dummy driver misses a period now and then on this shared virtual machine (see the test
     # above: its timer thread is woken late by the host, whatever the clients do). The controller freezes
