@@ -421,8 +421,8 @@ class Controller:
 
     # ---------------------------------------------------------- steering
     def start_control(self):
-        """Take the error level so far as the baseline (and, with ``step: auto`` and a reference input, the
-        reference's power for the step), then ramp in and adapt."""
+        """Take the error level so far as the baseline (and, from a reference input, its equaliser for
+        broadband and, with ``step: auto``, its power for the step), then ramp in and adapt."""
         self.fs[BASELINE] = max(self.fs[LEVEL], 1e-30)
         if not self.generated and not self.tracked:
             x = self.recorded()[2].astype(float)
