@@ -58,10 +58,9 @@ class InputWatch:
         self._gains = None
         if calibration is not None:
             n_i = controller.counts[0]
-            band = calibration.control_band()
-            if band is None and len(controller.tones) > 1:  # several tones: each carries 1/K of the reference
-                band = tone_indices(calibration, controller)
-            self._gains = expected_gains(calibration, n_i, band)
+            band = calibration.control_band()  # broadband; else the tones, each an equal share of the reference
+            self._gains = expected_gains(calibration, n_i, tone_indices(calibration, controller) if band is None
+                                         else band)
         self.floors_set = False
 
     def set_floors(self, x_power):

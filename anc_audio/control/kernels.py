@@ -10,10 +10,11 @@ with the scattered-error estimator::
 
 with W changing once per update block of B control samples (B = 1: the
 per-sample form), so that each product runs over a block's samples at once as
-a matrix product (BLAS). Equalised, the gradient over the taps is multiplied by
-Q = (R_xx + eps I)^-1, R_xx the reference's K R x K R autocorrelation: each of
-its eigenmodes then converges at one rate (band-limited noise has weak ones at
-its band's edges).
+a matrix product (BLAS). Equalised (``ist[EQUALISE]``), each update block's
+summed gradient over the taps is multiplied by Q (the reference's regularised
+inverse autocorrelation, :func:`~anc_audio.control.felms.reference_equaliser`):
+each of its eigenmodes then converges at nearly one rate (band-limited noise has
+weak ones at its band's edges).
 
 :func:`process_block` is the whole per-block work that the stream callback
 calls once: decimation of the inputs to the control rate, reference, FELMS,
@@ -31,8 +32,7 @@ from numba import float32, float64, int64, njit, types, uint64
 from ..dsp import kernels as dsp
 from .slots import (  # noqa: F401 - the named slots, also read through this module
     FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, EQUALISE, FELMS_SLOTS,
-    MODE,
-    ALPHA, GAMMA,
+    MODE, ALPHA, GAMMA,
     GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, BLOCKS, STATE_SLOTS,
     NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW, IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST,
     IN_LOW_FROM, IN_POWER, IN_OK_FROM, INPUT_SLOTS, LOG_FIELDS, REF_TONE, REF_NOISE, REF_TRACK, OFF, RAMPING,
