@@ -197,3 +197,43 @@ def test_the_band_preconditioner_inverts_h_over_the_band_with_its_delay():
     err = np.abs(gain - want).max(axis=(1, 2))
     assert err.max() < 0.1 and np.median(err) < 0.02, err  # measured 0.047 at the worst frequency (the band's
     # edges), 0.010 in the median; the weakest mode at 1/80 of the strongest
+
+
+def test_the_output_limit_clips_silences_what_is_not_finite_and_keeps_each_actuators_peak():
+    """The block kernel's last stage against NumPy: clipped to +-limit, NaN and +-Inf played as 0, into the
+    actuators' device columns in any order; each actuator's peak and the block's."""
+    from anc_audio.control.kernels import _limit
+
+    rng = np.random.default_rng(3)
+    y = rng.standard_normal((37, 5)) * 0.4
+    y[3, 1], y[8, 2], y[9, 4], y[10, 0] = np.nan, np.inf, -np.inf, -7.0
+    limit = 0.5
+    want = np.where(np.isfinite(y), np.clip(y, -limit, limit), 0.0)
+    for cols in ([0, 1, 2, 3, 4], [6, 2, 4, 0, 1]):
+        cols = np.array(cols, np.int64)
+        out = np.full((40, 7), 9.0, np.float32)
+        peaks = np.full(5, 3.0)
+        peak = _limit(y, out, 37, cols, limit, peaks)
+        assert np.array_equal(out[:37, cols], want.astype(np.float32))
+        others = np.setdiff1d(np.arange(7), cols)
+        assert np.all(out[:, others] == 9.0) and np.all(out[37:] == 9.0)  # nothing else written
+        assert np.array_equal(peaks, np.abs(want).max(axis=0)) and peak == np.abs(want).max() == limit
+    quiet = np.zeros((4, 5))
+    assert _limit(quiet, np.zeros((4, 5), np.float32), 4, np.arange(5), limit, peaks) == 0.0
+
+
+@pytest.mark.parametrize("frames", [0, 1, 6, 7])
+def test_the_input_watch_takes_each_inputs_extremes_and_passes_over_a_nan(frames):
+    """Two rows at a time, and the odd last one: each column's max and min as NumPy's over its finite samples."""
+    from anc_audio.control.watch_kernels import _extremes
+
+    rng = np.random.default_rng(frames)
+    raw = rng.standard_normal((8, 9)).astype(np.float32)
+    if frames > 1:
+        raw[0, 2] = raw[frames - 1, 3] = np.nan  # the first of a pair, and the second (or the odd last row)
+        raw[:frames, 4] = np.nan  # a column of NaN only
+    hi, lo = np.full(9, -np.inf, np.float32), np.full(9, np.inf, np.float32)
+    _extremes(raw, frames, 9, hi, lo)
+    want_hi = np.nanmax(np.vstack([raw[:frames], np.full((1, 9), -np.inf, np.float32)]), axis=0)
+    want_lo = np.nanmin(np.vstack([raw[:frames], np.full((1, 9), np.inf, np.float32)]), axis=0)
+    assert np.array_equal(hi, want_hi) and np.array_equal(lo, want_lo)

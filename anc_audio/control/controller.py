@@ -235,13 +235,14 @@ class Controller:
         self.callback_s = np.zeros(n_blocks)
         self.rec = np.zeros((int(record_s * self.rate_hz) + k_max, 2 * m_o + 1))
         self.rec_pos = np.zeros(1, np.int64)
+        self.peaks = np.zeros(len(self.act_cols))  # each actuator's peak output in the last block
         self.xruns = 0
         # the kernel's stage arguments after the block's own (indata, outdata, xrun), gathered once
         self.ports = kernels.Ports(self.in_cols, self.act_cols, int(self.primary_col), int(self.ref_col), n_i, m_o)
         self._args = (self.ports, self.watch, self.decimator.kernel_state(),
                       kernels.Reference(self.noise, self.feedback, self.tracker), self.felms.arrays,
                       kernels.Steering(self.fs, self.settings), self.interpolator.kernel_state(), self.signals,
-                      kernels.Record(self.log, self.rec, self.rec_pos))
+                      kernels.Record(self.log, self.rec, self.rec_pos, self.peaks))
         indata = np.zeros((self.blocksize, rig.device.inputs), np.float32)
         self._kernel = kernels.entry_point(kernels.process_block, indata, indata, 0, *self._args)
         self._warm_up()
@@ -413,9 +414,9 @@ class Controller:
 
     def _state_arrays(self):
         d, i, p = self.decimator.kernel_state(), self.interpolator.kernel_state(), self.watch.pred
-        return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work_z, i.work_y, *self.felms.state_arrays(),
+        return (d.buf, d.state, d.out, d.work, i.hist, i.state, i.out, i.work, *self.felms.state_arrays(),
                 self.noise.ring, self.noise.rng, self.feedback.hist, self.feedback.pos, self.tracker.state,
-                self.tracker.lp, self.fs, self.log, self.rec,
+                self.tracker.lp, self.fs, self.log, self.rec, self.peaks,
                 self.watch.inputs, self.watch.lockin,
                 self.watch.snapshots, self.watch.taken, p.hist, p.pos, p.rings, p.sums, p.snapshots)
 

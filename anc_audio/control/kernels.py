@@ -86,9 +86,10 @@ each of the W frequencies `lockin_w` (rad per control sample; real, imaginary), 
 into the ring `snapshots` (S, inputs + A + 1, 2 W) every ``settings.lockin_samples`` control samples
 (``taken[0]`` so far): the main thread's phasors over those windows of audio, however late it looks, for the
 calibration's health at f0; `pred` the same windows' residuals of the mics predicted over the band (Prediction)."""
-Record = namedtuple("Record", "log signals position")
+Record = namedtuple("Record", "log signals position peaks")
 Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS), the recorded control-rate
-`signals` (outer mics, estimate e, reference) and how many rows of them are filled (``position[0]``)."""
+`signals` (outer mics, estimate e, reference), how many rows of them are filled (``position[0]``) and each
+actuator's peak output in the last block (`peaks`, full scale 1)."""
 
 
 def tuple_type(cls, **fields):
@@ -401,22 +402,29 @@ def _record(rec, k, dec_out, sig, io):
 
 
 @njit(**_OPTS)
-def _limit(y, outdata, frames, act_cols, limit):
-    """The interpolated drives `y` into the actuators' outputs, clipped to +-limit (not finite: 0); returns the
-    block's peak."""
-    peak = 0.0
+def _limit(y, outdata, frames, act_cols, limit, peaks):
+    """The interpolated drives `y` into the actuators' outputs, clipped to +-limit (not finite: 0); each
+    actuator's peak into `peaks`, and the block's returned.
+
+    Branch-free selects over each frame's row, and the peak as an elementwise max per actuator (a max reduction
+    over floats does not vectorise without fast-math, which could drop the NaN test): on paper-config1's 302
+    actuators 0.9 against 1.5 ms per 1280-frame block (medians in one process)."""
+    A = act_cols.shape[0]
+    for a in range(A):
+        peaks[a] = 0.0
     for i in range(frames):
-        for a in range(act_cols.shape[0]):
-            v = y[i, a]
-            if not np.isfinite(v):
-                v = 0.0
-            elif v > limit:
-                v = limit
-            elif v < -limit:
-                v = -limit
-            outdata[i, act_cols[a]] = v
-            if abs(v) > peak:
-                peak = abs(v)
+        row, out = y[i], outdata[i]
+        for a in range(A):
+            v = row[a]
+            w = v if v < limit else limit
+            w = w if w > -limit else -limit
+            w = w if v - v == 0.0 else 0.0  # NaN and +-Inf: v - v is NaN
+            out[act_cols[a]] = w
+            m = w if w >= 0.0 else -w
+            peaks[a] = m if m > peaks[a] else peaks[a]
+    peak = 0.0
+    for a in range(A):
+        peak = max(peak, peaks[a])
     return peak
 
 
@@ -445,8 +453,7 @@ def block_types(t):
     m, i = float64[:, ::1], int64[::1]
     dec = tuple_type(dsp.Decimation, h_rev=float32[::1], factor=int64, buf=float32[:, ::1], state=i, out=m,
                      work=float32[::1])
-    itp = tuple_type(dsp.Interpolation, poly=m, factor=int64, hist=m, state=i, out=m, work_z=float64[::1],
-                     work_y=float64[::1])
+    itp = tuple_type(dsp.Interpolation, poly=m, factor=int64, hist=m, state=i, out=m, work=float64[::1])
     return dict(
         io=tuple_type(Ports, in_cols=i, act_cols=i, primary_col=int64, ref_col=int64, inner=int64, outer=int64),
         dec=dec, ref=tuple_type(Reference, noise=tuple_type(Noise, h=float64[::1], ring=float64[::1], rng=uint64[::1],
@@ -456,7 +463,8 @@ def block_types(t):
         fe=felms_arrays_type(t),
         steer=tuple_type(Steering, state=float64[::1],
                          settings=tuple_type(Settings, **{f: float64 for f in Settings._fields})),
-        itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i),
+        itp=itp, sig=tuple_type(Signals, x=m, u=m, e=m), rec=tuple_type(Record, log=m, signals=m, position=i,
+                                                                            peaks=float64[::1]),
         watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1],
                          lockin_w=float64[::1], lockin=m, snapshots=float64[:, :, ::1], taken=i,
                          pred=tuple_type(Prediction, delay=int64[:, ::1], h_rev=float64[:, :, ::1], hist=m, pos=i,
@@ -511,8 +519,8 @@ def process_block(indata, outdata, xrun, io, watch, dec, ref, fe, steer, itp, si
     _record(rec, k, dec.out, sig, io)
     lock_in(watch, k, dec.out, sig, io, n0, int(settings.lockin_samples))
     # 4. back to the device rate, limited; the primary
-    dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work_z, itp.work_y)
-    peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit)
+    dsp.interpolate(sig.u[:k], frames, itp.poly, itp.factor, itp.hist, itp.state, itp.out, itp.work)
+    peak = _limit(itp.out, outdata, frames, io.act_cols, settings.output_limit, rec.peaks)
     _primary(outdata, frames, itp.out, io, ref.noise.tones, dec.factor, state, settings)
     # 5. the block's log row (adapting with adaptation held reads frozen)
     log = rec.log

@@ -107,15 +107,15 @@ class Interpolator:
         taps = -(-len(g) // self.factor) * self.factor
         padded = np.zeros(taps)
         padded[: len(g)] = g
-        self._poly = np.ascontiguousarray(self.factor * padded.reshape(-1, self.factor).T)  # factor x J
+        # factor x J, each phase's taps oldest first
+        self._poly = np.ascontiguousarray(self.factor * padded.reshape(-1, self.factor).T[:, ::-1])
         self.channels = int(channels)
         self.max_frames = int(max_frames)
         n_poly = self._poly.shape[1]
         m_max = self.max_frames // self.factor + 2
         self._hist = np.zeros((2 * n_poly + m_max, self.channels))
         self._state = np.array([n_poly, 0], np.int64)
-        self._work_z = np.zeros(n_poly * m_max * self.channels)
-        self._work_y = np.zeros(self.factor * m_max * self.channels)
+        self._work = np.zeros(self.factor * self.channels)
         self._out = np.zeros((self.max_frames, self.channels))
 
     @property
@@ -150,8 +150,7 @@ class Interpolator:
 
     def kernel_state(self):
         """The kernel's state (:class:`kernels.Interpolation`), for a compiled caller that runs it itself."""
-        return kernels.Interpolation(self._poly, self.factor, self._hist, self._state, self._out, self._work_z,
-                                     self._work_y)
+        return kernels.Interpolation(self._poly, self.factor, self._hist, self._state, self._out, self._work)
 
     def process(self, z, frames):
         """Next `frames` high-rate samples (a view, frames x channels) from low-rate samples `z`."""
