@@ -54,13 +54,43 @@ def _median_time(fn, repeats, min_s=0.2):
     return float(np.median(runs))
 
 
-def gemm_peak_gflops(precision="float32", n=1024, repeats=5):
-    """GFLOP/s of one square matrix product on one thread."""
+def _interleaved_times(fns, repeats, min_s=0.2):
+    """Seconds per call of each of `fns` in each repeat (a list per function), the functions timed in turn
+    within every repeat: on a machine whose speed drifts (shared, throttled) they meet the same moments, and
+    the ratio of two of them is taken repeat by repeat."""
+    counts = []
+    for fn in fns:
+        fn()
+        t0 = time.perf_counter()
+        fn()
+        counts.append(max(1, int(min_s / repeats / max(time.perf_counter() - t0, 1e-7))))
+    runs = [[] for _ in fns]
+    for _ in range(repeats):
+        for fn, n, out in zip(fns, counts, runs):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            out.append((time.perf_counter() - t0) / n)
+    return runs
+
+
+GEMM_N = 1024  # the roofline's square matrix product
+
+
+def _gemm(precision, n=GEMM_N):
+    """A one-thread square matrix product in `precision` (call it inside :func:`one_thread`), and its flops."""
     rng = np.random.default_rng(0)
     a, b = (rng.standard_normal((n, n)).astype(PRECISIONS[precision]) for _ in range(2))
+    out = np.empty((n, n), a.dtype)
+    return (lambda: np.matmul(a, b, out=out)), 2 * n**3
+
+
+def gemm_peak_gflops(precision="float32", n=GEMM_N, repeats=5):
+    """GFLOP/s of one square matrix product on one thread."""
+    gemm, flops = _gemm(precision, n)
     with one_thread():
-        s = _median_time(lambda: a @ b, repeats)
-    return 2 * n**3 / s / 1e9
+        s = _median_time(gemm, repeats)
+    return flops / s / 1e9
 
 
 def synthetic_rig(name, inner, outer, actuators, taps, control_rate_hz=1200.0, samplerate_hz=48000,
@@ -136,8 +166,10 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     dict
         ``name``, sizes, ``us_per_sample`` (the whole per-block work per control sample),
         ``core_fraction`` (of one core, in real time), ``gflops`` (the FELMS's and the front-end's
-        operations per second), ``felms_us_per_sample``, ``numpy_us_per_sample``, ``numpy_ratio``
-        (NumPy per-sample FELMS over this FELMS), and the setup.
+        operations per second), ``gemm_fraction`` (of the one-thread square matrix product's GFLOP/s in
+        the case's precision, ``gemm_peak_gflops``, timed in turn with the block: the median of the
+        repeats' ratios), ``felms_us_per_sample``, ``numpy_us_per_sample``, ``numpy_ratio`` (NumPy
+        per-sample FELMS over this FELMS), and the setup.
     """
     ch, ctl = rig.channels, rig.control
     paths = paths or synthetic_paths(rig)
@@ -175,13 +207,16 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
     def felms_only():
         felms(p, x, fe.arrays, 1e-12, 1.0, 1, u, e)
 
-    with one_thread():
-        s_block = _median_time(one_block, repeats)
+    gemm, gemm_flops = _gemm(ctl.precision)
+    with one_thread():  # the block and the roofline's product in turn: their ratio of the same moments
+        block_runs, gemm_runs = _interleaved_times([one_block, gemm], repeats)
         s_felms = _median_time(felms_only, repeats) / k
     check_adapting(c, w_before, rig.name)
+    s_block = float(np.median(block_runs))
     frontend = 2 * (len(c.decimator.h) * len(c.in_cols) * per_sample_rows
                     + c.interpolator.history * (len(ch.actuators) + 1) * block)
     flops = fe.flops_per_sample() * per_sample_rows + frontend
+    fraction = float(np.median([flops / b / (gemm_flops / g) for b, g in zip(block_runs, gemm_runs)]))
     if numpy_samples is None:
         numpy_samples = max(5, int(2e-2 / max(s_felms * 10, 1e-7)))
     np_us = numpy_felms_us(paths, ctl.taps, numpy_samples)
@@ -191,7 +226,8 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
             "precision": ctl.precision, "us_per_sample": s_block / per_sample_rows * 1e6,
             "core_fraction": s_block / (block / rig.device.samplerate_hz), "gflops": flops / s_block / 1e9,
             "felms_us_per_sample": s_felms * 1e6, "numpy_us_per_sample": np_us,
-            "numpy_ratio": np_us / (s_felms * 1e6), "state_after": c.mode}
+            "numpy_ratio": np_us / (s_felms * 1e6), "gemm_fraction": fraction,
+            "gemm_peak_gflops": float(np.median([gemm_flops / g for g in gemm_runs])) / 1e9, "state_after": c.mode}
 
 
 def check_adapting(controller, w_before, name):
@@ -273,7 +309,7 @@ def run(rigs, taps=32, update=None, precision=None, blocksize=None, repeats=7, s
     dict
         ``gemm_peak_gflops`` (one thread, in the cases' precision: float32 unless every case is float64),
         ``gemm_peak_gflops_by_precision``, ``simulator_realtime_factor`` and ``cases`` (see
-        :func:`controller_case`, plus ``gemm_fraction``).
+        :func:`controller_case`).
     """
     cases = []
     for r in rigs:
@@ -283,8 +319,6 @@ def run(rigs, taps=32, update=None, precision=None, blocksize=None, repeats=7, s
                      f"{len(case.channels.actuators)} actuators")
         cases.append(controller_case(case, repeats=repeats))
     peaks = {p: gemm_peak_gflops(p) for p in sorted({c["precision"] for c in cases} | {"float32"})}
-    for c in cases:
-        c["gemm_fraction"] = c["gflops"] / peaks[c["precision"]]
     main = "float64" if cases and all(c["precision"] == "float64" for c in cases) else "float32"
     out = {"gemm_peak_gflops": peaks[main], "gemm_peak_precision": main, "gemm_peak_gflops_by_precision": peaks,
            "simulator_realtime_factor": None, "cases": cases}

@@ -27,7 +27,9 @@ def test_bench_case_figures_are_consistent():
     # one core's fraction at real time = per-sample time x control samples per second
     assert np.isclose(case["core_fraction"], case["us_per_sample"] * 1e-6 * case["control_rate_hz"], rtol=1e-9)
     assert np.isclose(case["numpy_ratio"], case["numpy_us_per_sample"] / case["felms_us_per_sample"])
-    assert np.isclose(case["gemm_fraction"], case["gflops"] / res["gemm_peak_gflops_by_precision"]["float32"])
+    # the fraction of the roofline timed in turn with the block (the median of the repeats' ratios): near the
+    # ratio of the medians, whatever the machine's drift between the two
+    assert 0.5 < case["gemm_fraction"] * case["gemm_peak_gflops"] / case["gflops"] < 2.0
     assert res["gemm_peak_gflops"] > 0 and res["simulator_realtime_factor"] is None
 
 
