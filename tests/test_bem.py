@@ -95,15 +95,39 @@ def test_no_spurious_peak_at_the_box_interior_resonance():
     assert cbie[0].max() > 3 * bm[1].max()
 
 
-def test_a_scene_computes_in_its_process_pool_after_a_bem_solve_in_this_process():
+def _threaded_sum(n):
+    """A numba-parallel sum (numba's threading layer: GNU OpenMP where the BEM runs on it), in a pool's worker."""
+    import numba
+
+    @numba.njit(parallel=True)
+    def total(m):
+        acc = 0.0
+        for i in numba.prange(m):
+            acc += i
+        return acc
+
+    return total(n), numba.threading_layer()
+
+
+def test_a_scene_computes_in_its_process_pool_after_a_bem_solve_in_this_process(monkeypatch):
     """The BEM starts GNU OpenMP's threads in this process; a pool that forked workers from it lost them at
     once ("fork() called from a process already using GNU OpenMP", a study then a calibration's scene in one
-    script): the pool's workers come from a fork server."""
+    script): the pool's workers come from a fork server. The workers here run numba's threads as the BEM
+    does (a BEM in each would compile bempp-cl again, a minute of CI per worker), and a BEM scene of several
+    frequencies takes that pool by default."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numba
+
     from anc_audio.acoustics import scene
     from anc_audio.geometry import Body
 
-    spec = scene.SceneSpec(Body("box", (0.4, 0.3, 0.2)), "bem", (Source("point", (1.0, 0.2, 0.1), 1.204),),
-                           ((0.6, 0.0, 0.0), (0.0, 0.5, 0.1)), 343.0)
-    here = scene.transfer_at(spec, 150.0)[0]
-    tr = scene.compute(spec, np.array([120.0, 150.0]))  # the default pool
-    assert np.allclose(tr.present[1], here)
+    box = scene.SceneSpec(Body("box", (0.4, 0.3, 0.2)), "bem", (Source("point", (1.0, 0.2, 0.1), 1.204),),
+                          ((0.6, 0.0, 0.0), (0.0, 0.5, 0.1)), 343.0)
+    here = scene.transfer_at(box, 150.0)[0]  # the BEM in this process: its threads started
+    with scene.process_pool(2) as pool:
+        done = list(pool.map(_threaded_sum, [1000, 2000]))
+    assert [d[0] for d in done] == [499500.0, 1999000.0] and {d[1] for d in done} == {numba.threading_layer()}
+    pools = []
+    monkeypatch.setattr(scene, "process_pool", lambda: pools.append(ThreadPoolExecutor(1)) or pools[-1])
+    assert np.allclose(scene.compute(box, np.array([120.0, 150.0])).present[1], here) and len(pools) == 1
