@@ -5,7 +5,6 @@ import contextlib
 import numpy as np
 
 from ._schema import ranges
-from .control.inputs import fault_lines
 from .acoustics.scene import spec_from_rig
 
 
@@ -223,6 +222,8 @@ def print_run(s):
     for what in ("measured", "estimated"):
         if red and not red.get(f"{what}_reliable", True):
             print(f"the {what} reduction is unreliable: {red[f'{what}_unreliable_because']}")
+    from .control.inputs import fault_lines  # (it loads the compiled kernels: not for `check`)
+
     for line in fault_lines(s.get("faults", [])):
         print("fault: " + line)
     h = s.get("health")

@@ -80,3 +80,12 @@ def test_scene_builds_then_reuses_its_cache(tmp_path):
     main(["scene", str(path), "--json", str(out)])
     again = json.loads(out.read_text())
     assert again["from_cache"] and again["cache_path"] == first["cache_path"] and again["seconds"] == 0
+
+
+def test_check_does_not_load_the_controllers_compiled_kernels():
+    """`check` validates without the block kernel: on a fresh install (no numba cache) loading it compiles
+    it, which made a first `anc-audio check` take 48 s here instead of 11."""
+    code = ("import sys; from anc_audio.cli import main; main(['check', 'paper-config3']); "
+            "print('kernels loaded' if 'anc_audio.control.kernels' in sys.modules else 'kernels not loaded')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.splitlines()[-1] == "kernels not loaded"
