@@ -66,13 +66,16 @@ def test_takes_through_sounddevice_match_the_loopback_simulator(sim_jack):
     assert clean == 2, xruns
 
 
-@pytest.mark.parametrize("name, figure, within_db", [("paper-config3", "measured_mean", 1.0),
-                                                     ("paper-config3-internal", "estimated_mean", 3.0)])
-def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_server, tmp_path, name, figure, within_db):
+@pytest.mark.parametrize("name, figure, within_db, method", [
+    ("paper-config3", "measured_mean", 1.0, "sequential"),
+    ("paper-config3-internal", "estimated_mean", 3.0, "interleaved")])
+def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_server, tmp_path, name, figure, within_db,
+                                                                      method):
     """Calibrate and run paper-config3 through PortAudio on the JACK dummy server, the simulator a JACK
     client in its own process (the body moved by sim-jack's stdin commands when calibrate asks), then
     the same on the loopback backend; and the same rig without any reference (the tone tracked from the
-    inner mics: nothing measured, the estimate's reduction compared)."""
+    inner mics: nothing measured, the estimate's reduction compared), calibrated with interleaved sweeps
+    (one swept take of about 4.4 s per stage through JACK instead of 14 of 0.9 s)."""
     import os
 
     import yaml
@@ -84,7 +87,7 @@ def test_a_run_through_sounddevice_reduces_as_much_as_on_the_loopback(jack_serve
 
     data = yaml.safe_load((Path(__file__).resolve().parent.parent / "rigs" / f"{name}.yaml").read_text())
     # real-time takes: keep them short; retaken after an xrun of the dummy driver, as on a busy machine
-    data["calibration"] = {"sweep_s": 0.6, "tail_s": 0.3, "retakes": 10}
+    data["calibration"] = {"sweep_s": 0.6, "tail_s": 0.3, "retakes": 10, "method": method}
     path = tmp_path / "config3-fast.yaml"
     path.write_text(yaml.safe_dump(data))
     os.symlink(Path(__file__).resolve().parent.parent / "rigs" / "cache", tmp_path / "cache")  # the shipped scene
