@@ -4,14 +4,12 @@ Every :class:`~anc_audio.errors.AncError` becomes ``anc-audio: error: ...`` on
 one line and exit status 1; ``--debug`` shows the traceback instead.
 """
 
-import argparse
 import contextlib
 import json
 import os
 import sys
 from pathlib import Path
 
-from . import __version__
 from .errors import AncError, RigError
 
 def resolve_rig(name):
@@ -120,22 +118,6 @@ def _scheduler(address):
         yield client.get_executor()
     finally:
         client.close()
-
-
-SCHEDULER_HELP = ("a dask.distributed scheduler (tcp://host:8786) whose workers compute the frequencies (scene) or "
-                  "the cases (study) instead of this machine's cores; its workers need anc-audio installed")
-
-
-def _lambda_arg(text):
-    if text in ("none", "gcv", "auto"):
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not auto, none, gcv or a number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value:g} must not be negative")
-    return value
 
 
 def cmd_study(args):
@@ -472,202 +454,27 @@ def cmd_sim_jack(args):
     return 0
 
 
-def _celsius(text):
-    """An air temperature in degC, for --temperature."""
-    try:
-        t = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of degC") from None
-    if not -50.0 <= t <= 60.0:
-        raise argparse.ArgumentTypeError(f"{t:g} degC is not an air temperature (-50 to 60)")
-    return t
-
-
-def _run_args(p):
-    p.add_argument("--duration", type=float, default=40.0, metavar="S", help="seconds in all (default 40)")
-    p.add_argument("--before", type=float, default=5.0, metavar="S",
-                   help="seconds without control first, the reference (default 5)")
-    p.add_argument("--after", type=float, default=5.0, metavar="S",
-                   help="the last seconds of the run, evaluated as converged (default 5)")
-    p.add_argument("--step", type=float, default=None, help="FELMS step (default: the rig's control.step)")
-    p.add_argument("--fast", action="store_true", help="simulator: as fast as the CPU allows, not paced")
-    p.add_argument("--no-display", action="store_true", help="no live table")
-    p.add_argument("--out", default="runs", metavar="DIR", help="folder for the log and the figure (default runs)")
-    p.add_argument("--events", metavar="FILE", help="simulator: a YAML list of changes during the run, e.g. "
-                   "[{at_s: 35, event: dead_mic, channel: 9}, {at_s: 40, event: remove_body}]")
-    p.add_argument("--temperature", type=_celsius, default=None, metavar="C",
-                   help="the air's temperature now (degC): the calibration's FRFs are warped from the temperature "
-                        "they were measured at before the paths are fitted")
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-
-
-def _backend_args(p):
-    p.add_argument("--backend", choices=("sim", "soundcard"), help="override the rig's backend")
-    p.add_argument("--device", help="sound card: override device.name (e.g. anc-sim for sim-jack)")
-    p.add_argument("--no-noise", action="store_true", help="simulator: no background or microphone noise")
-
-
-HELP = """Active control of the noise scattered by a rigid body, with loudspeakers and microphones.
-
-Inner mics near the body measure the total pressure; filters G, identified by `calibrate`, estimate
-the scattered noise at the outer mics; `run` drives the loudspeakers so that the estimate goes to zero.
-A rig file (YAML) describes the interface's channels, or a simulated rig that replaces it."""
-
-EPILOG = """typical session:
-  anc-audio demo                      calibrate and run the bundled simulated rig (paper-config3)
-  anc-audio check RIG                 validate a rig file (anything a later command would refuse)
-  anc-audio probe RIG                 pre-flight: input levels, which inputs hear each output, wiring mismatches
-  anc-audio export DIR --sofa F.sofa  a calibration's FRFs and impulse responses for other tools (SOFA, WAV)
-  anc-audio calibrate RIG             sweeps with the body in place and removed -> calibrate/NAME/
-  anc-audio run RIG                   the controller, live levels; Ctrl+C fades out and stops
-  anc-audio study RIG                 what the arrangement can achieve, from the physics alone
-
-RIG is a YAML file or the name of a bundled rig (paper-config1, -2, -3, soundcard-template).
-Errors are one line and exit status 1 (--debug: the traceback). Every command's keys and figures are
-in README.md."""
-
-
-def _with_debug(add_parser):
-    """Every subcommand takes --debug too, so that it works before or after the subcommand's name."""
-
-    def add(*args, **kwargs):
-        p = add_parser(*args, **kwargs)
-        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
-        return p
-
-    return add
+COMMANDS = {
+    "check": cmd_check,
+    "scene": cmd_scene,
+    "study": cmd_study,
+    "calibrate": cmd_calibrate,
+    "probe": cmd_probe,
+    "identify": cmd_identify,
+    "export": cmd_export,
+    "run": cmd_run,
+    "demo": cmd_demo,
+    "bench": cmd_bench,
+    "devices": cmd_devices,
+    "sim-jack": cmd_sim_jack,
+}
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog="anc-audio", description=HELP, epilog=EPILOG,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    sub.add_parser = _with_debug(sub.add_parser)
+    """The parser, its commands those of this module."""
+    from .cli_args import build_parser as parser
 
-    p = sub.add_parser("check", help="validate a rig file and print a summary")
-    p.add_argument("rig", help="rig file, or the name of a bundled rig")
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.set_defaults(func=cmd_check)
-
-    p = sub.add_parser("scene", help="compute (or reuse) a simulated rig's transfer matrices")
-    p.add_argument("rig", help="rig file, or the name of a bundled rig")
-    p.add_argument("--cache", metavar="DIR", help="cache folder (default: cache/ beside the rig file, or the user's "
-                   "cache where that cannot be written)")
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.add_argument("--scheduler", metavar="ADDRESS", help=SCHEDULER_HELP)
-    p.set_defaults(func=cmd_scene)
-
-    p = sub.add_parser("study", help="the paper's numerical study: estimation, optimal control, far field")
-    p.add_argument("rig", nargs="+", help="rig files or names of bundled rigs (each needs a scene)")
-    p.add_argument("--frequency", type=float, nargs="+", metavar="HZ", help="default: each rig's control tones")
-    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="auto",
-                   help="Tikhonov lambda for G: auto (default: calibrate's rule, against the noise the rig's "
-                        "calibration will measure), gcv, none or a number relative to the largest singular value")
-    p.add_argument("--effort", type=float, default=None,
-                   help="effort weighting of the optimal control, relative to s_max(H)^2 (default 1e-6)")
-    p.add_argument("--inner-subset", type=int, default=0, metavar="N",
-                   help="also estimate from N inner mics spread over the set (the sensors-per-wavelength rule)")
-    p.add_argument("--workers", type=int, default=0, help="parallel jobs (default: one per core)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help=SCHEDULER_HELP)
-    p.add_argument("--out", default="runs", metavar="DIR", help="folder for the figures (default: runs)")
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.set_defaults(func=cmd_study)
-
-    p = sub.add_parser("calibrate", help="measure FRFs with and without the body; identify G, H_i and H_p")
-    p.add_argument("rig", help="rig file, or the name of a bundled rig")
-    p.add_argument("--out", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
-    p.add_argument("--stage", choices=("present", "removed"), help="measure one stage only (the other is kept "
-                   "from the folder, or measured later)")
-    p.add_argument("--yes", action="store_true", help="answer the prompts (body in place, body removed) for scripts")
-    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
-                   help="Tikhonov lambda: auto (discrepancy principle, GCV fallback), gcv, none or a number "
-                        "relative to the largest singular value (default: the rig's calibration.lambda)")
-    p.add_argument("--temperature", type=_celsius, default=None, metavar="C",
-                   help="the air's temperature now, kept with the calibration for run --temperature (default: "
-                        "the rig's calibration.temperature_c, else the simulator's air)")
-    _backend_args(p)
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.set_defaults(func=cmd_calibrate)
-
-    p = sub.add_parser("probe", help="pre-flight: every input's level and state, which inputs hear each output "
-                                     "(delay, polarity), mismatches with the rig's channel map")
-    p.add_argument("rig", help="rig file, or the name of a bundled rig")
-    p.add_argument("--yes", action="store_true", help="answer the prompts for scripts")
-    p.add_argument("--calibrator", type=float, metavar="DB", help="then read a sound calibrator of DB dB SPL "
-                   "(e.g. 94) held on one mic at a time: each mic's sensitivity, for device.mic_sensitivity")
-    p.add_argument("--calibrator-hz", type=float, default=None, metavar="HZ",
-                   help="the calibrator's frequency (default 1000)")
-    p.add_argument("--calibration", metavar="DIR", help="compare the wiring with what this calibration of the rig "
-                   "measured (default: calibrate/NAME where it holds one that matches the rig; else the rig's "
-                   "positions)")
-    _backend_args(p)
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.set_defaults(func=cmd_probe)
-
-    p = sub.add_parser("identify", help="identify again from the FRFs stored in a calibration folder, or build a "
-                                        "calibration from another tool's measurements (--from)")
-    p.add_argument("folder", nargs="?", help="calibration folder (e.g. calibrate/paper-config3)")
-    p.add_argument("--from", dest="source", metavar="FILE", help="measurements made elsewhere: a SOFA file "
-                   "(GeneralTF-E or GeneralFIR-E) or a folder of WAV impulse responses with its map.yaml")
-    p.add_argument("--rig", help="with --from: the rig the measurements are of")
-    p.add_argument("--out", metavar="DIR", help="with --from: the calibration folder (default: calibrate/NAME)")
-    p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
-                   help="as for calibrate (default: the stored rig's calibration.lambda)")
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.set_defaults(func=cmd_identify)
-
-    p = sub.add_parser("export", help="write a calibration's measurements for other tools: SOFA (AES69), WAV "
-                                      "impulse responses")
-    p.add_argument("folder", help="calibration folder (e.g. calibrate/paper-config3)")
-    p.add_argument("--sofa", metavar="FILE", help="FILE (GeneralTF-E: the FRFs) and FILE-ir.sofa (GeneralFIR-E)")
-    p.add_argument("--wav", metavar="DIR", help="one multichannel WAV impulse response per stage and source, and "
-                   "map.yaml")
-    p.set_defaults(func=cmd_export)
-
-    p = sub.add_parser("run", help="run the controller: FELMS on the scattered-error estimate, live levels")
-    p.add_argument("rig", help="rig file, or the name of a bundled rig")
-    p.add_argument("--calibration", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
-    _run_args(p)
-    _backend_args(p)
-    p.set_defaults(func=cmd_run)
-
-    p = sub.add_parser("demo", help="calibrate a rig (paper-config3) on the simulator if needed, run it, show the "
-                                    "result")
-    p.add_argument("rig", nargs="?", default="paper-config3",
-                   help="rig file or bundled rig with a scene (default: paper-config3; also paper-config3-broadband)")
-    _run_args(p)
-    p.set_defaults(func=cmd_demo)
-
-    p = sub.add_parser("bench", help="how much of one core the controller needs, rig by rig, and the simulator")
-    p.add_argument("rig", nargs="*", default=[],
-                   help="rigs to time besides the paper's three configurations (their channel counts, rates, "
-                        "block size, update block and precision)")
-    p.add_argument("--taps", default="32", metavar="N",
-                   help="taps of the paths and the control filters (default 32; 'rig': each rig's own)")
-    p.add_argument("--update", type=int, metavar="N", help="override control.update (samples per W update)")
-    p.add_argument("--precision", choices=("float64", "float32"), help="override control.precision")
-    p.add_argument("--block", type=int, metavar="FRAMES", help="override device.blocksize")
-    p.add_argument("--repeats", type=int, default=7, help="timed repeats per case (medians; default 7)")
-    p.add_argument("--simulator", default="paper-config3", metavar="RIG",
-                   help="rig whose loopback simulator is timed (default paper-config3)")
-    p.add_argument("--no-simulator", action="store_true", help="skip the simulator")
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.set_defaults(func=cmd_bench)
-
-    p = sub.add_parser("devices", help="list the audio devices PortAudio sees, with channels and rates")
-    p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
-    p.set_defaults(func=cmd_devices)
-
-    p = sub.add_parser("sim-jack", help="run a rig's simulator as a JACK client: a virtual sound card")
-    p.add_argument("rig", help="rig file, or the name of a bundled rig (needs a scene)")
-    p.add_argument("--name", default="anc-sim", help="JACK client and device name (default: anc-sim)")
-    p.add_argument("--no-noise", action="store_true", help="no background or microphone noise")
-    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (default: "
-                   "run until Ctrl+C)")
-    p.set_defaults(func=cmd_sim_jack)
-    return parser
+    return parser(COMMANDS)
 
 
 def _check_outputs(args):
