@@ -40,18 +40,7 @@ def one_thread():
 
 def _median_time(fn, repeats, min_s=0.2):
     """Median seconds per call of `fn`, each repeat running it long enough to be timed."""
-    fn()
-    t0 = time.perf_counter()
-    fn()
-    once = max(time.perf_counter() - t0, 1e-7)
-    n = max(1, int(min_s / repeats / once))
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        runs.append((time.perf_counter() - t0) / n)
-    return float(np.median(runs))
+    return float(np.median(_interleaved_times([fn], repeats, min_s)[0]))
 
 
 def _interleaved_times(fns, repeats, min_s=0.2):
