@@ -24,12 +24,14 @@ def case():
 
 
 def run_kernel(case, blocks, update=1, precision="float64", rows=64, alpha=1e-3, gamma=0.9999, precondition=None,
-               equalise=None):
+               equalise=None, packed=False):
     """The kernel called on consecutive `blocks` (each cut into calls of at most `rows` samples: from 16 on,
-    the windows are columns of its products, below they are rows)."""
+    the windows are columns of its products, below they are rows), its large products through BLAS or, `packed`,
+    through the packed path matrices (anc_audio.dsp.gemm; None: as the FELMS chooses)."""
     p, x, G, H_i, H, W0 = case
-    fe = Felms(G, H_i, H, K, R, update=update, max_rows=rows, precision=precision, precondition=precondition)
-    assert fe.across == (rows >= 16)
+    fe = Felms(G, H_i, H, K, R, update=update, max_rows=rows, precision=precision, precondition=precondition,
+               packed=packed)
+    assert fe.across == (rows >= 16) and (packed is None or fe.packed == packed)
     fe.W = W0
     fe.equalise(equalise)
     u, e, i = np.zeros((len(p), A)), np.zeros((len(p), M_O)), 0
@@ -39,36 +41,44 @@ def run_kernel(case, blocks, update=1, precision="float64", rows=64, alpha=1e-3,
     return u, e, fe.W
 
 
-@pytest.mark.parametrize("update, rows", [(1, 64), (16, 64), (16, 8)])
-def test_felms_kernel_equals_numpy(case, update, rows):
+LAYOUTS = [(1, 64, False), (16, 64, False), (16, 8, False), (1, 64, True), (16, 64, True)]
+
+
+@pytest.mark.parametrize("update, rows, packed", LAYOUTS)
+def test_felms_kernel_equals_numpy(case, update, rows, packed):
     u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-3, gamma=0.9999, update=update)
-    u, e, W = run_kernel(case, [64] * 156 + [16], update, rows=rows)
+    u, e, W = run_kernel(case, [64] * 156 + [16], update, rows=rows, packed=packed)
     assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
     assert np.abs(W - case[5]).max() > 1e-3  # it adapted
 
 
-@pytest.mark.parametrize("update, rows", [(1, 64), (16, 64), (16, 8)])
-def test_felms_kernel_is_invariant_to_the_block_split(case, update, rows):
-    whole = run_kernel(case, [10000], update, rows=rows)
+@pytest.mark.parametrize("update, rows, packed", LAYOUTS)
+def test_felms_kernel_is_invariant_to_the_block_split(case, update, rows, packed):
+    """Calls of fewer samples than a register tile's columns too: the packed products' padding columns."""
+    whole = run_kernel(case, [10000], update, rows=rows, packed=packed)
     rng = np.random.default_rng(1)
     cuts = np.diff(np.r_[0, np.sort(rng.choice(np.arange(1, 10000), 300, replace=False)), 10000])
     for blocks in (cuts, [7] * 1428 + [4], [1] * 10000):
-        split = run_kernel(case, blocks, update, rows=rows)
+        split = run_kernel(case, blocks, update, rows=rows, packed=packed)
         for a, b in zip(whole, split):
             assert np.abs(a - b).max() < 1e-12
 
 
-@pytest.mark.parametrize("update, rows, taps, delay", [(1, 64, 2, 0), (16, 64, 2, 0), (16, 8, 2, 0), (1, 4, 2, 0),
-                                                      (1, 64, 7, 3), (16, 8, 7, 3), (1, 4, 7, 3), (16, 64, 12, 6)])
-def test_preconditioned_felms_kernel_equals_numpy_for_any_split(case, update, rows, taps, delay):
+PRECONDITIONED = [(1, 64, 2, 0), (16, 64, 2, 0), (16, 8, 2, 0), (1, 4, 2, 0), (1, 64, 7, 3), (16, 8, 7, 3),
+                  (1, 4, 7, 3), (16, 64, 12, 6)]
+
+
+@pytest.mark.parametrize("update, rows, taps, delay, packed", [c + (False,) for c in PRECONDITIONED]
+                         + [c + (True,) for c in PRECONDITIONED if c[1] >= 16])
+def test_preconditioned_felms_kernel_equals_numpy_for_any_split(case, update, rows, taps, delay, packed):
     """f(n) <- sum_l P_l f(n - l) (two taps: the tonal form; more, with the gradient delayed: the band's),
     carried across calls and layouts: the kernel against the NumPy form."""
     rng = np.random.default_rng(5)
     P = (rng.standard_normal((taps, A, A)) / taps, delay)
     u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-3, gamma=0.9999, update=update, precondition=P)
-    u, e, W = run_kernel(case, [37] * 270 + [10], update, rows=rows, precondition=P)
+    u, e, W = run_kernel(case, [37] * 270 + [10], update, rows=rows, precondition=P, packed=packed)
     assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
-    plain = run_kernel(case, [37] * 270 + [10], update, rows=rows)[2]
+    plain = run_kernel(case, [37] * 270 + [10], update, rows=rows, packed=packed)[2]
     assert np.abs(W - plain).max() > 1e-3  # the preconditioner changed the path it took
 
 
@@ -125,9 +135,10 @@ def test_the_tonal_preconditioner_inverts_h_at_f0_on_the_modes_it_keeps():
     np.testing.assert_allclose(gains, np.diag([1.0, 1.0, 0.0]), atol=1e-9)
 
 
-def test_felms_in_single_precision_follows_double(case):
+@pytest.mark.parametrize("packed", [False, True])
+def test_felms_in_single_precision_follows_double(case, packed):
     u64, e64, W64 = run_kernel(case, [64] * 156 + [16], 16)
-    u32, e32, W32 = run_kernel(case, [64] * 156 + [16], 16, precision="float32")
+    u32, e32, W32 = run_kernel(case, [64] * 156 + [16], 16, precision="float32", packed=packed)
     assert np.abs(e32 - e64).max() < 1e-4 * np.abs(e64).max()
     assert np.abs(u32 - u64).max() < 1e-4 * np.abs(u64).max()
     assert np.abs(W32 - W64).max() < 1e-4 * np.abs(W64).max()

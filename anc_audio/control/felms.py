@@ -15,7 +15,13 @@ GH and Hm are kept transposed (and the windows are columns) when a product
 spans ACROSS_ROWS samples or more: one-thread OpenBLAS measured here ran
 (16 outputs x 1024) products of 6 samples 1.3-2.3 times faster with the
 windows as rows, and (324 x 11392) products of 32 samples about 2 times
-faster with them as columns.
+faster with them as columns. Across, with update blocks of at least a register
+tile's columns on a core that suits it, the two large products (e from GH,
+f from Hm) read packed copies of GH and Hm (:mod:`anc_audio.dsp.gemm`: the
+paths stay, so they are packed once, where BLAS packs them at every call):
+on paper-config1 the two ran at 90 and 84 GFLOP/s against BLAS's 62 and 59.
+The plain GH and Hm stay beside them (twice the paths' memory) for the
+products of fewer samples.
 
 :class:`Felms` builds that once, preallocates the histories and scratch for
 `max_rows` control samples per call, and hands the kernel its arguments
@@ -25,8 +31,10 @@ faster with them as columns.
 import numpy as np
 
 from . import kernels
+from ..dsp import gemm
 from ..dsp.fir import response
-from .kernels import ACROSS, EQUALISE, FELMS_SLOTS, FILLED, PRE_DELAY, PRECONDITION, TAPS_W, UPDATE, WIN_E, WIN_Z
+from .kernels import (ACROSS, EQUALISE, FELMS_SLOTS, FILLED, PACKED, PRE_DELAY, PRECONDITION, TAPS_W, UPDATE, WIN_E,
+                      WIN_Z)
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
 ACROSS_ROWS = 16  # samples per product from which the windows are columns
@@ -55,10 +63,15 @@ class Felms:
         before the gradient, which then meets x D samples later (the filter's
         delay; see :func:`tonal_preconditioner`, :func:`band_preconditioner`);
         None: the plain FELMS.
+    packed : bool, optional
+        The two large products through packed path matrices (True) or BLAS
+        (False); None: packed where the windows are columns, an update block
+        spans a register tile's columns or more and the core suits the tile
+        (:func:`anc_audio.dsp.gemm.suits_host`).
     """
 
     def __init__(self, G, H_i, H, taps, references=1, update=1, max_rows=16, precision="float64",
-                 precondition=None):
+                 precondition=None, packed=None):
         if precision not in PRECISIONS:
             raise ValueError(f"precision {precision!r}: one of {', '.join(PRECISIONS)}")
         dt = PRECISIONS[precision]
@@ -72,6 +85,12 @@ class Felms:
         rows = int(max_rows)
         self.across = rows >= ACROSS_ROWS
         self.dtype = dt
+        if packed is None:
+            packed = self.across and min(max(int(update), 1), rows) >= gemm.tile_columns(dt) and gemm.suits_host()
+        if packed and not self.across:
+            raise ValueError(f"packed path matrices need the windows as columns ({ACROSS_ROWS} samples per call or "
+                             f"more), not {rows}")
+        self.packed = bool(packed)
         GH, Hm = self.layout(G, H_i, H)
         self.WmT = np.zeros((A, R * K), dt)
         self.GamT = np.zeros_like(self.WmT)
@@ -82,7 +101,8 @@ class Felms:
         self.zh = np.zeros((C, depth + rows), dt)
         self.eh = np.zeros((Mo, depth + rows), dt)
         self.xh = np.zeros((R, depth + rows), dt)
-        self.work = np.zeros(rows * max(L * C, J * Mo, K * R), dt)
+        nr = gemm.tile_columns(dt)  # the packed product's tiles read up to a tile past the windows
+        self.work = np.zeros(rows * max(L * C, J * Mo, K * R) + nr, dt)
         self.uo, self.eo, self.fo = np.zeros(rows * A, dt), np.zeros(rows * Mo, dt), np.zeros(rows * A, dt)
         self.ist = np.zeros(FELMS_SLOTS, np.int64)
         self.ist[ACROSS] = int(self.across)
@@ -90,10 +110,13 @@ class Felms:
         self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
         self.ist[PRECONDITION] = int(precondition is not None)
         self.ist[PRE_DELAY] = D
+        self.ist[PACKED] = int(self.packed)
+        pw = gemm.scratch_size(max(Mo, A), rows, dt) if self.packed else 0
         self.fh, self.fw = np.zeros((max(P.shape[0] - 1, 0), A), dt), np.zeros(3 * rows * A, dt)
         self.Q = np.eye(R * K, dtype=dt)  # the reference's equaliser, in the layout of WmT's columns (off: unused)
         self.arrays = kernels.FelmsArrays(GH, Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh, self.work,
-                                          self.uo, self.eo, self.fo, self.GtT, self.ist, P, self.fh, self.fw, self.Q)
+                                          self.uo, self.eo, self.fo, self.GtT, self.ist, P, self.fh, self.fw, self.Q,
+                                          *self.packed_copies(GH, Hm), np.zeros(pw, dt))
 
     @property
     def GH(self):
@@ -113,8 +136,15 @@ class Felms:
         if P.shape[0] - 1 != self.fh.shape[0] or D != self.delay:
             raise ValueError(f"a preconditioner of {P.shape[0]} taps and {D} samples of delay in a FELMS built for "
                              f"{self.fh.shape[0] + 1} and {self.delay}")
-        self.arrays = self.arrays._replace(GH=GH, Hm=Hm, P=P)
+        GHp, Hmp = self.packed_copies(GH, Hm)
+        self.arrays = self.arrays._replace(GH=GH, Hm=Hm, P=P, GHp=GHp, Hmp=Hmp)
         return self.arrays
+
+    def packed_copies(self, GH, Hm):
+        """GH's and Hm's packed copies (:func:`anc_audio.dsp.gemm.pack`; empty when not :attr:`packed`)."""
+        if not self.packed:
+            return np.zeros(0, self.dtype), np.zeros(0, self.dtype)
+        return gemm.pack(GH), gemm.pack(Hm)
 
     def layout(self, G, H_i, H):
         """GH and Hm for the paths G, H_i, H (lag-first), in this FELMS's layout (see the module); the

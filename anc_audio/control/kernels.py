@@ -29,9 +29,10 @@ from collections import namedtuple
 import numpy as np
 from numba import float32, float64, int64, njit, types, uint64
 
-from ..dsp import kernels as dsp
+from ..dsp import gemm, kernels as dsp
 from .slots import (  # noqa: F401 - the named slots, also read through this module
-    FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, EQUALISE, FELMS_SLOTS,
+    FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, EQUALISE, PACKED,
+    FELMS_SLOTS,
     MODE, ALPHA, GAMMA,
     GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, BLOCKS, STATE_SLOTS,
     NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW, IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST,
@@ -53,7 +54,7 @@ none), `ref_col` the reference's position in `in_cols` or REF_TONE / REF_NOISE; 
 Signals = namedtuple("Signals", "x u e")
 Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
 column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
-FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P fh fw Q")
+FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P fh fw Q GHp Hmp pw")
 FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid out by :class:`~.felms.Felms`."
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
@@ -164,7 +165,7 @@ def felms_arrays_type(t):
     """The numba type of FelmsArrays in precision `t` (float64 or float32)."""
     m, v = t[:, ::1], t[::1]
     return tuple_type(FelmsArrays, GH=m, Hm=m, WmT=m, GamT=m, zh=m, eh=m, xh=m, work=v, uo=v, eo=v, fo=v, GtT=m,
-                      ist=int64[::1], P=t[:, :, ::1], fh=m, fw=v, Q=m)
+                      ist=int64[::1], P=t[:, :, ::1], fh=m, fw=v, Q=m, GHp=v, Hmp=v, pw=v)
 
 
 @njit(**_OPTS)
@@ -228,9 +229,12 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
     ``ist[ACROSS]``) of a Toeplitz matrix, so that the windows of [p u] times
     GH are e, those of e times Hm are f and those of x times W are u. GH and
     Hm are stored transposed when ``ist[ACROSS]``: BLAS runs fastest that way
-    for many samples per product, the other way for few. `work` is scratch
-    for the windows, `uo`, `eo`, `fo` for the products (flat), GtT (A x K R)
-    for the block's gradient. `u_out`, `e_out` get u and e in float64.
+    for many samples per product, the other way for few. With
+    ``ist[PACKED]`` (across only) the two large products read GH's and Hm's
+    packed copies GHp, Hmp instead (:mod:`anc_audio.dsp.gemm`, scratch `pw`).
+    `work` is scratch for the windows (with a tile's room after them), `uo`,
+    `eo`, `fo` for the products (flat), GtT (A x K R) for the block's
+    gradient. `u_out`, `e_out` get u and e in float64.
     """
     GH, Hm, WmT, GamT, zh, eh, xh, work = fe.GH, fe.Hm, fe.WmT, fe.GamT, fe.zh, fe.eh, fe.xh, fe.work
     uo, eo, fo, GtT, ist = fe.uo, fe.eo, fe.fo, fe.GtT, fe.ist
@@ -278,7 +282,10 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
                 u_out[done + i, a] = v
         # e(n) = sum_j G_j p(n - j) + sum_j H_i,j u(n - j): the windows [p u](n-L+1) .. (n) and GH
         Z = _windows(zh, t0 - L + 1, L, rows, work, across)
-        _product(GH, Z, eo, rows, across)
+        if ist[PACKED] != 0:  # GH's packed copy (across only: Z's rows are the windows' lags)
+            gemm.product(fe.GHp, Mo, L * C, work, rows, rows, fe.pw, eo)
+        else:
+            _product(GH, Z, eo, rows, across)
         for i in range(rows):
             for m in range(Mo):
                 v = eo[_at(i, m, Mo, rows, across)]
@@ -289,7 +296,10 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
         if adapt != 0:
             # f(n) = sum_j H_j^T e(n - J + 1 + j): the windows e(n-J+1) .. e(n) and Hm
             Ew = _windows(eh, t0 - J + 1, J, rows, work, across)
-            _product(Hm, Ew, fo, rows, across)
+            if ist[PACKED] != 0:
+                gemm.product(fe.Hmp, A, J * Mo, work, rows, rows, fe.pw, fo)
+            else:
+                _product(Hm, Ew, fo, rows, across)
             if ist[PRECONDITION] != 0:
                 _precondition(fe, rows, across)
             # gradient sum_n f(n) x(n - J + 1 - D - k)^T, D the preconditioner's delay: f and the windows

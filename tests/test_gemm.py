@@ -1,0 +1,74 @@
+"""The packed matrix product (anc_audio.dsp.gemm) against NumPy's."""
+
+import numpy as np
+import pytest
+
+from anc_audio.dsp import gemm
+
+
+def run(A, B, ldb=None, pad=np.nan):
+    """gemm.product of A and B, B's rows `ldb` apart in a flat array with a tile of `pad` after it."""
+    M, K = A.shape
+    N = B.shape[1]
+    ldb = ldb or N
+    dt = A.dtype
+    flat = np.full(K * ldb + gemm.tile_columns(dt), pad, dt)
+    flat[:K * ldb].reshape(K, ldb)[:, :N] = B
+    out = np.full(M * N + 5, 7.0, dt)  # past M N: nothing written
+    scratch = np.full(gemm.scratch_size(M, N, dt), np.nan, dt)
+    gemm.product(gemm.pack(A), M, K, flat, ldb, N, scratch, out)
+    assert np.all(out[M * N:] == 7.0)
+    return out[:M * N].reshape(M, N)
+
+
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-13), (np.float32, 2e-5)])
+@pytest.mark.parametrize("M, K, N, ldb", [(1, 1, 1, None), (7, 5, 3, None), (6, 1025, 16, None), (13, 2000, 17, 23),
+                                          (5, 3000, 40, None), (50, 4100, 8, 9)])
+def test_the_packed_product_equals_numpy(dtype, tol, M, K, N, ldb):
+    """Rows of A not a whole number of tiles, K across several k blocks and not a whole one, N not a whole number
+    of tile columns, B's rows further apart than N: NaN beyond B's columns stays in the columns dropped."""
+    rng = np.random.default_rng(M * K + N)
+    A, B = rng.standard_normal((M, K)).astype(dtype), rng.standard_normal((K, N)).astype(dtype)
+    ref = A.astype(float) @ B.astype(float)
+    assert np.abs(run(A, B, ldb) - ref).max() <= tol * np.abs(ref).max()
+
+
+def test_the_packed_layout_is_k_blocks_of_panels_of_mr_rows():
+    M, K = 8, gemm.block_k(np.float32) + 3
+    A = np.arange(M * K, dtype=np.float32).reshape(M, K)
+    Ap = gemm.pack(A)
+    mr, kc = gemm.MR, gemm.block_k(np.float32)
+    assert Ap.size == 2 * mr * K  # two panels, the second zero-padded
+    assert Ap[1] == A[1, 0] and Ap[mr] == A[0, 1]  # panel 0, k 0: rows 0 .. MR-1; then k 1
+    assert Ap[mr * kc] == A[mr, 0] and Ap[mr * kc + 2] == 0.0  # panel 1: rows 6, 7 and padding
+    assert Ap[2 * mr * kc] == A[0, kc]  # the second k block
+
+
+def test_a_nan_or_inf_in_the_operands_reaches_only_its_outputs():
+    """The fused multiply-adds keep NaN and Inf as a product does (the FELMS's watchdog looks for them)."""
+    A, B = np.ones((6, 10)), np.ones((10, 16))
+    B[3, 5], B[4, 7] = np.nan, np.inf
+    A[2, 1] = np.nan
+    C = run(A, B, pad=0.0)
+    assert np.isnan(C[:, 5]).all() and np.isinf(C[[0, 1, 3, 4, 5], 7]).all() and np.isnan(C[2]).all()
+    others = np.delete(np.delete(C, 2, axis=0), [5, 7], axis=1)
+    assert np.all(others == 10.0)
+
+
+def test_the_felms_packs_its_paths_where_the_products_are_wide_and_the_core_suits_the_tile(monkeypatch):
+    from anc_audio.control.felms import Felms
+
+    rng = np.random.default_rng(0)
+    G, H_i, H = (rng.standard_normal((3, 2, n)) for n in (3, 2, 2))
+
+    def packed(update, rows, suits=True, precision="float64"):
+        monkeypatch.setattr(gemm, "suits_host", lambda: suits)
+        return Felms(G, H_i, H, 4, update=update, max_rows=rows, precision=precision).packed
+
+    assert packed(8, 64) and packed(32, 64) and packed(16, 16, precision="float32")
+    assert not packed(4, 64)  # fewer samples per product than a tile's 8 float64 columns
+    assert not packed(8, 64, precision="float32")  # ... or its 16 float32 ones
+    assert not packed(32, 8)  # the windows are rows
+    assert not packed(32, 64, suits=False)
+    with pytest.raises(ValueError, match="packed path matrices need the windows as columns"):
+        Felms(G, H_i, H, 4, update=16, max_rows=8, packed=True)
