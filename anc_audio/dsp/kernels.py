@@ -25,7 +25,6 @@ Interpolation = namedtuple("Interpolation", "poly factor hist state out work")
 Interpolation.__doc__ = "The arguments of :func:`interpolate` after its input and frame count."
 
 _OPTS = dict(nogil=True, cache=True)  # never fastmath: it would hide a NaN from a diverging filter
-DECIMATE_GROUP = 16  # outputs per matrix product in decimate
 
 
 @njit(int64(float32[:, :], int64[:], float32[::1], int64, float32[:, ::1], int64[:], float64[:, ::1],
@@ -39,23 +38,29 @@ def decimate(x, cols, h_rev, factor, buf, state, y, work):
 
     `buf` is a linear history (rows: samples, oldest first; the first
     ``state[0]`` filled, at least N - 1; when a block does not fit, its last
-    N - 1 rows move to the top). Every DECIMATE_GROUP outputs are one matrix
-    product (BLAS): a banded matrix, built in `work` with the time-reversed
-    filter ``h_rev`` in row m where output m's window ends, times the span of
-    rows the group covers. The history and the product are in float32, the
-    precision of the samples (the sums differ from float64 ones by about
-    1e-7 of the signal); the outputs are float64.
+    N - 1 rows move to the top). Each row of the span that the block's
+    outputs cover is read once and added, times its tap, to every output
+    whose window holds it (about N / factor of them): the outputs' sums, in
+    `work` (outputs x channels), stay in the caches while the rows stream
+    past, in loops over the channels that LLVM vectorises; no multiply-add
+    is spent on a zero. (Before: banded matrix products of 16 outputs,
+    1.8 times the multiply-adds, and BLAS packing the span at every call:
+    on paper-config1's 379 inputs 1.21 against 0.99 ms per 1280-frame
+    block, paper-config2's 113 0.110 against 0.073 ms per 256 frames,
+    paper-config3's 35 0.054 against 0.063; medians in one process.) The history and the sums are in
+    float32, the precision of the samples (they differ from float64 ones by
+    about 1e-7 of the signal); the outputs are float64.
     """
     n_taps = h_rev.shape[0]
     frames = x.shape[0]
     filled = state[0]
     phase = state[1]
+    C = cols.shape[0]
     if filled + frames > buf.shape[0]:
         for r in range(n_taps - 1):
-            for c in range(cols.shape[0]):
+            for c in range(C):
                 buf[r, c] = buf[filled - n_taps + 1 + r, c]
         filled = n_taps - 1
-    C = cols.shape[0]
     c0 = cols[0] if C > 0 else 0
     run = C > 0 and cols[C - 1] - c0 == C - 1  # consecutive columns (ascending, each once): copy slices
     for c in range(1, C):
@@ -68,24 +73,23 @@ def decimate(x, cols, h_rev, factor, buf, state, y, work):
                 buf[filled + i, c] = x[i, cols[c]]
     first = (factor - phase) % factor  # frame of the block's first output
     count = 0 if first >= frames else (frames - 1 - first) // factor + 1
-    for m0 in range(0, count, DECIMATE_GROUP):  # a group of outputs per product: the band stays dense
-        m1 = min(m0 + DECIMATE_GROUP, count)
-        last = first + (m1 - 1) * factor  # frame of the group's newest output
-        span = (m1 - 1 - m0) * factor + n_taps
-        top = filled + last  # its buffer row
-        g = m1 - m0
-        T = work[:g * span].reshape((g, span))
-        for m in range(m0, m1):
-            end = first + m * factor - last + span  # output m's window ends before this column
-            for j in range(span):
-                T[m - m0, j] = 0.0
-            for j in range(n_taps):
-                T[m - m0, end - n_taps + j] = h_rev[j]
-        Y = work[g * span:g * span + g * cols.shape[0]].reshape((g, cols.shape[0]))
-        np.dot(T, buf[top + 1 - span:top + 1], Y)
-        for m in range(g):
-            for c in range(cols.shape[0]):
-                y[m0 + m, c] = Y[m, c]
+    sums = work[:count * C].reshape((count, C))
+    for m in range(count):
+        for c in range(C):
+            sums[m, c] = 0.0
+    newest = filled + first  # buffer row of the first output's newest sample; output m's is factor m later
+    for r in range(newest - n_taps + 1, newest + (count - 1) * factor + 1):
+        row = buf[r]
+        m_lo = (r - newest + factor - 1) // factor if r > newest else 0  # the outputs whose windows hold row r
+        m_hi = min(count - 1, (r - newest + n_taps - 1) // factor)
+        for m in range(m_lo, m_hi + 1):
+            tap = h_rev[r - newest - m * factor + n_taps - 1]
+            acc = sums[m]
+            for c in range(C):
+                acc[c] += tap * row[c]
+    for m in range(count):
+        for c in range(C):
+            y[m, c] = sums[m, c]
     state[0] = filled + frames
     state[1] = (phase + frames) % factor
     return count

@@ -61,8 +61,7 @@ class Decimator:
         self.max_frames = int(max_frames)
         self._h_rev = np.ascontiguousarray(self.h[::-1], np.float32)
         self._buf = np.zeros((len(self.h) - 1 + 2 * self.max_frames, len(self.columns)), np.float32)
-        group = kernels.DECIMATE_GROUP
-        self._work = np.zeros(group * ((group - 1) * self.factor + len(self.h) + len(self.columns)), np.float32)
+        self._work = np.zeros((self.max_frames // self.factor + 1) * len(self.columns), np.float32)  # the sums
         self._state = np.array([len(self.h) - 1, 0], np.int64)  # rows filled (silence before), phase
         self._out = np.zeros((self.max_frames // self.factor + 1, len(self.columns)))
 
