@@ -248,3 +248,22 @@ def test_the_input_watch_takes_each_inputs_extremes_and_passes_over_a_nan(frames
     want_hi = np.nanmax(np.vstack([raw[:frames], np.full((1, 9), -np.inf, np.float32)]), axis=0)
     want_lo = np.nanmin(np.vstack([raw[:frames], np.full((1, 9), np.inf, np.float32)]), axis=0)
     assert np.array_equal(hi, want_hi) and np.array_equal(lo, want_lo)
+
+
+def test_paths_swapped_into_a_packed_felms_are_those_its_products_read(case):
+    """with_paths packs the new GH and Hm too: the packed FELMS goes on as the BLAS one does, and differently from
+    one whose paths stayed."""
+    p, x, G, H_i, H, W0 = case
+    new = (-0.5 * G, 0.7 * H_i[:, :, ::-1], H[::-1])
+    runs = {}
+    for packed, swap in ((False, True), (True, True), (True, False)):
+        fe = Felms(G, H_i, H, K, R, update=16, max_rows=64, packed=packed)
+        fe.W = W0
+        u1, e1 = fe.run(p[:3000], x[:3000], 1e-3, 0.9999)
+        if swap:
+            fe.with_paths(*new)
+        u2, e2 = fe.run(p[3000:], x[3000:], 1e-3, 0.9999)
+        runs[packed, swap] = np.r_[u1, u2], np.r_[e1, e2]
+    for a, b in zip(runs[True, True], runs[False, True]):
+        assert np.abs(a - b).max() < 1e-9
+    assert np.abs(runs[True, True][1] - runs[True, False][1]).max() > 1e-2
