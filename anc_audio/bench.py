@@ -158,7 +158,8 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
         operations per second), ``gemm_fraction`` (of the one-thread square matrix product's GFLOP/s in
         the case's precision, ``gemm_peak_gflops``, timed in turn with the block: the median of the
         repeats' ratios), ``felms_us_per_sample``, ``numpy_us_per_sample``, ``numpy_ratio`` (NumPy
-        per-sample FELMS over this FELMS), and the setup.
+        per-sample FELMS over this FELMS), ``products`` (the FELMS's two large products through its packed
+        path matrices, "packed", or OpenBLAS, "blas"; see :mod:`anc_audio.dsp.gemm`), and the setup.
     """
     ch, ctl = rig.channels, rig.control
     paths = paths or synthetic_paths(rig)
@@ -216,7 +217,8 @@ def controller_case(rig, paths=None, repeats=7, numpy_samples=None):
             "core_fraction": s_block / (block / rig.device.samplerate_hz), "gflops": flops / s_block / 1e9,
             "felms_us_per_sample": s_felms * 1e6, "numpy_us_per_sample": np_us,
             "numpy_ratio": np_us / (s_felms * 1e6), "gemm_fraction": fraction,
-            "gemm_peak_gflops": float(np.median([gemm_flops / g for g in gemm_runs])) / 1e9, "state_after": c.mode}
+            "gemm_peak_gflops": float(np.median([gemm_flops / g for g in gemm_runs])) / 1e9, "state_after": c.mode,
+            "products": "packed" if fe.packed else "blas"}
 
 
 def check_adapting(controller, w_before, name):

@@ -269,6 +269,8 @@ def print_bench(res):
     Console(width=max(console.width, 160)).print(t)  # a narrow terminal or a pipe would cut the figures
     peaks = ", ".join(f"{k} {v:.1f}" for k, v in res["gemm_peak_gflops_by_precision"].items())
     print(f"one-thread GEMM peak (numpy matmul 1024^3): {peaks} GFLOP/s")
+    print("the FELMS's large products: " + ", ".join(
+        f"{c['name']} {'packed path matrices' if c['products'] == 'packed' else 'OpenBLAS'}" for c in res["cases"]))
     if res.get("simulator_realtime_factor") is not None:
         s = res["simulator"]
         print(f"loopback simulator ({s['rig']}, block {s['blocksize']}): real-time factor {s['median']:.1f} "
