@@ -399,6 +399,17 @@ def write_records(result, folder):
     result.summary["figure"] = str(run_figure(result, folder / "run.png"))
 
 
+def output_peak_line(peaks, actuators, limit):
+    """The live table's line on the loudspeakers: the loudest one in the last block (its number, output channel
+    and peak) against the output limit, in dB re full scale; "AT THE LIMIT" once the limit clips it."""
+    lim = f"the limit {20 * np.log10(limit):.1f} dBFS"
+    a = int(np.argmax(peaks)) if len(peaks) else -1
+    if a < 0 or not peaks[a] > 0.0:
+        return f"loudspeakers silent ({lim})"
+    line = f"loudest loudspeaker {a + 1} (output {actuators[a]}): peak {20 * np.log10(peaks[a]):.1f} dBFS of {lim}"
+    return line + (" - AT THE LIMIT" if peaks[a] >= limit else "")
+
+
 class _Live:
     """The live terminal table (rich), redrawn a few times a second from the kernel's log and recordings."""
 
@@ -443,6 +454,7 @@ class _Live:
         title = (f"{ctl.rig.name}  t = {ctl.block * ctl.block_s:5.1f} s  state: {ctl.mode}"
                  f"{' (' + ctl.reason + ')' if ctl.reason else ''}  load {load:4.1f} %  xruns {ctl.xruns}  "
                  f"|W| {np.sqrt(row[LOG_FIELDS.index('w_norm2')]):.3g}")
+        title += "\n" + output_peak_line(ctl.peaks, ctl.rig.channels.actuators, ctl.settings.output_limit)
         faults = self.inputs.active()
         if faults:
             title += "\nfaults: " + ", ".join(faults)

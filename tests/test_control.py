@@ -311,3 +311,11 @@ def test_convergence_of_a_noise_reference_reads_its_level_over_seconds():
     assert converged_after_s(ctl, 5.0) > 30.0  # block by block: the whole run
     log[:, kernels.LOG_E_POWER] = level  # a tone's level is steady block by block
     assert 4.0 <= converged_after_s(ctl, 5.0) <= 4.2
+
+
+def test_the_live_line_names_the_loudest_loudspeaker_and_says_when_the_limit_clips_it():
+    line = monitor.output_peak_line(np.array([0.1, 0.25, 0.05]), [3, 4, 5], 0.5)
+    assert line == "loudest loudspeaker 2 (output 4): peak -12.0 dBFS of the limit -6.0 dBFS"
+    assert monitor.output_peak_line(np.array([0.1, 0.5]), [1, 2], 0.5).endswith(
+        "loudest loudspeaker 2 (output 2): peak -6.0 dBFS of the limit -6.0 dBFS - AT THE LIMIT")
+    assert monitor.output_peak_line(np.zeros(3), [1, 2, 3], 1.0) == "loudspeakers silent (the limit 0.0 dBFS)"
