@@ -20,8 +20,9 @@ tile's columns on a core that suits it, the two large products (e from GH,
 f from Hm) read packed copies of GH and Hm (:mod:`anc_audio.dsp.gemm`: the
 paths stay, so they are packed once, where BLAS packs them at every call):
 on paper-config1 the two ran at 90 and 84 GFLOP/s against BLAS's 62 and 59.
-The plain GH and Hm stay beside them (twice the paths' memory) for the
-products of fewer samples.
+Calls of fewer samples run the same tiles (padded). The plain GH and Hm
+stay beside them (twice the paths' memory), read only where the products
+run through BLAS.
 
 :class:`Felms` builds that once, preallocates the histories and scratch for
 `max_rows` control samples per call, and hands the kernel its arguments
