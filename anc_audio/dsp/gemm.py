@@ -29,14 +29,27 @@ VECTOR_BYTES = 32  # AVX2
 PANEL_BYTES = 24576  # a panel of A (MR x block_k) stays in a 32 KiB L1 while both column tiles read it
 
 
+@njit(cache=True)
+def _block(itemsize):
+    """The k block of the packing for elements of `itemsize` bytes: MR rows of it fill PANEL_BYTES (one
+    definition for the packer and the product, which must agree)."""
+    return PANEL_BYTES // (MR * itemsize)
+
+
+@njit(cache=True)
+def _columns(itemsize):
+    """Columns of B (and C) per register tile for elements of `itemsize` bytes: two vectors."""
+    return 2 * VECTOR_BYTES // itemsize
+
+
 def block_k(dtype):
-    """The k block of the packing for `dtype`: MR rows of it fill PANEL_BYTES."""
-    return PANEL_BYTES // (MR * np.dtype(dtype).itemsize)
+    """The k block of the packing for `dtype`."""
+    return _block(np.dtype(dtype).itemsize)
 
 
 def tile_columns(dtype):
-    """Columns of B (and C) per register tile: two vectors."""
-    return 2 * VECTOR_BYTES // np.dtype(dtype).itemsize
+    """Columns of B (and C) per register tile for `dtype`."""
+    return _columns(np.dtype(dtype).itemsize)
 
 
 def suits_host():
@@ -135,8 +148,8 @@ def product(Ap, M, K, B, ldb, N, scratch, out):
     rows `ldb` apart in a flat array. The tiles cover N rounded up to whole tiles: they read B up to
     ``tile_columns - N`` elements past row K - 1's last (the caller leaves that much room after B) and what
     they compute there is dropped. `scratch` holds :func:`scratch_size` elements."""
-    nr = 2 * VECTOR_BYTES // Ap.itemsize
-    kc = PANEL_BYTES // (MR * Ap.itemsize)
+    nr = _columns(Ap.itemsize)
+    kc = _block(Ap.itemsize)
     panels = (M + MR - 1) // MR
     n_pad = (N + nr - 1) // nr * nr
     if K == 0:
