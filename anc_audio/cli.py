@@ -43,10 +43,10 @@ def write_json(path, data):
     """Write a JSON summary atomically."""
     if not path:
         return
-    from .files import describe, plain, write_text_atomic
+    from .files import describe, finite_or_null, plain, write_text_atomic
 
     try:
-        write_text_atomic(path, json.dumps(plain(data), indent=2) + "\n")
+        write_text_atomic(path, json.dumps(finite_or_null(plain(data)), indent=2, allow_nan=False) + "\n")
     except OSError as exc:
         raise AncError(f"{path}: cannot write the --json file: {describe(exc)}") from None
 
@@ -202,6 +202,9 @@ def _prompter(args):
     return prompt
 
 
+CALIBRATOR_MIN_HZ = 20.0  # the probe's take holds at least 20 of its periods a second
+
+
 def _check_calibrator(args, r):
     """A calibrator's level and frequency, refused before any take when no calibrator gives them."""
     import math
@@ -215,9 +218,9 @@ def _check_calibrator(args, r):
                        "as a rule)")
     hz = 1000.0 if args.calibrator_hz is None else args.calibrator_hz
     nyquist = r.device.samplerate_hz / 2
-    if not (math.isfinite(hz) and 0 < hz < 0.9 * nyquist):
-        raise AncError(f"--calibrator-hz {hz:g}: must be above 0 and below {0.9 * nyquist:g} Hz (0.9 x the "
-                       "device's Nyquist frequency)")
+    if not (math.isfinite(hz) and CALIBRATOR_MIN_HZ <= hz < 0.9 * nyquist):
+        raise AncError(f"--calibrator-hz {hz:g}: a calibrator's tone is {CALIBRATOR_MIN_HZ:g} Hz to {0.9 * nyquist:g} "
+                       "Hz (0.9 x the device's Nyquist frequency); 250 or 1000 Hz as a rule")
     args.calibrator_hz = hz
 
 
@@ -282,7 +285,7 @@ def cmd_identify(args):
             raise AncError("identify --from FILE needs --rig RIG (and --out DIR, not a folder to identify again)")
         r = load_rig(args.rig)
         folder = Path(args.out) if args.out else Path("calibrate") / r.name
-        cal = identify_from(args.source, r, folder, lam=args.lam)
+        cal = identify_from(args.source, r, folder, lam=args.lam, replace_measured=args.out is not None)
     else:
         if args.folder is None or args.rig is not None or args.out is not None:
             raise AncError("identify FOLDER identifies a calibration folder again; --rig and --out go with --from")
@@ -316,6 +319,7 @@ def _run(args, r, cal, backend):
     from .errors import ControlError
     from .files import check_destination
     from .report import print_run
+    from .signals import Held
 
     out = _run_folder(args, r)
     check_destination(out, 8 << 20, "run folder", ControlError)  # before the run, not after it
@@ -328,11 +332,12 @@ def _run(args, r, cal, backend):
         cal = at_temperature(cal, args.temperature)
         print(f"calibration warped from {measured:g} to {args.temperature:g} degC (speed of sound "
               f"{speed_of_sound(measured):.1f} -> {speed_of_sound(args.temperature):.1f} m/s)")
-    result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, after_s=args.after,
-                         step=args.step,
-                         display=not args.no_display, out_dir=out, events=_events(args, r))
-    print_run(result.summary)
-    write_json(args.json, result.summary)
+    with Held() as held:  # from the end of the stream: the evaluation, the records, the summary and --json whole
+        result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, after_s=args.after,
+                             step=args.step, display=not args.no_display, out_dir=out, events=_events(args, r),
+                             held=held)
+        print_run(result.summary)
+        write_json(args.json, result.summary)
     if result.exit_code == monitor.EXIT_DIVERGED:
         print(f"anc-audio: the controller diverged ({result.summary['reason']}): output faded, W reset",
               file=sys.stderr)
@@ -478,11 +483,60 @@ def build_parser():
 
 
 def _check_outputs(args):
-    """Refuse, before any work, a --json file that could not be written at the end."""
+    """Refuse, before any work, a --json file that could not be written at the end, and an output that would
+    land on an input, on another output, or inside a calibration folder the command does not write
+    (:mod:`~anc_audio.destinations`)."""
+    from . import destinations as d
     from .files import check_destination
 
     if getattr(args, "json", None):
         check_destination(args.json, what="--json file", file=True)
+    rigs = getattr(args, "rig", None)
+    rigs = [rigs] if isinstance(rigs, str) else list(rigs or [])
+    if getattr(args, "simulator", None) and not getattr(args, "no_simulator", False):
+        rigs.append(args.simulator)
+    inputs, names = [], []
+    for name in rigs:
+        try:
+            path = resolve_rig(name)
+        except AncError:
+            continue  # the command says so
+        inputs.append(d.Input("the rig file", path))
+        names.append(path)
+    if getattr(args, "events", None):
+        inputs.append(d.Input("the --events file", Path(args.events)))
+    if getattr(args, "calibration", None):
+        inputs.append(d.Input("the calibration folder", Path(args.calibration), folder=True))
+    if getattr(args, "folder", None):
+        inputs.append(d.Input("the calibration folder", Path(args.folder), folder=True))
+    source = getattr(args, "source", None)
+    if source:
+        inputs.append(d.Input("the --from measurements", Path(source), folder=Path(source).is_dir()))
+    outputs = [d.Output("--json", Path(args.json))] if getattr(args, "json", None) else []
+    if getattr(args, "sofa", None):
+        sofa = Path(args.sofa)
+        outputs += [d.Output("--sofa", sofa), d.Output("--sofa", sofa.with_name(sofa.stem + "-ir" + (sofa.suffix or
+                                                                                                  ".sofa")))]
+    if getattr(args, "wav", None):
+        outputs.append(d.Output("--wav", Path(args.wav), d.REPLACED))
+    writes = []
+    if args.command in ("calibrate", "identify"):  # the calibration folder the command writes
+        writes = [Path(args.out)] if args.out else [Path(args.folder)] if getattr(args, "folder", None) else []
+        if not writes and names:
+            writes = [Path("calibrate") / _rig_name(names[0])]
+    elif getattr(args, "out", None):  # run, demo, study: a folder of results made inside --out
+        outputs.append(d.Output("--out", Path(args.out), d.FOLDER))
+    d.check(inputs, outputs, writes)
+
+
+def _rig_name(path):
+    """The name of the rig in file `path` (its file name where it cannot be read: the command says why)."""
+    from . import rig
+
+    try:
+        return rig.load(path).name
+    except AncError:
+        return Path(path).stem
 
 
 def main(argv=None):
@@ -498,7 +552,8 @@ def main(argv=None):
             raise
         code, message = 1, f"anc-audio: error: {exc}\n"
     except KeyboardInterrupt as exc:  # a take's Interrupted says which signal, after its fade-out
-        code, message = 128 + getattr(exc, "signum", 2), "Interrupted by user\n"
+        note = getattr(exc, "note", None)
+        code, message = 128 + getattr(exc, "signum", 2), f"Interrupted by user{f' ({note})' if note else ''}\n"
     if message:
         sys.stderr.write(message)
     if argv is None:

@@ -9,16 +9,56 @@ SCHEDULER_HELP = ("a dask.distributed scheduler (tcp://host:8786) whose workers 
                   "the cases (study) instead of this machine's cores; its workers need anc-audio installed")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with the command line's own error form: one line, ``anc-audio: error: ...``, exit status 1."""
+
+    def error(self, message):
+        import sys
+
+        cmd = self.prog.split(" ", 1)[1] + ": " if " " in self.prog else ""
+        sys.stderr.write(f"anc-audio: error: {cmd}{message}\n")
+        sys.exit(1)
+
+
+def number(unit="", low=None, high=None, open_low=False, integer=False):
+    """An argparse type: a finite number (a whole one with `integer`) in [low, high] (low excluded with
+    `open_low`), checked as a rig key is, `unit` quoted in the message."""
+    u = f" {unit}" if unit else ""
+
+    def parse(text):
+        import math
+
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a {'whole number' if integer else 'number'}"
+                                             f"{' of' + u if u else ''}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{value}{u} is not finite")
+        if low is not None and (value < low or (open_low and value == low)):
+            raise argparse.ArgumentTypeError(f"{value:g}{u} must be {'above' if open_low else 'at least'} {low:g}{u}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"{value:g}{u} must be at most {high:g}{u}")
+        return value
+
+    return parse
+
+
+_relative = number("relative to the largest singular value", low=0.0, high=1e6)
+
+
 def _lambda_arg(text):
     if text in ("none", "gcv", "auto"):
         return text
     try:
-        value = float(text)
+        float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not auto, none, gcv or a number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value:g} must not be negative")
-    return value
+    return _relative(text)
+
+
+def _taps_arg(text):
+    return text if text == "rig" else str(number("taps", low=1, high=4096, integer=True)(text))
 
 
 def _celsius(text):
@@ -27,18 +67,23 @@ def _celsius(text):
         t = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of degC") from None
-    if not -50.0 <= t <= 60.0:
+    if not -50.0 <= t <= 60.0:  # (nan fails both)
         raise argparse.ArgumentTypeError(f"{t:g} degC is not an air temperature (-50 to 60)")
     return t
 
 
+MAX_RUN_S = 1e7  # about 116 days: a run's memory does not grow with its length, its log on disk does
+
+
 def _run_args(p):
-    p.add_argument("--duration", type=float, default=40.0, metavar="S", help="seconds in all (default 40)")
-    p.add_argument("--before", type=float, default=5.0, metavar="S",
+    p.add_argument("--duration", type=number("s", low=0.0, high=MAX_RUN_S, open_low=True), default=40.0, metavar="S",
+                   help="seconds in all (default 40)")
+    p.add_argument("--before", type=number("s", low=0.0, high=MAX_RUN_S, open_low=True), default=5.0, metavar="S",
                    help="seconds without control first, the reference (default 5)")
-    p.add_argument("--after", type=float, default=5.0, metavar="S",
+    p.add_argument("--after", type=number("s", low=0.0, high=MAX_RUN_S, open_low=True), default=5.0, metavar="S",
                    help="the last seconds of the run, evaluated as converged (default 5)")
-    p.add_argument("--step", type=float, default=None, help="FELMS step (default: the rig's control.step)")
+    p.add_argument("--step", type=number(low=0.0, open_low=True), default=None,
+                   help="FELMS step (default: the rig's control.step)")
     p.add_argument("--fast", action="store_true", help="simulator: as fast as the CPU allows, not paced")
     p.add_argument("--no-display", action="store_true", help="no live table")
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the log and the figure (default runs)")
@@ -89,7 +134,7 @@ def _with_debug(add_parser):
 
 def build_parser(commands):
     """The parser of every command; `commands` maps each name to the function that runs it (args -> exit code)."""
-    parser = argparse.ArgumentParser(prog="anc-audio", description=HELP, epilog=EPILOG,
+    parser = Parser(prog="anc-audio", description=HELP, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -111,15 +156,17 @@ def build_parser(commands):
 
     p = sub.add_parser("study", help="the paper's numerical study: estimation, optimal control, far field")
     p.add_argument("rig", nargs="+", help="rig files or names of bundled rigs (each needs a scene)")
-    p.add_argument("--frequency", type=float, nargs="+", metavar="HZ", help="default: each rig's control tones")
+    p.add_argument("--frequency", type=number("Hz", low=0.0, open_low=True), nargs="+", metavar="HZ",
+                   help="default: each rig's control tones")
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="auto",
                    help="Tikhonov lambda for G: auto (default: calibrate's rule, against the noise the rig's "
                         "calibration will measure), gcv, none or a number relative to the largest singular value")
-    p.add_argument("--effort", type=float, default=None,
+    p.add_argument("--effort", type=number(low=0.0, open_low=True, high=1e3), default=None,
                    help="effort weighting of the optimal control, relative to s_max(H)^2 (default 1e-6)")
-    p.add_argument("--inner-subset", type=int, default=0, metavar="N",
+    p.add_argument("--inner-subset", type=number("mics", low=0, integer=True), default=0, metavar="N",
                    help="also estimate from N inner mics spread over the set (the sensors-per-wavelength rule)")
-    p.add_argument("--workers", type=int, default=0, help="parallel jobs (default: one per core)")
+    p.add_argument("--workers", type=number("workers", low=0, high=1024, integer=True), default=0,
+                   help="parallel jobs (default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS", help=SCHEDULER_HELP)
     p.add_argument("--out", default="runs", metavar="DIR", help="folder for the figures (default: runs)")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
@@ -145,9 +192,10 @@ def build_parser(commands):
                                      "(delay, polarity), mismatches with the rig's channel map")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
     p.add_argument("--yes", action="store_true", help="answer the prompts for scripts")
-    p.add_argument("--calibrator", type=float, metavar="DB", help="then read a sound calibrator of DB dB SPL "
+    p.add_argument("--calibrator", type=number("dB SPL", low=70.0, high=140.0), metavar="DB",
+                   help="then read a sound calibrator of DB dB SPL "
                    "(e.g. 94) held on one mic at a time: each mic's sensitivity, for device.mic_sensitivity")
-    p.add_argument("--calibrator-hz", type=float, default=None, metavar="HZ",
+    p.add_argument("--calibrator-hz", type=number("Hz", low=0.0, open_low=True), default=None, metavar="HZ",
                    help="the calibrator's frequency (default 1000)")
     p.add_argument("--calibration", metavar="DIR", help="compare the wiring with what this calibration of the rig "
                    "measured (default: calibrate/NAME where it holds one that matches the rig; else the rig's "
@@ -194,12 +242,15 @@ def build_parser(commands):
     p.add_argument("rig", nargs="*", default=[],
                    help="rigs to time besides the paper's three configurations (their channel counts, rates, "
                         "block size, update block and precision)")
-    p.add_argument("--taps", default="32", metavar="N",
+    p.add_argument("--taps", type=_taps_arg, default="32", metavar="N",
                    help="taps of the paths and the control filters (default 32; 'rig': each rig's own)")
-    p.add_argument("--update", type=int, metavar="N", help="override control.update (samples per W update)")
+    p.add_argument("--update", type=number("control samples", low=1, high=65536, integer=True), metavar="N",
+                   help="override control.update (samples per W update)")
     p.add_argument("--precision", choices=("float64", "float32"), help="override control.precision")
-    p.add_argument("--block", type=int, metavar="FRAMES", help="override device.blocksize")
-    p.add_argument("--repeats", type=int, default=7, help="timed repeats per case (medians; default 7)")
+    p.add_argument("--block", type=number("frames", low=1, high=16384, integer=True), metavar="FRAMES",
+                   help="override device.blocksize")
+    p.add_argument("--repeats", type=number("repeats", low=1, high=1000, integer=True), default=7,
+                   help="timed repeats per case (medians; default 7)")
     p.add_argument("--simulator", default="paper-config3", metavar="RIG",
                    help="rig whose loopback simulator is timed (default paper-config3)")
     p.add_argument("--no-simulator", action="store_true", help="skip the simulator")
@@ -214,7 +265,8 @@ def build_parser(commands):
     p.add_argument("rig", help="rig file, or the name of a bundled rig (needs a scene)")
     p.add_argument("--name", default="anc-sim", help="JACK client and device name (default: anc-sim)")
     p.add_argument("--no-noise", action="store_true", help="no background or microphone noise")
-    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (default: "
+    p.add_argument("--duration", type=number("s", low=0.0, high=MAX_RUN_S), default=0.0, metavar="S",
+                   help="stop after S seconds (default: "
                    "run until Ctrl+C)")
     p.set_defaults(func=commands["sim-jack"])
     return parser

@@ -8,6 +8,14 @@ import numpy as np
 P_REF = 20e-6  # Pa
 
 
+def _save(fig, path, dpi):
+    """Save `fig` as the PNG `path` whole or not at all."""
+    from .files import replacing
+
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+
+
 def _db(p_pa):
     """Level in dB SPL of peak amplitudes (RMS = peak / sqrt 2)."""
     return 20 * np.log10(np.maximum(np.asarray(p_pa) / np.sqrt(2), 1e-12) / P_REF)
@@ -72,7 +80,7 @@ def study_figure(result, path):
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
+    _save(fig, path, 80)
     return path
 
 
@@ -97,7 +105,7 @@ def calibration_figures(cal, folder):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(folder / "lambda.png", dpi=110)
+    _save(fig, folder / "lambda.png", 110)
 
     s, est = cal.scattered_primary()
     mics = np.arange(1, len(s) + 1)
@@ -116,7 +124,7 @@ def calibration_figures(cal, folder):
     b.set_xlabel("outer mic")
     b.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(folder / "scattered.png", dpi=110)
+    _save(fig, folder / "scattered.png", 110)
 
 
 def run_figure(result, path):
@@ -168,5 +176,5 @@ def run_figure(result, path):
     b.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    _save(fig, path, 110)
     return path

@@ -6,6 +6,7 @@ destination is checked before minutes of measurement are spent on it
 one line naming the path.
 """
 
+import contextlib
 import os
 import secrets
 import shutil
@@ -28,6 +29,18 @@ def plain(v):
         return plain(v.tolist())
     if isinstance(v, np.generic):
         return v.item()
+    return v
+
+
+def finite_or_null(v):
+    """Plain data (:func:`plain`) with every NaN and infinity as None: JSON's null, which strict readers take
+    (they refuse NaN and Infinity)."""
+    if isinstance(v, dict):
+        return {k: finite_or_null(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [finite_or_null(x) for x in v]
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
     return v
 
 
@@ -94,12 +107,14 @@ def check_destination(path, need_bytes=0, what="folder", error=AncError, file=Fa
                         "free some space or choose another place")
 
 
-def write_text_atomic(path, text):
-    """Write `text` to `path` whole or not at all (a temporary file beside it is renamed over it)."""
+@contextlib.contextmanager
+def replacing(path):
+    """A temporary name beside `path` (same suffix: writers that go by it still do) to write to; it replaces
+    `path` when the block ends, and is removed when the block fails: `path` is written whole or not at all."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(3)}")
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}-{secrets.token_hex(3)}{path.suffix}")
     try:
-        tmp.write_text(text)
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -107,6 +122,12 @@ def write_text_atomic(path, text):
         except OSError:
             pass
         raise
+
+
+def write_text_atomic(path, text):
+    """Write `text` to `path` whole or not at all (a temporary file beside it is renamed over it)."""
+    with replacing(path) as tmp:
+        tmp.write_text(text)
 
 
 def pid_alive(pid):

@@ -20,14 +20,15 @@ import numpy as np
 from .backends import events as apply_event
 from .backends.loopback import LoopbackBackend
 from .backends.sim_paths import PRIMARY_DRIVE
-from .backends.stream import CallbackStop, Interrupts, Watchdog, no_stalls
+from .backends.stream import CallbackStop, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
 from .control.health import Health, lockin_frequencies, prediction_firs, warning_line
 from .control.inputs import InputWatch, fault_lines
 from .control.swap import DeadMics
-from .files import describe
+from .files import describe, replacing
 from .levels import amplitude_levels
+from .signals import Interrupts
 
 EXIT_OK, EXIT_DIVERGED = 0, 3  # after SIGINT or SIGTERM: 128 + the signal's number (130, 143)
 QUIET_BLOCKS = 3  # silent blocks kept running (and logged) after the fade-out on Ctrl+C, before closing
@@ -97,7 +98,7 @@ class _Truth:
 
 
 def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
-        on_block=None, events=(), after_s=EVAL_S):
+        on_block=None, events=(), after_s=EVAL_S, held=None):
     """Run the controller for `duration_s` seconds on `backend`; evaluate; write the log and figure.
 
     Parameters
@@ -111,6 +112,9 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     on_block : callable, optional
         ``on_block(controller, indata)`` called in the callback before the kernel, for tests that
         break things (a NaN in the inputs, a step change).
+    held : Held, optional
+        Holds SIGINT and SIGTERM from the end of the stream on (:class:`~anc_audio.signals.Held`), so
+        that the evaluation and the records are written whole; the caller's with-block ends the hold.
 
     Returns
     -------
@@ -127,6 +131,16 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if duration_s < before_s + after_s + 1.0:
         raise ControlError(f"--duration {duration_s:g} s is too short: control starts after {before_s:g} s and "
                            f"the last {after_s:g} s are the evaluation")
+    tones = sorted(rig.control.frequencies)
+    window = min(before_s - SETTLE_S, after_s)
+    if len(tones) > 1 and min(np.diff(tones)) < 2.0 / window:
+        raise ControlError(f"--before / --after: windows of {window:g} s cannot tell tones {min(np.diff(tones)):g} Hz "
+                           f"apart (a lock-in over T s resolves 2 / T Hz): give windows of at least "
+                           f"{2.0 / min(np.diff(tones)):g} s")
+    late = [e for e in events if e.at_s >= duration_s]
+    if late:
+        raise ControlError(f"--events: the event {late[0].kind} at {late[0].at_s:g} s comes after the "
+                           f"run's end ({duration_s:g} s): it would never happen; give a longer --duration or drop it")
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step,
                      lockin_hz=lockin_frequencies(calibration), predict=prediction_firs(calibration, rig))
     inputs = InputWatch(ctl, calibration)
@@ -184,7 +198,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     stop_s, stopped_by = None, None
     stream = backend.stream(callback, finished_callback=done.set)
     try:
-        with Interrupts() as interrupts, no_stalls(), stream:
+        with Interrupts(then=held) as interrupts, no_stalls(), stream:
             watchdog = Watchdog(stream)
             print(f"{rig.name}: running {duration_s:g} s, control from {before_s:g} s; Ctrl+C fades the "
                   "loudspeakers out and stops", file=sys.stderr, flush=True)
@@ -250,7 +264,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "reduction_db": {k: v for k, v in reductions.items() if k != "tones"},
         "tones": reductions.get("tones"),  # several tones: {frequency_hz, measured_mean, ...} each
         "per_mic": {k: v if isinstance(v, str) else np.round(v, 6).tolist() for k, v in per_mic.items()},
-        "converged_after_s": converged_after_s(ctl, before_s),
+        "converged_after_s": _converged(ctl, before_s, code, stop_s),
         "xruns": int(ctl.xruns),
         "callback": {"mean_ms": float(cb.mean()) if cb.size else 0.0,
                      "p99_ms": float(np.percentile(cb, 99)) if cb.size else 0.0,
@@ -273,6 +287,15 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             result.summary["log"] = result.summary["figure"] = None
             result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
     return result
+
+
+def _converged(ctl, before_s, code, stop_s):
+    """Seconds of control until the estimate settled; None (JSON null) when it did not: the loop diverged, or the
+    run stopped before control had run long enough to tell."""
+    if code == EXIT_DIVERGED or ctl.diverged or (stop_s is not None and stop_s < before_s + 1.0):
+        return None
+    value = converged_after_s(ctl, before_s)
+    return value if np.isfinite(value) else None
 
 
 def _retry(ctl, rig):
@@ -394,7 +417,8 @@ def write_records(result, folder):
     health = result.health.at(t) if result.health is not None else np.full((n, 2), np.nan)
     data = np.column_stack([t, ctl.log[:n], ctl.callback_s[:n] * 1e3, health])
     header = "time_s," + ",".join(LOG_FIELDS) + ",callback_ms,inner_mismatch_db,outer_mismatch_db"
-    np.savetxt(folder / "log.csv", data, delimiter=",", header=header, comments="", fmt="%.6g")
+    with replacing(folder / "log.csv") as tmp:
+        np.savetxt(tmp, data, delimiter=",", header=header, comments="", fmt="%.6g")
     result.summary["log"] = str(folder / "log.csv")
     result.summary["figure"] = str(run_figure(result, folder / "run.png"))
 

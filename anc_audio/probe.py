@@ -469,6 +469,8 @@ class Probe:
             if np.max(np.abs(rec[:, c - 1])) >= 10 ** (CLIP_DBFS / 20):
                 notes.append(f"input {c} clips with the {spl_db:g} dB SPL calibrator: lower its preamp gain (or "
                              f"use a 94 dB SPL one); input {c} not measured")
+            elif not np.isfinite(level[c - 1]):
+                notes.append(f"input {c} read no level of the calibrator's tone: input {c} not measured")
             elif loudest != c:
                 notes.append(f"input {loudest} read the calibrator louder than input {c} "
                              f"({level[loudest - 1]:.1f} against {level[c - 1]:.1f} dBFS): is it held on input "

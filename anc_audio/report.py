@@ -238,7 +238,9 @@ def print_run(s):
     state = "DIVERGED: " + s["reason"] if s["diverged"] else s["state"]
     if s.get("reason") and not s["diverged"]:
         state += f" ({s['reason']})"
-    print(f"state {state}; converged after {s['converged_after_s']:.1f} s of control; xruns {s['xruns']}; "
+    conv = s["converged_after_s"]
+    conv = f"converged after {conv:.1f} s of control" if conv is not None else "not converged"
+    print(f"state {state}; {conv}; xruns {s['xruns']}; "
           f"callback mean {cb['mean_ms']:.2f} ms, p99 {cb['p99_ms']:.2f} ms, max {cb['max_ms']:.2f} ms of "
           f"{cb['block_ms']:.2f} ms; {s['audio_seconds']:.0f} s of audio in {s['wall_seconds']:.1f} s")
     if s.get("tracked_hz") is not None:

@@ -447,15 +447,16 @@ def _tones(r, value, rate):
     """``control.frequency_hz``: one tone, or a list of 2 to MAX_TONES distinct tones (a machine's harmonics),
     each in the controller's pass band (0.4 x the control rate; one tone: below half of it)."""
     key = "control.frequency_hz"
+    top = PASS_FRACTION * rate
     if not isinstance(value, list):
         freq = r.number(value, key, "Hz", low=1.0)
-        if freq >= rate / 2:
-            r.fail(key, f"{freq:g} Hz is not below half the control rate ({rate / 2:g} Hz)")
+        if freq > top:
+            r.fail(key, f"{freq:g} Hz is above the controller's pass band ({PASS_FRACTION:g} x the control rate: "
+                        f"{top:g} Hz)")
         return [freq]
     if not 2 <= len(value) <= MAX_TONES:
         r.fail(key, f"a list of {len(value)} tones: give 2 to {MAX_TONES}, or one number")
     tones = [r.number(v, f"{key}[{i}]", "Hz", low=1.0) for i, v in enumerate(value)]
-    top = PASS_FRACTION * rate
     for i, f in enumerate(tones):
         if f > top:
             r.fail(f"{key}[{i}]", f"{f:g} Hz is above the controller's pass band ({PASS_FRACTION:g} x the control "
@@ -487,6 +488,13 @@ def _calibration(r, data, scene, control, device):
                         + ("" if "band_hz" in d else " (calibration measures in it)"))
     if band[1] * 2 ** 0.5 >= device.samplerate_hz / 2:
         r.fail("calibration.band_hz", f"{band[1]:g} Hz: the sweep's half octave above it passes Nyquist")
+    step = r.number(get("frequency_step_hz"), "calibration.frequency_step_hz", "Hz", low=0.1, high=band[1] - band[0])
+    tones = sorted(control.frequencies)
+    for a, b in zip(tones, tones[1:]):
+        if b - a < step:
+            r.fail("control.frequency_hz", f"the tones {a:.10g} and {b:.10g} Hz are closer than the calibration's "
+                                           f"frequency step ({step:g} Hz, calibration.frequency_step_hz): it cannot "
+                                           "tell them apart")
     lam = get("lambda", "lam")
     if isinstance(lam, str):
         r.choice(lam, "calibration.lambda", ("auto", "gcv", "none"))
@@ -498,8 +506,7 @@ def _calibration(r, data, scene, control, device):
         level_dbfs=r.number(get("level_dbfs"), "calibration.level_dbfs", "dBFS", low=-80.0, high=-3.0),
         tail_s=r.number(get("tail_s"), "calibration.tail_s", "s", low=0.0, high=60.0),
         window_s=r.number(get("window_s"), "calibration.window_s", "s", low=0.01, high=10.0),
-        frequency_step_hz=r.number(get("frequency_step_hz"), "calibration.frequency_step_hz", "Hz",
-                                   low=0.1, high=band[1] - band[0]),
+        frequency_step_hz=step,
         method=r.choice(get("method"), "calibration.method", ("sequential", "interleaved")),
         retakes=r.integer(get("retakes"), "calibration.retakes", "takes", low=0, high=10),
         snr_min_db=r.number(get("snr_min_db"), "calibration.snr_min_db", "dB", low=-20.0, high=100.0),
@@ -531,6 +538,7 @@ def _scene(r, data, channels):
             r.fail("scene.reference_mic", "a reference mic needs its input: give channels.reference")
         reference_mic = tuple(r.vector(d["reference_mic"], "scene.reference_mic", "m", length=3))
         _check_outside(r, np.asarray(reference_mic)[None], "scene.reference_mic", body, index=False)
+    _check_apart(r, positions, primary, reference_mic)
     band = r.vector(get("band_hz"), "scene.band_hz", "Hz", length=2)
     if not 0 < band[0] < band[1]:
         r.fail("scene.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing and positive")
@@ -599,6 +607,25 @@ def _primary(r, data, body):
     el = r.number(pw.get("from_elevation_deg", 0.0), "scene.primary.plane_wave.from_elevation_deg", "deg",
                   low=-90.0, high=90.0)
     return Primary("plane_wave", direction=tuple(geometry.direction(az, el)), level_pa=level)
+
+
+MIN_SOURCE_DISTANCE_M = 0.01  # a mic at least this far from every source: a point source's field diverges at r = 0
+
+
+def _check_apart(r, positions, primary, reference_mic):
+    """Refuse a mic (inner, outer, the reference's) within MIN_SOURCE_DISTANCE_M of a loudspeaker or the primary."""
+    sources = [(f"scene.actuators[{i}]", p) for i, p in enumerate(positions["actuators"])]
+    if primary.kind == "point":
+        sources.append(("scene.primary.point", np.asarray(primary.position)))
+    mics = [(f"scene.{g}[{i}]", p) for g in ("inner", "outer") for i, p in enumerate(positions[g])]
+    if reference_mic is not None:
+        mics.append(("scene.reference_mic", np.asarray(reference_mic)))
+    for key, p in mics:
+        for name, q in sources:
+            d = float(np.linalg.norm(np.asarray(p) - q))
+            if d < MIN_SOURCE_DISTANCE_M:
+                r.fail(key, f"position {_fmt(p)} m is {d:.3g} m from the source {name}: a mic must be at least "
+                            f"{MIN_SOURCE_DISTANCE_M:g} m from every source")
 
 
 def _check_outside(r, pts, key, body, index=True):

@@ -498,7 +498,7 @@ def test_ctrl_c_during_a_take_fades_the_sweep_out_then_ends_the_take(make_rig, s
     import threading
 
     from anc_audio.backends import playrec
-    from anc_audio.backends.stream import Interrupted
+    from anc_audio.signals import Interrupted
     from anc_audio.dsp import FADE_S
 
     rig = make_rig(**FAST)

@@ -126,8 +126,8 @@ def test_value_out_of_range_quotes_the_unit(tmp_path, base):
     assert _error(tmp_path, base) == "x.yaml: scene.temperature_c: 300 degC must be at most 60 degC"
     base["scene"]["temperature_c"] = 20
     base["control"]["frequency_hz"] = 700
-    assert _error(tmp_path, base) == ("x.yaml: control.frequency_hz: 700 Hz is not below half the control rate "
-                                      "(600 Hz)")
+    assert _error(tmp_path, base) == ("x.yaml: control.frequency_hz: 700 Hz is above the controller's pass band "
+                                      "(0.4 x the control rate: 480 Hz)")
 
 
 def test_control_rate_must_divide_the_device_rate(tmp_path, base):

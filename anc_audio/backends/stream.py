@@ -26,6 +26,7 @@ import numpy as np
 
 from ..dsp import FADE_S
 from ..errors import DeviceError
+from ..signals import Interrupted, Interrupts  # noqa: F401 - the takes' signals (and their old home)
 from ..xrun import is_xrun
 
 
@@ -102,55 +103,6 @@ class Guard:
 
 MAX_FRAMES = 16384  # the longest block a callback is given (device.blocksize's bound)
 STALL_S = 2.0  # a stream whose callbacks stop this long is reported (a JACK server killed, a device pulled)
-
-
-class Interrupted(KeyboardInterrupt):
-    """Ctrl+C or SIGTERM ended a take after its fade-out; `signum` says which."""
-
-    def __init__(self, signum):
-        super().__init__(signum)
-        self.signum = signum
-
-
-class Interrupts:
-    """Ctrl+C (SIGINT) and SIGTERM while a stream runs, as requests to fade out and stop.
-
-    The first signal sets :attr:`signum` and leaves the stream running, so that the loudspeakers can be
-    faded to zero before it closes (a stream closed mid-signal is a click); a second one raises
-    KeyboardInterrupt at once, so that Ctrl+C always ends the program. Outside the main thread (where
-    Python cannot take signals) it does nothing.
-    """
-
-    SIGNALS = ("SIGINT", "SIGTERM")
-
-    def __init__(self):
-        self.signum = None
-        self._old = {}
-
-    @property
-    def requested(self):
-        return self.signum is not None
-
-    def _handler(self, signum, frame):
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __enter__(self):
-        import signal
-
-        if threading.current_thread() is threading.main_thread():
-            for name in self.SIGNALS:
-                num = getattr(signal, name)
-                self._old[num] = signal.signal(num, self._handler)
-        return self
-
-    def __exit__(self, *exc):
-        import signal
-
-        for num, old in self._old.items():
-            signal.signal(num, old)
-        self._old.clear()
 
 
 class Watchdog:

@@ -13,6 +13,7 @@ from pathlib import Path
 from ..errors import CalibrationError
 from ..files import MB, check_destination, describe
 from . import matching, paths, store
+from .checks import check_calibration
 from .measure import STAGES, Measurement
 
 
@@ -68,7 +69,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     names = STAGES if stage is None else (stage,)
     for line in store.clean_leftovers(out):
         say(line)
-    need = len(names) * m.planned_bytes() + store.planned_bytes(have)
+    need = len(names) * m.planned_bytes() + store.planned_bytes(have) + store.carried_bytes(out)
     check_destination(out, int(1.1 * need) + 16 * MB, "calibration folder", CalibrationError)
     try:
         measured = {n: m.stage(n) for n in names}
@@ -81,6 +82,11 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
         cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
                                 temperature_c=measured_at(rig, backend, temperature_c))
     through = store.measured_with(backend)
+    if cal is not None:
+        try:
+            check_calibration(cal, out, "not written")
+        except CalibrationError as exc:
+            raise CalibrationError(f"{exc}; {_rescue(out, key, stages, through)}") from None
     try:
         for line in store.write(out, key, measured, cal, figures=figures, through=through):
             say(line)
@@ -139,15 +145,19 @@ def identify_folder(folder, lam=None, figures=True, say=None):
     return cal
 
 
-def identify_from(path, rig, out, lam=None, figures=True, say=None):
+def identify_from(path, rig, out, lam=None, figures=True, say=None, replace_measured=False):
     """A calibration of `rig` in `out` from measurements made elsewhere: a SOFA file (GeneralTF-E or
     GeneralFIR-E) or a folder of WAV impulse responses with its map.yaml (see
-    :mod:`~anc_audio.calibration.exchange`). Refuses an `out` that anc-audio did not write."""
+    :mod:`~anc_audio.calibration.exchange`). Refuses an `out` that anc-audio did not write, and one that
+    holds a calibration anc-audio measured unless `replace_measured` (the user named that folder)."""
     from . import exchange
 
     key = matching.rig_key(rig)
     out = Path(out)
     store.check_out(out)
+    if not replace_measured and store.is_measured(out):
+        raise CalibrationError(f"{out}: holds a calibration that anc-audio measured: an import replaces it only when "
+                               f"--out names it (--out {out}), else give another --out")
     stages = exchange.read_stages(path, rig)
     cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
                             temperature_c=rig.calibration.temperature_c)

@@ -25,7 +25,8 @@ import numpy as np
 import yaml
 
 from ..errors import AncError, CalibrationError
-from ..files import describe, plain
+from ..files import MB, check_destination, describe, plain
+from .checks import check_stage, labels
 from .measure import STAGES, Stage, frequency_grid, sources
 
 MAP = "map.yaml"
@@ -98,13 +99,7 @@ def _split(st, acoustic):
 
 def _labels(key):
     """(receiver labels, emitter labels) of a rig key: 'input 3 (inner)', 'actuator 2 (output 2)', ..."""
-    ch = key["channels"]
-    mics = [f"input {c} (inner)" for c in ch["inner"]] + [f"input {c} (outer)" for c in ch["outer"]]
-    if _acoustic(key):
-        mics.append(f"input {ch['reference']} (reference mic)")
-    emitters = [f"actuator {i + 1} (output {c})" for i, c in enumerate(ch["actuators"])]
-    emitters.append("primary" + (f" (output {ch['primary']})" if ch.get("primary") else " (against the reference)"))
-    return mics, emitters
+    return labels(key, _acoustic(key))
 
 
 def _positions(key):
@@ -132,17 +127,15 @@ def export(folder, sofa=None, wav=None):
     stages = store.load_stages(folder)
     key = meta["rig"]
     rate = key["device"]["samplerate_hz"]
-    targets = []
     if sofa is not None:
         sofa = Path(sofa)
         ir_path = sofa.with_name(sofa.stem + "-ir" + (sofa.suffix or ".sofa"))
         _check_file(sofa, "--sofa")
         _check_file(ir_path, "--sofa", named=False)
-        targets = [sofa, ir_path]
     if wav is not None:
         wav = Path(wav)
         _check_wav_folder(wav)
-    written = []
+    sofas = []
     if sofa is not None:
         tf = _sofa_object(key, meta, "GeneralTF-E")
         tf.N = stages["present"].frequencies
@@ -150,18 +143,41 @@ def export(folder, sofa=None, wav=None):
         tf.Data_Real, tf.Data_Imag = frf.real, frf.imag
         noise = np.stack([stages[s].with_reference("noise").transpose(1, 0, 2) for s in STAGES])
         tf.add_variable("NoiseFloor", np.nan_to_num(noise, nan=-1.0), "double", "MRNE")
-        _write_sofa(tf, sofa)
         fir = _sofa_object(key, meta, "GeneralFIR-E")
         ir = np.stack([impulse_responses(stages[s].frequencies, stages[s].with_reference(), rate).transpose(1, 0, 2)
                        for s in STAGES])  # M R N E
         fir.Data_IR = ir
         fir.Data_SamplingRate = float(rate)
         fir.Data_Delay = np.zeros((1, len(ir[0]), ir.shape[3]))
-        _write_sofa(fir, ir_path)
-        written += targets
+        sofas = [(tf, sofa), (fir, ir_path)]
+        check_destination(sofa, frf.nbytes + noise.nbytes + ir.nbytes + MB, "--sofa files", AncError, file=True)
     if wav is not None:
-        written.append(_export_wav(key, stages, wav, rate))
+        st = stages["present"]
+        frames = int(round(rate / float(np.median(np.diff(st.frequencies)))))
+        check_destination(wav, 2 * st.frf.shape[2] * frames * st.with_reference().shape[1] * 4 + MB, "--wav folder",
+                          AncError)
+    written, tmps = [], []
+    try:
+        for obj, path in sofas:  # each to a temporary file first: both files or neither
+            tmps.append(_sofa_tmp(path))
+            _write_sofa(obj, tmps[-1], path)
+        wav_tmp = _wav_files(key, stages, wav, rate) if wav is not None else None
+        for tmp, (_, path) in zip(tmps, sofas):
+            os.replace(tmp, path)
+            written.append(path)
+        if wav_tmp is not None:
+            written.append(_replace_folder(wav_tmp, wav))
+    finally:
+        for tmp in tmps:
+            _unlink(tmp)
     return written
+
+
+def _unlink(path):
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:  # a folder where nothing could be written has nothing to remove either
+        pass
 
 
 def _sofa_object(key, meta, convention):
@@ -226,26 +242,24 @@ def _check_wav_folder(out):
                        f"{f' and {len(others) - 1} more' if len(others) > 1 else ''}): give a new or empty folder")
 
 
-def _write_sofa(s, path):
-    """Through a temporary file that then replaces `path`: a file half written is never left."""
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.sofa")  # sofar adds .sofa to a name without it
+def _sofa_tmp(path):
+    return path.with_name(f".{path.stem}.{os.getpid()}.tmp.sofa")  # sofar adds .sofa to a name without it
+
+
+def _write_sofa(s, tmp, path):
+    """Write the SOFA object `s` to the temporary file `tmp` (that then replaces `path`)."""
     try:
         _sofar().write_sofa(str(tmp), s, compression=4)
-        os.replace(tmp, path)
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:  # netCDF4 reports a full disk as "RuntimeError: NetCDF: HDF error"
         raise AncError(f"{path}: cannot write the SOFA file: {describe(exc)}") from None
-    finally:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:  # a folder where nothing could be written has nothing to remove either
-            pass
 
 
-def _export_wav(key, stages, out, rate):
-    """A WAV file per stage and source, a column per mic (float32, full scale per full scale), and map.yaml."""
+def _wav_files(key, stages, out, rate):
+    """A WAV file per stage and source, a column per mic (float32, full scale per full scale), and map.yaml, in
+    a temporary folder beside `out` (checked by export before anything was written) that then replaces it."""
     import shutil
 
-    sf = _soundfile()  # (`out` checked by export, before anything was written)
+    sf = _soundfile()
     receivers, emitters = _labels(key)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -264,15 +278,26 @@ def _export_wav(key, stages, out, rate):
         (tmp / MAP).write_text("# impulse responses (one column per mic, in the order of `mics`), time zero at the\n"
                                "# drive's first sample; full scale recorded per full scale of drive\n"
                                + yaml.safe_dump(plain(mapping), sort_keys=False))
-        old = out.with_name(f".{out.name}.{os.getpid()}.old")
+    except Exception as exc:  # noqa: BLE001 - OSError, and libsndfile's own (LibsndfileError: "System error.")
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise AncError(f"{out}: cannot write the WAV files: {describe(exc)}") from None
+    return tmp
+
+
+def _replace_folder(tmp, out):
+    """The WAV folder `tmp` in place of `out` (an earlier export of ours with nothing else in it: checked)."""
+    import shutil
+
+    old = out.with_name(f".{out.name}.{os.getpid()}.old")
+    try:
         if out.exists():
-            os.replace(out, old)  # (an earlier export of ours, nothing else in it: checked)
+            os.replace(out, old)
         os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
     except OSError as exc:
         raise AncError(f"{out}: cannot write the WAV files: {describe(exc)}") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    shutil.rmtree(old, ignore_errors=True)
     return out
 
 
@@ -293,12 +318,19 @@ def _is_ours(folder):
 def read_stages(path, rig):
     """The two stages (present, removed) that the measurements at `path` describe, on `rig`'s calibration grid:
     a .sofa file (GeneralTF-E or GeneralFIR-E) or a folder with a map.yaml of WAV impulse responses."""
+    from .matching import rig_key
+
     path = Path(path)
+    if path.name == MAP and path.is_file():  # the folder's map named instead of the folder
+        path = path.parent
     if path.is_dir():
-        return _read_wav(path, rig)
-    if not path.is_file():
+        stages = _read_wav(path, rig)
+    elif not path.is_file():
         raise CalibrationError(f"{path}: no such file or folder")
-    return _read_sofa(path, rig)
+    else:
+        stages = _read_sofa(path, rig)
+    key = rig_key(rig)
+    return {name: check_stage(st, key, path) for name, st in stages.items()}
 
 
 def _expect(rig):
@@ -314,31 +346,81 @@ def _read_sofa(path, rig):
             s = sofar.read_sofa(str(path), verbose=False)
     except Exception as exc:  # noqa: BLE001 - netCDF4 and sofar raise many kinds for a damaged file
         raise CalibrationError(f"{path}: not a SOFA file anc-audio can read ({type(exc).__name__}: {exc})") from None
+    from .matching import rig_key
+
     conv = s.GLOBAL_SOFAConventions
+    order = _stage_order(getattr(s, "GLOBAL_ANCAudioMeasurements", None), path)
     R, E = _expect(rig)
     grid = frequency_grid(rig)
     if conv == "GeneralTF-E":
         data = np.asarray(s.Data_Real) + 1j * np.asarray(s.Data_Imag)  # M R N E
         _check_shape(path, data.shape, R, E, rig)
         f = np.atleast_1d(np.asarray(s.N, float))
+        rank = _rising(path, f)
+        f, data = f[rank], data[:, :, rank]
         _check_band(path, f, grid)
         frf = [_on_grid(f, data[m].transpose(1, 0, 2), grid) for m in range(2)]
         noise = [np.full(frf[0].shape, np.nan)] * 2
         if hasattr(s, "NoiseFloor") and np.shape(s.NoiseFloor) == data.shape and np.array_equal(f, grid):
-            nf = np.asarray(s.NoiseFloor, float)
+            nf = np.asarray(s.NoiseFloor, float)[:, :, rank]
             noise = [np.where(nf[m] < 0, np.nan, nf[m]).transpose(1, 0, 2) for m in range(2)]
     elif conv == "GeneralFIR-E":
         ir = np.asarray(s.Data_IR, float)  # M R N E
         _check_shape(path, ir.shape, R, E, rig)
         rate = float(np.atleast_1d(s.Data_SamplingRate)[0])
+        if not (np.isfinite(rate) and rate > 0):
+            raise CalibrationError(f"{path}: Data.SamplingRate {rate:g} Hz is not a sampling rate")
         _check_band(path, np.array([0.0, rate / 2]), grid)
-        frf = [frequency_responses(ir[m].transpose(1, 0, 2), rate, grid) for m in range(2)]
+        _check_length(path, ir.shape[2], rate, grid)
+        if not np.all(np.isfinite(ir)):
+            m, r, n, e = np.argwhere(~np.isfinite(ir))[0]
+            mics, emitters = _labels(rig_key(rig))
+            raise CalibrationError(f"{path}: Data.IR of stage {order[m]}, {mics[r]}, {emitters[e]}, sample {n} is "
+                                   f"{ir[m, r, n, e]}: not a measurement")
+        delay = _delays(path, s, ir.shape)
+        frf = [frequency_responses(ir[m].transpose(1, 0, 2), rate, grid)
+               * np.exp(-2j * np.pi * grid[:, None, None] * delay[m][None] / rate) for m in range(2)]
         noise = [np.full(frf[0].shape, np.nan)] * 2
     else:
         raise CalibrationError(f"{path}: SOFA convention {conv}: anc-audio reads GeneralTF-E and GeneralFIR-E")
-    order = _stage_order(getattr(s, "GLOBAL_ANCAudioMeasurements", None), path)
     acoustic = rig.control.source == "acoustic"
     return {name: _split(_stage(name, grid, frf[i], noise[i], path), acoustic) for i, name in enumerate(order)}
+
+
+def _rising(path, f):
+    """The order that sorts another tool's frequencies N (rising); two equal ones are refused."""
+    if not np.all(np.isfinite(f)):
+        raise CalibrationError(f"{path}: N holds {f[~np.isfinite(f)][0]}: frequencies are finite numbers of Hz")
+    order = np.argsort(f, kind="stable")
+    same = np.flatnonzero(np.diff(f[order]) == 0)
+    if same.size:
+        raise CalibrationError(f"{path}: N holds {f[order][same[0]]:g} Hz twice: each frequency once")
+    return order
+
+
+def _delays(path, s, shape):
+    """Data.Delay of a GeneralFIR-E file as (M, R, E) samples, each impulse response's time zero that many
+    samples before its first sample (SOFA's "broadband delay"; anc-audio writes zeros)."""
+    M, R, _, E = shape
+    raw = np.asarray(getattr(s, "Data_Delay", 0.0), float)
+    try:
+        delay = np.broadcast_to(raw if raw.ndim == 3 or raw.size == 1 else raw[None, None, None], (M, R, E))
+    except ValueError:
+        raise CalibrationError(f"{path}: Data.Delay of shape {raw.shape}: expected one delay per measurement, "
+                               f"receiver and emitter ({M}, {R}, {E}), or a value broadcast to them") from None
+    if not np.all(np.isfinite(delay)) or np.any(delay < 0):
+        raise CalibrationError(f"{path}: Data.Delay holds {delay[~(np.isfinite(delay) & (delay >= 0))][0]}: "
+                               "delays are samples, finite and not negative")
+    return delay
+
+
+def _check_length(where, frames, rate, grid):
+    """Impulse responses long enough to resolve the calibration grid's step (its frequencies apart)."""
+    step = float(np.min(np.diff(grid))) if len(grid) > 1 else float(grid[0])
+    need = int(np.ceil(rate / step))
+    if frames < need:
+        raise CalibrationError(f"{where}: impulse responses of {frames} samples at {rate:g} Hz: the calibration "
+                               f"grid's {step:g} Hz steps need at least {need} ({need / rate:.3g} s)")
 
 
 def _stage_order(attribute, path):
@@ -417,11 +499,18 @@ def _read_wav(folder, rig):
     cols = [order.index(c) for c in mics]
     names = [e.name.split(" (")[0] for e in sources(rig)]
     grid = frequency_grid(rig)
-    out = {}
+    extra = [str(k) for k in mapping["stages"] if k not in STAGES]
+    if extra:
+        raise CalibrationError(f"{map_path}: stages.{extra[0]}: not a stage (stages: {', '.join(STAGES)})")
+    out, frames = {}, None
     for s in STAGES:
         files = mapping["stages"].get(s)
         if not isinstance(files, dict):
             raise CalibrationError(f"{map_path}: stages.{s}: missing: a mapping of each source to its WAV file")
+        extra = [str(k) for k in files if k not in names]
+        if extra:
+            raise CalibrationError(f"{map_path}: stages.{s}.{extra[0]}: rig {rig.name} has no such source (sources: "
+                                   f"{', '.join(names)})")
         frf = np.zeros((len(grid), len(mics), len(names)), complex)
         for e, name in enumerate(names):
             if name not in files:
@@ -436,6 +525,14 @@ def _read_wav(folder, rig):
             if ir.shape[1] != len(mics):
                 raise CalibrationError(f"{wav}: {ir.shape[1]} channels, rig {rig.name} has {len(mics)} mics")
             _check_band(wav, np.array([0.0, rate / 2]), grid)
+            if frames is not None and ir.shape[0] != frames[0]:
+                raise CalibrationError(f"{wav}: {ir.shape[0]} frames, {frames[1]} has {frames[0]}: the impulse "
+                                       "responses of one measurement are all as long (a file cut short?)")
+            frames = frames or (ir.shape[0], wav)
+            _check_length(wav, ir.shape[0], rate, grid)
+            if not np.all(np.isfinite(ir)):
+                n, c = np.argwhere(~np.isfinite(ir))[0]
+                raise CalibrationError(f"{wav}: sample {n} of column {c + 1} is {ir[n, c]}: not a measurement")
             frf[:, :, e] = frequency_responses(ir[:, cols], rate, grid)
         out[s] = _split(_stage(s, grid, frf, np.full(frf.shape, np.nan), folder), rig.control.source == "acoustic")
     return out

@@ -26,7 +26,9 @@ import yaml
 
 from ..dsp.fir import Fir
 from ..errors import CalibrationError
+from .checks import check_calibration, check_paths, check_stage
 from ..files import MB, pid_alive, plain, short
+from ..signals import Held
 from .matching import check_rig, key_hash
 from .measure import STAGES, Stage
 from .result import Calibration
@@ -96,8 +98,9 @@ class StoredRecordings(Mapping):
 RECORDING = "recording:"  # the npz names of a stage's raw recordings: recording:<take>
 
 
-def load_stage(path, name):
-    """A :class:`Stage` from its npz file (its recordings: :class:`StoredRecordings`)."""
+def load_stage(path, name, key):
+    """A :class:`Stage` from its npz file (its recordings: :class:`StoredRecordings`), its numbers checked
+    (:func:`~anc_audio.calibration.checks.check_stage`; `key` names the rig's mics and sources)."""
     hint = STAGE_HINT.format(name=name)
     (f, frf, noise, levels, rt, ms, ws, notes), files = _open_npz(path, hint, (
         "frequencies", "frf", "noise", "levels_dbfs", "round_trip_s", "measurement_seconds", "wall_seconds",
@@ -113,8 +116,9 @@ def load_stage(path, name):
             raise CalibrationError(f"{path}: damaged (the reference mic's FRFs of shape {ref[0].shape}, noise "
                                    f"{ref[1].shape}, for {frf.shape[0]} frequencies and {frf.shape[2]} sources): "
                                    f"{hint}")
-    return Stage(name, f, frf, noise, levels, recs, float(rt), float(ms), float(ws), [str(x) for x in notes],
-                 reference_frf=ref[0], reference_noise=ref[1])
+    stage = Stage(name, f, frf, noise, levels, recs, float(rt), float(ms), float(ws), [str(x) for x in notes],
+                  reference_frf=ref[0], reference_noise=ref[1])
+    return check_stage(stage, key, path, hint)
 
 
 def _write_npz(path, payload, compress=True):
@@ -126,16 +130,29 @@ def measured_with(backend):
     return {"backend": type(backend).__name__, "device": str(getattr(backend, "name", ""))}
 
 
-def is_ours(folder):
-    """True when `folder` is a calibration folder that anc-audio wrote (its calibration.yaml says so)."""
+def _own_meta(folder):
+    """The calibration.yaml of `folder` when anc-audio wrote it (see :func:`is_ours`), else None."""
     path = Path(folder) / "calibration.yaml"
     try:
         meta = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError):
-        return False
+        return None
     # before the marker key, the format's version and the rig's hash told a calibration apart
-    return isinstance(meta, dict) and (meta.get("written_by") == WRITTEN_BY or
+    ours = isinstance(meta, dict) and (meta.get("written_by") == WRITTEN_BY or
                                        ("version" in meta and "rig_hash" in meta and "rig" in meta))
+    return meta if ours else None
+
+
+def is_ours(folder):
+    """True when `folder` is a calibration folder that anc-audio wrote (its calibration.yaml says so)."""
+    return _own_meta(folder) is not None
+
+
+def is_measured(folder):
+    """True when `folder` holds a calibration that anc-audio measured (not one imported from another tool's
+    files, which says it was measured through nothing known: ``measured_with: {}``)."""
+    meta = _own_meta(folder)
+    return meta is not None and meta.get("measured_with") != {}
 
 
 def check_out(out):
@@ -181,8 +198,10 @@ def _leftovers(out):
             names = {x.name for x in p.iterdir()}
         except OSError:
             continue
-        if names <= OUR_FILES:  # only files anc-audio writes: nothing of the user's
-            found.append((p, kind))
+        # only files anc-audio writes, or a write of ours (its marker, its YAML) that carried the user's files
+        # along: copies, whose originals stay in the calibration folder (or in this folder, when it is put back)
+        if names <= OUR_FILES or PARTIAL in names or is_ours(p):
+            found.append((p, kind, names <= OUR_FILES))
     return found
 
 
@@ -190,19 +209,52 @@ def clean_leftovers(out):
     """Remove what interrupted writes of calibration `out` left beside it; returns one line per folder.
 
     A write moves the old calibration aside, then the new one in: killed between the two, the old one is
-    the only calibration left, and it is put back instead of removed.
+    the only calibration left, and it is put back instead of removed. A leftover that holds files of the
+    user's (carried along by the write) is removed only once `out` exists, which holds them too.
     """
     out = Path(out)
     said = []
-    for p, kind in sorted(_leftovers(out), key=lambda x: x[1] != "old"):
+    for p, kind, only_ours in sorted(_leftovers(out), key=lambda x: x[1] != "old"):
         if kind == "old" and not out.exists() and is_ours(p):
             os.replace(p, out)
             said.append(f"{out}: put back the calibration that an interrupted write had moved to {p.name}")
             continue
-        size = sum(f.stat().st_size for f in p.iterdir() if f.is_file())
+        if not only_ours and not out.is_dir():
+            continue  # the only place the user's files are left: kept
+        size = sum(f.stat().st_size for f in p.rglob("*") if f.is_file() and not f.is_symlink())
         shutil.rmtree(p, ignore_errors=True)
         said.append(f"{out}: removed {p.name} ({size / (1 << 20):.0f} MB), left by an interrupted write")
     return said
+
+
+def theirs(out):
+    """The names in calibration folder `out` that anc-audio did not write (the user's notes, photos ...):
+    every write carries them into the new folder."""
+    out = Path(out)
+    if not out.is_dir() or out.is_symlink():
+        return []
+    return sorted(p.name for p in out.iterdir() if p.name not in OUR_FILES)
+
+
+def carried_bytes(out):
+    """The size of what a write of `out` carries along (:func:`theirs`)."""
+    out = Path(out)
+    total = 0
+    for name in theirs(out):
+        p = out / name
+        files = [p] if not p.is_dir() or p.is_symlink() else p.rglob("*")
+        total += sum(f.lstat().st_size for f in files if f.is_file() or f.is_symlink())
+    return total
+
+
+def _carry(out, tmp):
+    """Copy the user's files and folders of `out` into the new folder `tmp` (links as links)."""
+    for name in theirs(out):
+        src = out / name
+        if src.is_dir() and not src.is_symlink():
+            shutil.copytree(src, tmp / name, symlinks=True)
+        else:
+            shutil.copy2(src, tmp / name, follow_symlinks=False)
 
 
 def write(out, key, stages, calibration=None, figures=True, through=None, raw=True):
@@ -211,7 +263,10 @@ def write(out, key, stages, calibration=None, figures=True, through=None, raw=Tr
     `stages` are the stages to (re)write; a stage already in `out` and not
     given is carried over. With `calibration` the identified paths, the YAML
     and the figures are written too. Refuses an `out` that anc-audio did not
-    write (:func:`check_out`). New folders get the user's umask.
+    write (:func:`check_out`); the files of the user's in `out` are carried
+    into the new folder (:func:`theirs`). New folders get the user's umask.
+    SIGINT and SIGTERM wait until the folder is written, or its temporary
+    folder removed after a failure (:class:`~anc_audio.signals.Held`).
 
     Returns
     -------
@@ -221,6 +276,11 @@ def write(out, key, stages, calibration=None, figures=True, through=None, raw=Tr
     out = Path(out)
     check_out(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    with Held(start=True):
+        return _write(out, key, stages, calibration, figures, through, raw)
+
+
+def _write(out, key, stages, calibration, figures, through, raw):
     said = clean_leftovers(out)
     tmp = _leftover_name(out, "tmp")
     os.mkdir(tmp)  # not mkdtemp: that makes it 0700, whatever the user's umask
@@ -239,6 +299,7 @@ def write(out, key, stages, calibration=None, figures=True, through=None, raw=Tr
             through = read_meta(out).get("measured_with")
         meta["measured_with"] = through
         if calibration is not None:
+            check_calibration(calibration, out, "not written")
             _write_npz(tmp / "paths.npz", _paths_payload(calibration))
             meta.update(plain(calibration.summary()))
             meta["lambda"]["method"] = plain(calibration.lam_method)
@@ -247,6 +308,7 @@ def write(out, key, stages, calibration=None, figures=True, through=None, raw=Tr
 
                 calibration_figures(calibration, tmp)
         (tmp / "calibration.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+        _carry(out, tmp)
         (tmp / PARTIAL).unlink()
         old = None
         if out.exists():
@@ -318,14 +380,15 @@ def read_meta(folder):
 
 
 def load_stages(folder, names=STAGES):
-    """The stored stages of a calibration folder."""
+    """The stored stages of a calibration folder, checked."""
     folder = Path(folder)
+    key = read_meta(folder)["rig"]
     out = {}
     for n in names:
         p = folder / f"stage-{n}.npz"
         if not p.is_file():
             raise CalibrationError(f"{folder}: stage {n!r} was not measured: run anc-audio calibrate --stage {n}")
-        out[n] = load_stage(p, n)
+        out[n] = load_stage(p, n, key)
     return out
 
 
@@ -348,6 +411,8 @@ def load(folder, rig, backend=None):
         extra = [f"F:{f}" for f in ("rate_hz", "delay", "taps", "error")]
         z.update(zip(extra, _open_npz(path, PATHS_HINT.format(folder=folder), extra)[0]))
         kinds.append("F")
+    check_paths({k: v for k, v in z.items() if k in ("G", "H_i", "H_p", "H") or k.endswith(":taps")}, path,
+                PATHS_HINT.format(folder=folder))
     firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
             for k in kinds}
     cal = Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],

@@ -39,6 +39,7 @@ HELD_BY = {kernels.HELD_CLIPPING: "{} clips", kernels.HELD_FLAT: "{} is flat (de
            kernels.HELD_LOW: "{} reads far below its expected level (dead)"}
 SMOOTHING_S = 0.2  # time constant of the smoothed |e|^2
 AUTO_MU = 0.1  # step: auto, a fraction of the stability limit of the delayed update
+STEP_LIMITS = 10.0  # a fixed step above this many times that limit is refused (the watchdog would cut it at once)
 PRECONDITION_DELTA = 1e-4  # modes of H(f0) weaker than this (in gain s^2 relative to the strongest) left alone
 RETRY_SCALES = (10.0, 100.0)  # after a divergence of the preconditioned FELMS (step auto): delta times these
 RETRY_LEVEL = 2.0  # ... once the error's smoothed level is back within this factor of its level before control
@@ -203,6 +204,12 @@ class Controller:
         self.auto = (step or ctl.step) == "auto"
         self._x_power = None  # the reference input's power, once measured (for the auto step)
         self.alpha = self.auto_step() if self.auto else float(step or ctl.step)
+        if not self.auto:
+            limit = self.auto_step() / AUTO_MU  # the delayed update's stability limit, estimated
+            if self.alpha > STEP_LIMITS * limit:
+                raise ControlError(f"step {self.alpha:g} is {self.alpha / limit:.3g} x the loop's stability limit "
+                                   f"({limit:.3g}, estimated from the calibrated paths): it would only diverge; "
+                                   f"give at most {STEP_LIMITS:g} x it, or step auto ({self.auto_step():.3g})")
         self.gamma = 1.0 - self.alpha * ctl.leakage
         x_peak = self.primary_level if self.generated else 1.0 if self.tracked else 0.1
         w_max = 10 * rig.safety.output_limit * np.sqrt(A * K) / x_peak
