@@ -213,9 +213,6 @@ def _check_calibrator(args, r):
         if args.calibrator_hz is not None:
             raise AncError("--calibrator-hz: give --calibrator DB too (the calibrator's level)")
         return
-    if not (math.isfinite(args.calibrator) and 70.0 <= args.calibrator <= 140.0):
-        raise AncError(f"--calibrator {args.calibrator:g}: a sound calibrator's level is 70 to 140 dB SPL (94 or 114 "
-                       "as a rule)")
     hz = 1000.0 if args.calibrator_hz is None else args.calibrator_hz
     nyquist = r.device.samplerate_hz / 2
     if not (math.isfinite(hz) and CALIBRATOR_MIN_HZ <= hz < 0.9 * nyquist):

@@ -147,13 +147,16 @@ def run_figure(result, path):
     tones = [t["frequency_hz"] for t in s.get("tones") or []] or [s["frequency_hz"]]
     where = (f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz" if s.get("band_hz")
              else ", ".join(f"{f:g}" for f in tones) + " Hz")
+    def db(key):  # a reduction, or what a null one is
+        v = red.get(key)
+        return "none" if v is None else f"{v:.1f} dB"
+
+    truth = f"; truth {db('truth_mean')}" if "truth_mean" in red else ""
     if red and "measured_mean" not in red:  # an internal reference: nothing measured reads the scattered field
-        a.set_title(f"{s['name']} at {where} (tracked): estimated {red['estimated_mean']:.1f} dB"
-                    + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
+        a.set_title(f"{s['name']} at {where} (tracked): estimated {db('estimated_mean')}{truth}", fontsize=9)
     elif red:
-        a.set_title(f"{s['name']} at {where}: measured {red['measured_mean']:.1f} dB mean, "
-                    f"{red['measured_min']:.1f} dB min; optimum {red['optimum_mean']:.1f} dB"
-                    + (f"; truth {red['truth_mean']:.1f} dB" if "truth_mean" in red else ""), fontsize=9)
+        a.set_title(f"{s['name']} at {where}: measured {db('measured_mean')} mean, {db('measured_min')} min; "
+                    f"optimum {db('optimum_mean')}{truth}", fontsize=9)
     else:
         a.set_title(f"{s['name']} at {where}: stopped before control ran long enough to evaluate", fontsize=9)
     a.grid(alpha=0.3)

@@ -22,7 +22,8 @@ from .backends.loopback import LoopbackBackend
 from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
-from .control.evaluate import Levels, band_amplitude, converged_after_s, evaluate, lock_in
+from .control.basis import Basis
+from .control.evaluate import Levels, band_amplitude, converged_after_s, energy_db, evaluate, lock_in
 from .control.health import Health, lockin_frequencies, prediction_firs, warning_line
 from .control.inputs import InputWatch, fault_lines
 from .control.swap import DeadMics
@@ -74,6 +75,25 @@ class _Truth:
                     scat = part[:, mics:2 * mics]
                     resid = scat + part[:, 2 * mics:]  # scattered + actuators
                     self.parts[w].append((start + lo, resid[:, self.n_i:], scat[:, self.n_i:]))
+
+    def primary_drop_db(self):
+        """How far the primary's scattered field alone (the field control works on) fell from the window
+        before control to the last one, dB (positive: it fell), as the truth reads it (in the band, or at the
+        tones); None where a window holds nothing."""
+        fs = self.sim.rate_hz
+
+        def energy(w):
+            parts = self.parts[w]
+            if not parts:
+                return None
+            scat = np.concatenate([p[2] for p in parts])
+            if self.band_hz is not None:
+                return float(np.sum(band_amplitude(scat, fs, self.band_hz) ** 2))
+            return float(sum(np.sum(np.abs(lock_in(scat, f, fs, start=0, stop=len(scat), origin=parts[0][0])) ** 2)
+                             for f in self.f0))
+
+        a, b = energy(0), energy(len(self.windows) - 1)
+        return None if a is None or b is None else float(energy_db(a, b))
 
     def levels(self):
         out = []
@@ -144,6 +164,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step,
                      lockin_hz=lockin_frequencies(calibration), predict=prediction_firs(calibration, rig))
     inputs = InputWatch(ctl, calibration)
+    basis = Basis(ctl, inputs)
     health = Health(ctl, calibration)
     dead = DeadMics(ctl, calibration)
     # run faster than real time, the simulated stream waits from the block where an inner mic's death holds
@@ -186,8 +207,12 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
             raise CallbackStop
 
     def look():
-        """The main thread's look at the kernel's watch: faults, then the health (without the faulty inputs)."""
+        """The main thread's look at the kernel's watch: faults, what control can work from, then the health
+        (without the faulty inputs)."""
         inputs.poll()
+        line = basis.update()
+        if line:
+            print(f"{rig.name}: {line}", file=sys.stderr, flush=True)
         for w in health.poll(exclude=inputs.faulty()):
             print(warning_line(rig.name, w), file=sys.stderr, flush=True)
 
@@ -249,6 +274,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if reductions:
         reductions.update(measured_reliability(inputs.faults, health.warnings, windows[0], after,
                                                dropped=dead.changes))
+        _without_basis(reductions, basis.during(*after), truth.primary_drop_db() if truth else None)
         if "measured_mean" not in reductions:  # an internal reference: nothing measured to vouch for
             for k in ("measured_reliable", "measured_unreliable_because"):
                 reductions.pop(k)
@@ -277,6 +303,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "faults": inputs.faults,
         "health": health.summary(),
         "path_changes": dead.changes,
+        "holds": basis.holds,
         "temperature_c": calibration.temperature_c,  # the air the paths were made for (after --temperature)
     }
     result = RunResult(summary, per_mic, ctl, code, health=health)
@@ -289,10 +316,39 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     return result
 
 
+TRUTH_DROP_DB = 40.0  # the primary's scattered field this far under its level before control: nothing to reduce
+
+
+def _without_basis(reductions, holds, drop_db):
+    """Figures that divide by nothing become None (JSON null), with why: the estimated reduction of a window
+    in which control was held for want of anything to work from (its estimate reads dead mics or a lost
+    tone), the measured one where the reference input it is read against was lost, and the truth where the
+    primary's own scattered field fell TRUTH_DROP_DB from before control (the primary off, or gone out of the
+    band)."""
+    for what, lost in (("estimated", ("inner", "reference", "tone")), ("measured", ("reference",))):
+        held = [h for h in holds if h["lost"] in lost]
+        if not held or f"{what}_mean" not in reductions:
+            continue
+        for k in (f"{what}_mean", f"{what}_min"):
+            if k in reductions:
+                reductions[k] = None
+        why = f"control held from {held[0]['time_s']:.1f} s ({held[0]['why']})"
+        old = reductions.get(f"{what}_unreliable_because")
+        reductions[f"{what}_reliable"] = False
+        reductions[f"{what}_unreliable_because"] = f"{old}; {why}" if old else why
+    if drop_db is not None and drop_db > TRUTH_DROP_DB and reductions.get("truth_mean") is not None:
+        reductions["truth_mean"] = reductions["truth_min"] = None
+        drop = f"{drop_db:.0f} dB" if drop_db < 100 else "more than 100 dB"
+        reductions["truth_null_because"] = (f"the primary's scattered field in the last window is {drop} "
+                                            "under its level before control (the primary off, or out of the band): "
+                                            "nothing to reduce")
+
+
 def _converged(ctl, before_s, code, stop_s):
-    """Seconds of control until the estimate settled; None (JSON null) when it did not: the loop diverged, or the
-    run stopped before control had run long enough to tell."""
-    if code == EXIT_DIVERGED or ctl.diverged or (stop_s is not None and stop_s < before_s + 1.0):
+    """Seconds of control until the estimate settled; None (JSON null) when it did not: the loop diverged, control
+    was held at the end, or the run stopped before control had run long enough to tell."""
+    if (code == EXIT_DIVERGED or ctl.diverged or ctl.suspended is not None
+            or (stop_s is not None and stop_s < before_s + 1.0)):
         return None
     value = converged_after_s(ctl, before_s)
     return value if np.isfinite(value) else None

@@ -211,8 +211,8 @@ def print_run(s):
     for col in keys:
         t.add_column(col.replace("_", " "), justify="right")
     for x in tones:  # a row per tone, then all of them together
-        t.add_row(f"{x['frequency_hz']:g} Hz", *(f"{x[k]:.1f}" if k in x else "-" for k in keys))
-    t.add_row(*(["all"] if tones else []), *(f"{red[k]:.1f}" if k in red else "-" for k in keys))
+        t.add_row(f"{x['frequency_hz']:g} Hz", *(f"{x[k]:.1f}" if x.get(k) is not None else "-" for k in keys))
+    t.add_row(*(["all"] if tones else []), *(f"{red[k]:.1f}" if red.get(k) is not None else "-" for k in keys))
     Console().print(t)
     margin = red.get("causality_margin_ms")
     if margin is not None and margin < 0:
@@ -226,6 +226,11 @@ def print_run(s):
 
     for line in fault_lines(s.get("faults", [])):
         print("fault: " + line)
+    for hold in s.get("holds") or []:
+        end = "the end" if hold["until_s"] is None else f"{hold['until_s']:.1f} s"
+        print(f"control held, the loudspeakers faded, from {hold['time_s']:.1f} s to {end}: {hold['why']}")
+    if red.get("truth_null_because"):
+        print(f"no truth: {red['truth_null_because']}")
     h = s.get("health")
     if h and h["inner_mismatch_db"] is not None:
         print(f"calibration's health: mismatch inner {h['inner_mismatch_db']:.1f} dB, outer "

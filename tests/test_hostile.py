@@ -463,3 +463,25 @@ def test_converged_after_is_null_for_a_run_that_did_not_converge(calibrated, tmp
                       on_block=lambda ctl, indata: indata.__setitem__((slice(None), 0), np.nan)
                       if ctl.block * ctl.block_s > 7 else None)
     assert res.summary["diverged"] and res.summary["converged_after_s"] is None
+
+
+# ------------------------------------------------------------------ 7. no inner mic left
+def test_every_inner_mic_dead_holds_control_and_nulls_the_estimate(calibrated):
+    """It read estimated 149.1 dB, reliable, state adapting (G identified on no mic, the estimate H_i u driven
+    to zero with the drives). With no inner mic there is no estimate: the loudspeakers fade, the run says why."""
+    from anc_audio import monitor
+    from anc_audio.backends.events import Event
+    from anc_audio.control.slots import LOG_PEAK
+
+    rig, backend, cal = calibrated
+    res = monitor.run(rig, backend, cal, duration_s=16.0, display=False,
+                      events=[Event(at_s=8.0, kind="dead_mic", channel=c) for c in rig.channels.inner])
+    s, ctl = res.summary, res.controller
+    assert s["state"] == "held" and s["reason"] == ("no inner mic works (inner 1-4 dead): nothing estimates the "
+                                                    "scattered field")
+    assert [h["lost"] for h in s["holds"]] == ["inner"] and s["path_changes"] == []
+    red = s["reduction_db"]
+    assert red["estimated_mean"] is None and not red["estimated_reliable"] and abs(red["truth_mean"]) < 0.5
+    assert s["converged_after_s"] is None
+    t = np.arange(ctl.block) * ctl.block_s
+    assert np.all(ctl.log[:ctl.block][t > s["holds"][0]["time_s"] + 0.1, LOG_PEAK] == 0.0)

@@ -178,13 +178,14 @@ def test_a_run_reads_its_levels_in_db_spl_with_the_rigs_sensitivities(calibrated
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--calibrator", "94", "--calibrator-hz", "0"], "--calibrator-hz 0: must be above 0 and below 21600 Hz (0.9 x "
-                                                     "the device's Nyquist frequency)"),
-    (["--calibrator", "94", "--calibrator-hz", "30000"], "--calibrator-hz 30000: must be above 0 and below 21600 Hz "
-                                                         "(0.9 x the device's Nyquist frequency)"),
-    (["--calibrator", "nan"], "--calibrator nan: a sound calibrator's level is 70 to 140 dB SPL (94 or 114 as a "
-                              "rule)"),
-    (["--calibrator", "0"], "--calibrator 0: a sound calibrator's level is 70 to 140 dB SPL (94 or 114 as a rule)"),
+    (["--calibrator", "94", "--calibrator-hz", "0"], "probe: argument --calibrator-hz: 0 Hz must be above 0 Hz"),
+    (["--calibrator", "94", "--calibrator-hz", "10"], "--calibrator-hz 10: a calibrator's tone is 20 Hz to 21600 Hz "
+                                                      "(0.9 x the device's Nyquist frequency); 250 or 1000 Hz as a rule"),
+    (["--calibrator", "94", "--calibrator-hz", "30000"], "--calibrator-hz 30000: a calibrator's tone is 20 Hz to "
+                                                         "21600 Hz (0.9 x the device's Nyquist frequency); 250 or "
+                                                         "1000 Hz as a rule"),
+    (["--calibrator", "nan"], "probe: argument --calibrator: nan dB SPL is not finite"),
+    (["--calibrator", "0"], "probe: argument --calibrator: 0 dB SPL must be at least 70 dB SPL"),
     (["--calibrator-hz", "1000"], "--calibrator-hz: give --calibrator DB too (the calibrator's level)"),
 ])
 def test_bad_calibrator_options_are_refused_before_any_take(tmp_path, extra, message):

@@ -289,3 +289,56 @@ def test_an_acoustic_calibration_goes_out_and_back_with_its_reference_mic(calibr
         i = cal.f0_index
         assert np.abs(ref[i] - cal.stages["present"].reference_frf[i]).max() < 1e-5 * np.abs(ref[i]).max()
         np.testing.assert_allclose(back.firs["F"].response([280.0]), cal.firs["F"].response([280.0]), rtol=1e-4)
+
+
+# ------------------------------------------------------------------ issue 27: the reference lost
+def test_a_dead_acoustic_reference_mic_fades_the_loudspeakers_and_holds_control(calibrated, scene_cache, tmp_path):
+    """Its reference neutralised, a dead mic reads x = -F u: the loudspeakers' own sound. The kernel fades them at
+    once (the input flat: FLAT_S, then the 50 ms fade), the run holds control and names the reference; the health
+    compares nothing without a reference (it read +2988.7 dB, "the body moved"), and the measured and estimated
+    reductions, read against that reference, are null with their reason."""
+    from anc_audio import monitor
+    from anc_audio.backends.events import Event
+    from anc_audio.control.controller import FADE_S, FLAT_S
+    from anc_audio.control.slots import LOG_PEAK
+
+    rig, cal = calibrated["acoustic"]
+    res = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=16.0, display=False,
+                      events=[Event(at_s=8.0, kind="dead_mic", channel=rig.channels.reference)])
+    s, ctl = res.summary, res.controller
+    assert s["state"] == "held" and [h["lost"] for h in s["holds"]] == ["reference"]
+    assert s["holds"][0]["why"] == (f"the reference (input {rig.channels.reference}) is dead: nothing to drive the "
+                                    "loudspeakers from")
+    red = s["reduction_db"]
+    assert red["measured_mean"] is None and red["estimated_mean"] is None and not red["measured_reliable"]
+    assert "control held from" in red["measured_unreliable_because"]
+    assert abs(red["truth_mean"]) < 0.5  # the loudspeakers silent: the scattered field as it was
+    assert s["health"]["warnings"] == [] and s["health"]["windows_skipped_for_the_reference"] > 0
+    t = np.arange(ctl.block) * ctl.block_s
+    silent = t >= 8.0 + FLAT_S + FADE_S + 3 * ctl.block_s
+    assert np.all(ctl.log[:ctl.block][silent, LOG_PEAK] == 0.0)
+
+
+@pytest.mark.parametrize("events, lost", [
+    ([("primary_frequency", {"hz": 400.0, "over_s": 2.0})], "the tracked tone left 260-300 Hz"),
+    ([("primary_off", {})], "the tracked tone at the inner mics is "),
+    ([("primary_frequency", {"hz": 0.001, "over_s": 2.0})], "the tracked tone left 260-300 Hz"),
+])
+def test_an_internal_reference_that_loses_its_tone_holds_control_and_says_so(make_rig, scene_cache, tmp_path,
+                                                                            events, lost):
+    """The primary glides beyond control.track_hz, stops, or goes to nothing: the loop at its edge, or the tone at
+    the inner mics 20 dB under its level at the start of control; control held, the estimate null, the truth
+    (the residual over the primary's scattered field, which is gone) null with why; it read 83 dB, -2905 dB."""
+    from anc_audio import monitor
+    from anc_audio.backends.events import Event
+
+    rig = internal_rig(make_rig)
+    cal = calibrate(rig, open_backend(rig, cache_dir=scene_cache), tmp_path / "cal", figures=False,
+                    say=lambda s: None)
+    s = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=20.0, display=False,
+                    events=[Event(at_s=10.0, kind=k, **kw) for k, kw in events]).summary
+    assert s["state"] == "held" and s["holds"][0]["lost"] == "tone" and s["holds"][0]["why"].startswith(lost), s
+    red = s["reduction_db"]
+    assert red["estimated_mean"] is None and red["truth_mean"] is None
+    assert red["truth_null_because"].startswith("the primary's scattered field in the last window is ")
+    assert s["converged_after_s"] is None

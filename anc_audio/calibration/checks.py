@@ -3,7 +3,8 @@ or WAV) or measured, and every set of paths before it is used or written, is che
 
 A stage is refused, in one line naming where it came from, the stage, the mic or source and the frequency,
 when a FRF or a noise floor is not finite, a noise floor is negative, the frequencies do not rise, a mic
-hears nothing from any source, or a source is heard by no mic. Identified paths with a value that is not
+hears nothing from any source, or a loudspeaker is heard by no mic (a primary heard by none was not
+measured: no validation, as the calibration then says). Identified paths with a value that is not
 finite are never written nor run (:func:`check_paths`). Past this door the identification may trust them.
 """
 
@@ -62,7 +63,8 @@ def check_stage(stage, key, where, hint=""):
             raise CalibrationError(f"{where}: stage {stage.stage}: {names[m]} hears nothing (every FRF zero): is it "
                                    f"dead or unplugged?{tail}")
         if not reference:
-            for s in np.flatnonzero(~heard.any(axis=(0, 1))):
+            silent = np.flatnonzero(~heard.any(axis=(0, 1)))
+            for s in silent[silent != frf.shape[2] - 1]:  # (the primary heard by none: not measured)
                 raise CalibrationError(f"{where}: stage {stage.stage}: no mic hears {sources[s]} (every FRF zero): "
                                        f"is it connected?{tail}")
     return stage

@@ -160,6 +160,8 @@ class Controller:
         self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else "preconditioned"
         self.delta_scale = 1.0  # of the preconditioner's delta: raised by retry()
         self.retries = []  # (block, the delta scale after it) of each retry
+        self.suspended = None  # why control is held, the loudspeakers faded (suspend), or None
+        self.started = False  # control started (start_control ran)
         self.H_f0 = response(self.H, ctl.frequency_hz, self.rate_hz)
         self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
         self.felms = Felms(self.G, self.H_i, self.H, K, R, update=ctl.update, max_rows=k_max,
@@ -443,7 +445,8 @@ class Controller:
             if self.auto and power > 0:
                 self._x_power = power
                 self.set_step(self.auto_step(power))
-        self.fs[MODE] = RAMPING
+        self.started = True
+        self.fs[MODE] = STOPPED if self.suspended else RAMPING
 
     def can_retry(self):
         """True when the preconditioned FELMS with the auto step diverged because the error rose or W grew
@@ -493,8 +496,25 @@ class Controller:
 
     def stop(self):
         """Fade the loudspeakers out (within 50 ms) and stop adapting."""
+        self.suspended = None
         if self.fs[MODE] != DIVERGED:
             self.fs[MODE] = STOPPED
+
+    def suspend(self, why):
+        """Fade the loudspeakers out and hold adaptation, W kept, because the controller has nothing to work
+        from (`why`: no inner mic left to estimate from, the reference dead, the tracked tone lost), until
+        :meth:`resume`. Main thread; the callback fades at its next block."""
+        self.suspended = why
+        if int(self.fs[MODE]) in (RAMPING, ADAPTING, FROZEN):
+            self.fs[MODE] = STOPPED
+
+    def resume(self):
+        """The cause of :meth:`suspend` is gone: ramp the drives in again from the W kept (once control started)."""
+        if self.suspended is None:
+            return
+        self.suspended = None
+        if self.started and int(self.fs[MODE]) == STOPPED:
+            self.fs[MODE] = RAMPING
 
     def set_step(self, alpha):
         """Change the step (and keep the leakage)."""
@@ -508,7 +528,10 @@ class Controller:
 
     @property
     def mode(self):
-        """off, ramping, adapting, frozen (adaptation held after an xrun), diverged or stopped."""
+        """off, ramping, adapting, frozen (adaptation held after an xrun), held (suspended: the loudspeakers
+        faded, nothing to work from), diverged or stopped."""
+        if self.suspended is not None and int(self.fs[MODE]) in (OFF, STOPPED):
+            return "held"
         if int(self.fs[MODE]) == ADAPTING and self.fs[HOLD] > 0.0:
             return "frozen"
         return MODES[int(self.fs[MODE])]
@@ -530,7 +553,9 @@ class Controller:
 
     @property
     def reason(self):
-        """Why it diverged, or why adaptation is frozen; empty otherwise."""
+        """Why it diverged, why control is held or adaptation frozen; empty otherwise."""
+        if self.mode == "held":
+            return self.suspended
         if self.mode == "frozen":
             cause = int(self.fs[HOLD_CAUSE])
             if cause == kernels.HELD_XRUN:
@@ -542,8 +567,8 @@ class Controller:
         """True while adaptation is held by an inner mic in G that is flat or far below its level (not an xrun,
         not a clipping, not the reference): one for the main thread to drop."""
         cause, i = int(self.fs[HOLD_CAUSE]), int(self.fs[HOLD_INPUT])
-        return (self.fs[HOLD] > 0 and cause in (kernels.HELD_FLAT, kernels.HELD_LOW) and i < self.counts[0]
-                and self.watch.freeze[i] != 0)
+        return (self.suspended is None and self.fs[HOLD] > 0 and cause in (kernels.HELD_FLAT, kernels.HELD_LOW)
+                and i < self.counts[0] and self.watch.freeze[i] != 0)
 
     def input_name(self, i):
         """Role and device channel (1-based) of input `i` of the kernel's inputs: "inner 9", "outer 26",

@@ -84,6 +84,7 @@ class Health:
         self.history = []  # (time_s, inner_mismatch_db, outer_mismatch_db)
         self.warnings = []
         self.skipped = 0  # windows left out for an xrun in them
+        self.skipped_for_reference = 0  # ... for a faulty reference input
         self._open = {}
         self._seen = 0  # snapshots compared so far
         self._previous = None  # the last snapshot compared (its control sample, its sums)
@@ -156,6 +157,9 @@ class Health:
         if self._xrun_in(a[0], b[0]):
             self.skipped += 1
             return []
+        if any(i >= self.mics for i in exclude):  # the reference faulty: nothing predicts the primary's part
+            self.skipped_for_reference += 1
+            return []
         err, power, phasors = self.energies(a, b)
         keep = np.ones(self.mics, bool)
         keep[[i for i in exclude if i < self.mics]] = False
@@ -217,7 +221,8 @@ class Health:
         last = h[-1]
         return {"inner_mismatch_db": _num(last[0]), "outer_mismatch_db": _num(last[1]),
                 "inner_mismatch_max_db": _num(np.nanmax(h[:, 0])), "outer_mismatch_max_db": _num(np.nanmax(h[:, 1])),
-                "windows": len(self.history), "windows_skipped_for_xruns": self.skipped, "warnings": self.warnings}
+                "windows": len(self.history), "windows_skipped_for_xruns": self.skipped,
+                "windows_skipped_for_the_reference": self.skipped_for_reference, "warnings": self.warnings}
 
     def at(self, times_s):
         """The latest comparison at each time (for the log's columns); NaN before the first."""
@@ -242,7 +247,9 @@ def _num(v):
 
 def warning_line(name, w):
     """One line for a health warning."""
-    return (f"{name}: warning at {w['time_s']:.1f} s: the {w['group']} mics read {10 ** (w['mismatch_db'] / 20):.0%} "
+    off = 10 ** (w["mismatch_db"] / 20)
+    off = f"{off:.0%}" if off < 10 else f"{off:.3g} times their level"
+    return (f"{name}: warning at {w['time_s']:.1f} s: the {w['group']} mics read {off} "
             f"off what the calibration predicts (mismatch {w['mismatch_db']:+.1f} dB, warned above "
             f"{MISMATCH_WARN_DB:g}): the rig no longer matches it; likely cause: {w['cause']}")
 

@@ -377,13 +377,19 @@ def _watchdog(u, e, k, outer, fe, state, settings):
 @njit(**_OPTS)
 def _ramp(u, x, k, io, state, settings):
     """The drives u times the output gain, which ramps in while the controller runs and fades out otherwise
-    (a drive that is not finite plays as 0); the primary's broadband drive into u's last column."""
+    (a drive that is not finite plays as 0); the primary's broadband drive into u's last column. A reference
+    input that is flat or dead fades the drives too, at once (u = W x from nothing; an acoustic reference's x,
+    its feedback removed, is then the loudspeakers' own: -F u, a loop that can only grow); the main thread
+    then holds control (control/basis.py)."""
     A = io.act_cols.shape[0]
     up = 1.0 / (settings.ramp_s * settings.rate_hz)  # per control sample
     down = 1.0 / (settings.fade_s * settings.rate_hz)
+    cause = int(state[HOLD_CAUSE])
+    no_reference = (io.ref_col >= 0 and state[HOLD] > 0.0 and int(state[HOLD_INPUT]) == io.ref_col
+                    and (cause == HELD_FLAT or cause == HELD_LOW))
     for n in range(k):
         mode = int(state[MODE])
-        if mode == RAMPING or mode == ADAPTING or mode == FROZEN:
+        if (mode == RAMPING or mode == ADAPTING or mode == FROZEN) and not no_reference:
             state[GAIN] = min(1.0, state[GAIN] + up)
             if mode == RAMPING and state[GAIN] >= 1.0:
                 state[MODE] = ADAPTING

@@ -55,6 +55,8 @@ class DeadMics:
             return True
         n_i = self.ctl.counts[0]
         dead = frozenset(i for i in inputs.faulty() if i < n_i and inputs.kind(i) in DROPPED_KINDS)
+        if len(dead) == n_i:  # no inner mic left: nothing to identify G on; control is held (control/basis.py)
+            return False
         if dead != self.dropped:
             self._start(dead)
         return False
