@@ -17,9 +17,16 @@ LOUDSPEAKERS_M = (0.25, 0.6)
 OUTER_M = (1.0, 2.0)
 COUNTS = {"inner": (8, 40), "actuators": (6, 30), "outer": (6, 30)}
 FREQUENCY_HZ = (150, 400)
+# lab traits (lab=True): the converters and the room a real interface brings
+RATES_HZ = {44100: (1050, 1225), 48000: (1000, 1200), 96000: (1000, 1200)}  # device rate: control rates dividing it
+BLOCK_DIVISORS = (75, 100, 150)  # a block of rate / this many frames: 441, 588, 640 ... (no power of two)
+LATENCY_S = (0.003, 0.008)  # at least the simulator's resampling delay (2.2-2.5 ms)
+BACKGROUND_DB_SPL = (30.0, 45.0)
+MIC_SELF_DB_SPL = (20.0, 30.0)
+GAIN_SPREAD_DB = (0.0, 3.0)
 
 
-def random_rig(seed, shape=None, counts=None):
+def random_rig(seed, shape=None, counts=None, lab=False):
     """The plain data of a simulated rig drawn from `seed` (see the module).
 
     Parameters
@@ -29,6 +36,11 @@ def random_rig(seed, shape=None, counts=None):
         Default: drawn.
     counts : dict, optional
         ``{'inner': N_i, 'actuators': A, 'outer': M_o}`` instead of drawn ones (any of them).
+    lab : bool
+        Also draw what an interface and a room bring: the device rate (44.1, 48 or 96 kHz) and a control rate
+        that divides it, a block that is not a power of two, the converters' latency, background noise
+        (30-45 dB SPL), the mics' self-noise and the gains' spread (drawn after the rest: the same seed
+        gives the same arrangement either way).
     """
     rng = np.random.default_rng(seed)
     shape = shape or str(rng.choice(["sphere", "box"]))
@@ -52,7 +64,7 @@ def random_rig(seed, shape=None, counts=None):
                                   "from_elevation_deg": round(float(rng.uniform(-60, 60)), 1)}, "level_pa": 1.0}
     f0 = 10.0 * round(rng.uniform(*FREQUENCY_HZ) / 10.0)
     n_i, a, m_o = n["inner"], n["actuators"], n["outer"]
-    return {
+    d = {
         "name": f"random-{shape}-{seed}",
         "description": f"a random {shape}: {n_i} inner mics, {a} loudspeakers, {m_o} outer mics, {f0:g} Hz",
         "backend": "sim",
@@ -64,6 +76,19 @@ def random_rig(seed, shape=None, counts=None):
         "scene": {"body": spec, "inner": positions["inner"], "actuators": positions["actuators"],
                   "outer": positions["outer"], "primary": primary},
     }
+    if lab:
+        rate = int(rng.choice(list(RATES_HZ)))
+        d["device"] = {"samplerate_hz": rate, "blocksize": rate // int(rng.choice(BLOCK_DIVISORS))}
+        d["control"]["rate_hz"] = int(rng.choice(RATES_HZ[rate]))
+        d["scene"].update({
+            "latency_s": round(float(rng.uniform(*LATENCY_S)), 4),
+            "noise": {"background_db_spl": round(float(rng.uniform(*BACKGROUND_DB_SPL)), 1),
+                      "mic_self_db_spl": round(float(rng.uniform(*MIC_SELF_DB_SPL)), 1)},
+            "gain_spread_db": round(float(rng.uniform(*GAIN_SPREAD_DB)), 2)})
+        d["description"] += (f"; {rate / 1000:g} kHz, {d['device']['blocksize']}-frame blocks, control "
+                             f"{d['control']['rate_hz']} Hz, latency {1e3 * d['scene']['latency_s']:.1f} ms, "
+                             f"background {d['scene']['noise']['background_db_spl']:g} dB SPL")
+    return d
 
 
 def _unit(rng, count):

@@ -48,12 +48,14 @@ _relative = number("relative to the largest singular value", low=0.0, high=1e6)
 
 
 def _lambda_arg(text):
-    if text in ("none", "gcv", "auto"):
+    from .calibration.identify import LAMBDA_METHODS
+
+    if text in LAMBDA_METHODS:
         return text
     try:
         float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not auto, none, gcv or a number") from None
+        raise argparse.ArgumentTypeError(f"{text!r} is not {', '.join(LAMBDA_METHODS)} or a number") from None
     return _relative(text)
 
 
@@ -159,8 +161,9 @@ def build_parser(commands):
     p.add_argument("--frequency", type=number("Hz", low=0.0, open_low=True), nargs="+", metavar="HZ",
                    help="default: each rig's control tones")
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default="auto",
-                   help="Tikhonov lambda for G: auto (default: calibrate's rule, against the noise the rig's "
-                        "calibration will measure), gcv, none or a number relative to the largest singular value")
+                   help="Tikhonov lambda for G: auto (default: calibrate's rule, the larger of what the noise the "
+                        "rig's calibration will measure asks for and what cross-validation over the sources does), "
+                        "discrepancy, loo, gcv, none or a number relative to the largest singular value")
     p.add_argument("--effort", type=number(low=0.0, open_low=True, high=1e3), default=None,
                    help="effort weighting of the optimal control, relative to s_max(H)^2 (default 1e-6)")
     p.add_argument("--inner-subset", type=number("mics", low=0, integer=True), default=0, metavar="N",
@@ -179,7 +182,8 @@ def build_parser(commands):
                    "from the folder, or measured later)")
     p.add_argument("--yes", action="store_true", help="answer the prompts (body in place, body removed) for scripts")
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
-                   help="Tikhonov lambda: auto (discrepancy principle, GCV fallback), gcv, none or a number "
+                   help="Tikhonov lambda: auto (the larger of the discrepancy principle's and leave-one-source-out "
+                        "cross-validation's), discrepancy, loo, gcv, none or a number "
                         "relative to the largest singular value (default: the rig's calibration.lambda)")
     p.add_argument("--temperature", type=_celsius, default=None, metavar="C",
                    help="the air's temperature now, kept with the calibration for run --temperature (default: "

@@ -497,7 +497,9 @@ def _calibration(r, data, scene, control, device):
                                            "tell them apart")
     lam = get("lambda", "lam")
     if isinstance(lam, str):
-        r.choice(lam, "calibration.lambda", ("auto", "gcv", "none"))
+        from .calibration.identify import LAMBDA_METHODS
+
+        r.choice(lam, "calibration.lambda", LAMBDA_METHODS)
     else:
         lam = r.number(lam, "calibration.lambda", "relative to the largest singular value", low=0.0)
     sweep = r.number(get("sweep_s"), "calibration.sweep_s", "s", low=0.1, high=600.0)

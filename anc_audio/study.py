@@ -23,7 +23,7 @@ import numpy as np
 
 from .acoustics.scene import Scatterer, mesh_size, spec_from_rig
 from .acoustics.sources import incident
-from .calibration.identify import discrepancy_lambda, estimation_error, identify
+from .calibration.identify import estimation_error, identify, lambda_rule
 from .calibration.noise import noise_norm
 from .control.evaluate import reduction_db
 from .control.optimum import DEFAULT_EFFORT, optimal_control, residual
@@ -206,7 +206,7 @@ def run_case(case):
         "counts": {"inner": n_in, "outer": n_out, "actuators": n_act},
         "elements": body.elements,
         "lambda": ident.lam,
-        "lambda_rule": _rule(case.lam, T_in, S_out, noise),
+        "lambda_rule": lambda_rule(T_in, S_out, case.lam, noise),
         "noise_norm": noise,
         "lambda_relative": ident.lam / ident.singular_values[0],
         "condition_T_in": ident.condition,
@@ -238,14 +238,6 @@ def run_case(case):
         out["subset"] = {"inner": int(case.inner_subset), "estimation_error": est_sub,
                          "ratio_to_full": est_sub / est}
     return out
-
-
-def _rule(lam, T_in, S_out, noise):
-    """Which rule chose lambda: 'discrepancy' (auto, as calibrate: against the noise the rig implies), 'gcv'
-    (asked for, or auto without an answer), 'none', or 'given'."""
-    if lam == "auto":
-        return "discrepancy" if discrepancy_lambda(T_in, S_out, noise) is not None else "gcv"
-    return lam if isinstance(lam, str) else "given"
 
 
 def run(cases, executor=None):

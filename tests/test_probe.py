@@ -180,7 +180,8 @@ def test_a_run_reads_its_levels_in_db_spl_with_the_rigs_sensitivities(calibrated
 @pytest.mark.parametrize("extra, message", [
     (["--calibrator", "94", "--calibrator-hz", "0"], "probe: argument --calibrator-hz: 0 Hz must be above 0 Hz"),
     (["--calibrator", "94", "--calibrator-hz", "10"], "--calibrator-hz 10: a calibrator's tone is 20 Hz to 21600 Hz "
-                                                      "(0.9 x the device's Nyquist frequency); 250 or 1000 Hz as a rule"),
+                                                      "(0.9 x the device's Nyquist frequency); 250 or 1000 Hz as a "
+                                                      "rule"),
     (["--calibrator", "94", "--calibrator-hz", "30000"], "--calibrator-hz 30000: a calibrator's tone is 20 Hz to "
                                                          "21600 Hz (0.9 x the device's Nyquist frequency); 250 or "
                                                          "1000 Hz as a rule"),

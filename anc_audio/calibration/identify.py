@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import CalibrationError
 
-LAMBDA_METHODS = ("none", "gcv", "auto")
+LAMBDA_METHODS = ("none", "gcv", "loo", "discrepancy", "auto")
 
 
 @dataclass
@@ -107,10 +107,66 @@ def discrepancy_lambda(T_in, S_out, noise_norm, svd=None):
     return float(np.exp(0.5 * (lo + hi)))
 
 
-def choose_lambda(T_in, S_out, lam, noise_norm=None, svd=None):
-    """Absolute lambda for a method name ('none', 'gcv', 'auto') or a number relative to s_max.
+LOO_GRID = np.logspace(-8, 0, 81)  # relative lambdas that leave-one-out tries (10 a decade) ...
+LOO_REFINE = 2  # ... then twice again, each time 10 times finer around the best
 
-    'auto' is the discrepancy principle with `noise_norm`, GCV where it has no answer.
+
+def loo_press(T_in, S_out, svd, lams):
+    """Leave-one-source-out prediction error (Allen's PRESS) of the Tikhonov G at each absolute lambda of `lams`:
+    the sum over the calibration sources i of ||s_i - G_(i) t_i||^2, G_(i) identified without source i, t_i and
+    s_i that source's column of T_in and S_out.
+
+    For the system T_in^T G^T = S_out^T (a source per row) the held-out residual of row i is r_i / (1 - h_ii),
+    r the residual of the fit on every source and h its hat matrix W diag(f) W^H (W = conj(V), the left
+    singular vectors of T_in^T; f = s^2 / (s^2 + lambda^2)): one SVD serves every fold and every lambda. The
+    residual is summed from its part outside W's span and its part inside, and 1 - h_ii from the rows' norm
+    outside W and sum (1 - f) |W_ik|^2, so that neither loses its digits as lambda -> 0.
+    """
+    U, s, Vh = svd
+    W = Vh.T  # S x r
+    b = S_out.T  # S x M_o
+    c = W.conj().T @ b  # r x M_o
+    if W.shape[1] < W.shape[0]:  # more sources than inner mics: a part of each row outside W's span
+        bp = b - W @ c
+        outside = np.maximum(1.0 - np.sum(np.abs(W) ** 2, axis=1), 0.0)
+    else:  # W square and unitary: nothing outside (its rounding would swamp the folds as lambda -> 0)
+        bp, outside = np.zeros_like(b), np.zeros(W.shape[0])
+    P = np.conj(bp) @ c.T  # S x r: c_k . conj(bp_i)
+    C = c @ c.conj().T  # r x r
+    bp2 = np.sum(np.abs(bp) ** 2, axis=1)
+    lams = np.asarray(lams, float)
+    g = lams[:, None] ** 2 / (s[None] ** 2 + lams[:, None] ** 2)  # (n, r): 1 - f at each lambda
+    X = W[None] * g[:, None, :]  # (n, S, r): the residual inside W's span is W diag(g) c
+    res2 = (bp2[None] + 2 * np.real(np.einsum("nik,ik->ni", X, P))
+            + np.real(np.sum((X @ C) * np.conj(X), axis=2)))
+    d = outside[None] + g @ (np.abs(W) ** 2).T  # (n, S): 1 - h_ii
+    return np.sum(np.maximum(res2, 0.0) / np.maximum(d, 1e-300) ** 2, axis=1)
+
+
+def loo_lambda(T_in, S_out, svd=None, neighbours=()):
+    """The lambda that minimises the leave-one-source-out prediction error (:func:`loo_press`): how well G,
+    identified without a source, estimates that source's scattered field from its field at the inner mics,
+    which is what G must do for the primary's. `neighbours`, systems (T_in, S_out, svd) of nearby frequencies,
+    pool their errors at the same lambda relative to their own s_max (a few sources' folds are few samples).
+    A log grid from 1e-8 to 1 times s_max, refined twice."""
+    systems = [(T_in, S_out, np.linalg.svd(T_in, full_matrices=False) if svd is None else svd), *neighbours]
+    rel = LOO_GRID
+    for _ in range(LOO_REFINE + 1):
+        press = sum(loo_press(T, S, sv, rel * sv[1][0]) for T, S, sv in systems)
+        best = rel[int(np.argmin(press))]
+        rel = best * (rel[1] / rel[0]) ** np.linspace(-1, 1, 11)
+    return float(best * systems[0][2][1][0])
+
+
+def choose_lambda(T_in, S_out, lam, noise_norm=None, svd=None, neighbours=()):
+    """Absolute lambda for a method name or a number relative to s_max (`neighbours`: see :func:`loo_lambda`).
+
+    'discrepancy' is Morozov's principle with `noise_norm` (the lambda the measurement's noise asks for at
+    least), GCV where it has no answer; 'loo' leave-one-source-out cross-validation (what the scattering's
+    model, not the noise, asks for); 'auto' the larger of the two. The discrepancy principle alone regularises
+    only against the noise: where the noise is far below the scattered field it leaves G free in directions
+    the sources hardly excite, and G then estimates another source (the primary) badly; cross-validation
+    measures exactly that. 'gcv' and 'none' as they say.
     """
     svd = np.linalg.svd(T_in, full_matrices=False) if svd is None else svd
     if isinstance(lam, str):
@@ -118,14 +174,33 @@ def choose_lambda(T_in, S_out, lam, noise_norm=None, svd=None):
             raise CalibrationError(f"unknown lambda method {lam!r} (known: {', '.join(LAMBDA_METHODS)}, or a number)")
         if lam == "none":
             return 0.0
-        if lam == "auto" and noise_norm is not None and noise_norm > 0:
-            value = discrepancy_lambda(T_in, S_out, noise_norm, svd)
-            if value is not None:
-                return value
-        return gcv_lambda(T_in, S_out, svd=svd)
+        if lam == "gcv":
+            return gcv_lambda(T_in, S_out, svd=svd)
+        noisy = None
+        if lam in ("auto", "discrepancy") and noise_norm is not None and noise_norm > 0:
+            noisy = discrepancy_lambda(T_in, S_out, noise_norm, svd)
+        if lam == "discrepancy":
+            return noisy if noisy is not None else gcv_lambda(T_in, S_out, svd=svd)
+        model = loo_lambda(T_in, S_out, svd, neighbours)
+        return model if noisy is None else max(noisy, model)
     if lam < 0:
         raise CalibrationError(f"lambda {lam:g} must not be negative")
     return float(lam) * svd[1][0]
+
+
+def lambda_rule(T_in, S_out, lam, noise_norm=None, svd=None):
+    """Which rule set lambda for the method `lam`: 'discrepancy' or 'cross-validation' for 'auto' (the larger
+    one), 'gcv' for 'discrepancy' without an answer, else the method's name ('given' for a number)."""
+    if not isinstance(lam, str):
+        return "given"
+    svd = np.linalg.svd(T_in, full_matrices=False) if svd is None else svd
+    noisy = (discrepancy_lambda(T_in, S_out, noise_norm, svd) if lam in ("auto", "discrepancy")
+             and noise_norm is not None and noise_norm > 0 else None)
+    if lam == "discrepancy":
+        return "discrepancy" if noisy is not None else "gcv"
+    if lam == "auto":
+        return "discrepancy" if noisy is not None and noisy >= loo_lambda(T_in, S_out, svd) else "cross-validation"
+    return lam
 
 
 def identify_band(T_in, S_out, lam, noise_norm=None, smooth=2):
@@ -136,9 +211,10 @@ def identify_band(T_in, S_out, lam, noise_norm=None, smooth=2):
     T_in : ndarray (F, N_i, S)
     S_out : ndarray (F, M_o, S)
     lam : str or float
-        As :func:`choose_lambda`; a data-driven choice ('auto', 'gcv') is
+        As :func:`choose_lambda`; a data-driven choice (a method's name) is
         smoothed by a running median of log(lambda / s_max) over 2 `smooth` + 1
-        frequencies (a fixed one needs no smoothing).
+        frequencies (a fixed one needs no smoothing); cross-validation pools the
+        same frequencies' folds.
     noise_norm : ndarray (F,), optional
         Expected norm of the noise in S_out at each frequency.
 
@@ -151,8 +227,11 @@ def identify_band(T_in, S_out, lam, noise_norm=None, smooth=2):
     F = T_in.shape[0]
     svds = [np.linalg.svd(T_in[i], full_matrices=False) for i in range(F)]
     s_max = np.array([sv[1][0] for sv in svds])
-    rel = np.array([choose_lambda(T_in[i], S_out[i], lam, None if noise_norm is None else noise_norm[i], svds[i])
-                    for i in range(F)]) / s_max
+    def near(i):
+        return [(T_in[j], S_out[j], svds[j]) for j in range(max(0, i - smooth), min(F, i + smooth + 1)) if j != i]
+
+    rel = np.array([choose_lambda(T_in[i], S_out[i], lam, None if noise_norm is None else noise_norm[i], svds[i],
+                                  near(i)) for i in range(F)]) / s_max
     if isinstance(lam, str) and lam != "none" and F > 1:
         logs = np.log(np.maximum(rel, 1e-300))
         rel = np.exp([np.median(logs[max(0, i - smooth):i + smooth + 1]) for i in range(F)])
@@ -168,7 +247,7 @@ def identify(T_in, S_out, lam="gcv", noise_norm=None):
     ----------
     T_in : ndarray (N_i, S)
     S_out : ndarray (M_o, S)
-    lam : {'none', 'gcv', 'auto'} or float
+    lam : {'none', 'gcv', 'loo', 'discrepancy', 'auto'} or float
     noise_norm : float, optional
         For 'auto': the expected norm of the noise in S_out.
     """
