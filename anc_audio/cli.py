@@ -318,8 +318,11 @@ def _run(args, r, cal, backend):
     from .report import print_run
     from .signals import Held
 
+    from .records import CSV_ROW_BYTES
+
     out = _run_folder(args, r)
-    check_destination(out, 8 << 20, "run folder", ControlError)  # before the run, not after it
+    blocks = args.duration * r.device.samplerate_hz / r.device.blocksize  # its log grows a row a block
+    check_destination(out, (8 << 20) + int(blocks * CSV_ROW_BYTES), "run folder", ControlError)  # before, not after
     if args.temperature is not None:
         from .calibration.paths import at_temperature
 
@@ -547,7 +550,7 @@ def main(argv=None):
     except AncError as exc:
         if args.debug:
             raise
-        code, message = 1, f"anc-audio: error: {exc}\n"
+        code, message = 1, "anc-audio: error: " + " ".join(str(exc).splitlines()) + "\n"  # one line, whatever it quotes
     except KeyboardInterrupt as exc:  # a take's Interrupted says which signal, after its fade-out
         note = getattr(exc, "note", None)
         code, message = 128 + getattr(exc, "signum", 2), f"Interrupted by user{f' ({note})' if note else ''}\n"

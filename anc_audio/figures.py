@@ -132,14 +132,11 @@ def run_figure(result, path):
     scattered level at every outer mic before and after control."""
     from matplotlib.figure import Figure
 
-    ctl = result.controller
-    n = min(ctl.block, ctl.log.shape[0])
-    t = np.arange(n) * ctl.block_s
+    t, e_pow = result.records.trace()  # every block's level (not frozen ones), merged in pairs in a long run
     s = result.summary
     red = s["reduction_db"]
     fig = Figure(figsize=(9, 7))
     a, b = fig.subplots(2, 1)
-    e_pow = ctl.log[:n, 2]
     live = e_pow > 0  # the first blocks have no estimate yet
     a.plot(t[live], 10 * np.log10(e_pow[live]))
     a.set_xlabel("time (s)")

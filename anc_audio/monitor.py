@@ -23,11 +23,13 @@ from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.basis import Basis
-from .control.evaluate import Levels, band_amplitude, converged_after_s, energy_db, evaluate, lock_in
+from .control.evaluate import (Levels, band_amplitude, converged_after_s, energy_db, evaluate, level_span_s,
+                               lock_in)
 from .control.health import Health, lockin_frequencies, prediction_firs, warning_line
 from .control.inputs import InputWatch, fault_lines
 from .control.swap import DeadMics
-from .files import describe, replacing
+from .files import describe
+from .records import Records
 from .levels import amplitude_levels
 from .signals import Interrupts
 
@@ -35,6 +37,7 @@ EXIT_OK, EXIT_DIVERGED = 0, 3  # after SIGINT or SIGTERM: 128 + the signal's num
 QUIET_BLOCKS = 3  # silent blocks kept running (and logged) after the fade-out on Ctrl+C, before closing
 EVAL_S = 5.0  # the converged window: the last seconds of the run
 SETTLE_S = 1.0  # skipped at the start (filters filling)
+RING_MARGIN_S = 60.0  # the rings hold the evaluation's longer window and this much more (the main thread's lag)
 
 
 @dataclass
@@ -46,6 +49,7 @@ class RunResult:
     timeline: dict = field(default_factory=dict)
     records_error: str = None  # why the log folder could not be written
     health: object = None  # the Health comparisons (for the log's columns)
+    records: object = None  # the Records that drained the log (its trace for the figure)
 
 
 class _Truth:
@@ -161,12 +165,14 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if late:
         raise ControlError(f"--events: the event {late[0].kind} at {late[0].at_s:g} s comes after the "
                            f"run's end ({duration_s:g} s): it would never happen; give a longer --duration or drop it")
-    ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=duration_s + 1.0, step=step,
+    ring_s = min(duration_s + 1.0, max(before_s, after_s) + RING_MARGIN_S)  # a long run's log and signals: rings
+    ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=ring_s, step=step,
                      lockin_hz=lockin_frequencies(calibration), predict=prediction_firs(calibration, rig))
     inputs = InputWatch(ctl, calibration)
     basis = Basis(ctl, inputs)
     health = Health(ctl, calibration)
     dead = DeadMics(ctl, calibration)
+    records = Records(ctl, health, None if out_dir is None else Path(out_dir))
     # run faster than real time, the simulated stream waits from the block where an inner mic's death holds
     # adaptation until G is identified again without it (as if that took no audio time, and the main thread
     # looked at once); paced or on hardware it runs on, and the paths swap in when ready
@@ -175,6 +181,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     start_block = int(round(before_s * fs / backend.blocksize))
     end_block = int(round(duration_s * fs / backend.blocksize))
     windows = ((SETTLE_S, before_s), (duration_s - after_s, duration_s))
+    kept = tuple(int(round(t * ctl.rate_hz)) for t in windows[0])  # the window before control, out of the ring
     sim = getattr(backend, "simulator", None)
     truth = None
     if sim is not None:
@@ -208,13 +215,15 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
 
     def look():
         """The main thread's look at the kernel's watch: faults, what control can work from, then the health
-        (without the faulty inputs)."""
+        (without the faulty inputs); the log's new rows drained, the window before control kept."""
         inputs.poll()
         line = basis.update()
         if line:
             print(f"{rig.name}: {line}", file=sys.stderr, flush=True)
         for w in health.poll(exclude=inputs.faulty()):
             print(warning_line(rig.name, w), file=sys.stderr, flush=True)
+        records.drain()
+        ctl.retain(*kept)
 
     code = EXIT_OK
     retries = []
@@ -282,7 +291,8 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         if k in per_mic:
             per_mic[f"{k}_level"], unit = amplitude_levels(per_mic[k], rig, rig.channels.outer, peak=not ctl.broadband)
             per_mic["level_unit"] = unit
-    cb = ctl.callback_s[: min(ctl.block, len(ctl.callback_s))] * 1e3
+    records.drain(final=True)
+    cb_mean, cb_p99, cb_max = records.callback_ms()
     summary = {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
         "reference_source": rig.control.source, "tracked_hz": ctl.tracked_hz,
@@ -290,11 +300,10 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "reduction_db": {k: v for k, v in reductions.items() if k != "tones"},
         "tones": reductions.get("tones"),  # several tones: {frequency_hz, measured_mean, ...} each
         "per_mic": {k: v if isinstance(v, str) else np.round(v, 6).tolist() for k, v in per_mic.items()},
-        "converged_after_s": _converged(ctl, before_s, code, stop_s),
+        "converged_after_s": _converged(ctl, records, before_s, code, stop_s),
         "xruns": int(ctl.xruns),
-        "callback": {"mean_ms": float(cb.mean()) if cb.size else 0.0,
-                     "p99_ms": float(np.percentile(cb, 99)) if cb.size else 0.0,
-                     "max_ms": float(cb.max()) if cb.size else 0.0, "block_ms": 1e3 * ctl.block_s},
+        "callback": {"mean_ms": cb_mean, "p99_ms": cb_p99, "max_ms": cb_max, "block_ms": 1e3 * ctl.block_s},
+        "log_blocks_lost": records.lost,
         "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode, "retries": retries,
         "step": ctl.step, "audio_seconds": elapsed, "wall_seconds": wall,
         "backend": getattr(backend, "name", type(backend).__name__),
@@ -306,11 +315,12 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         "holds": basis.holds,
         "temperature_c": calibration.temperature_c,  # the air the paths were made for (after --temperature)
     }
-    result = RunResult(summary, per_mic, ctl, code, health=health)
+    result = RunResult(summary, per_mic, ctl, code, health=health, records=records)
     if out_dir is not None:
         try:
             write_records(result, Path(out_dir))
         except OSError as exc:  # the summary and --json still get written by the caller
+            records.discard()
             result.summary["log"] = result.summary["figure"] = None
             result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
     return result
@@ -344,13 +354,13 @@ def _without_basis(reductions, holds, drop_db):
                                             "nothing to reduce")
 
 
-def _converged(ctl, before_s, code, stop_s):
+def _converged(ctl, records, before_s, code, stop_s):
     """Seconds of control until the estimate settled; None (JSON null) when it did not: the loop diverged, control
     was held at the end, or the run stopped before control had run long enough to tell."""
     if (code == EXIT_DIVERGED or ctl.diverged or ctl.suspended is not None
             or (stop_s is not None and stop_s < before_s + 1.0)):
         return None
-    value = converged_after_s(ctl, before_s)
+    value = converged_after_s(*records.trace(), before_s, level_span_s(ctl))
     return value if np.isfinite(value) else None
 
 
@@ -463,19 +473,14 @@ class _Script:
 
 
 def write_records(result, folder):
-    """The per-block log (CSV) and the end-of-run figure."""
+    """The end of the run's records: log.csv put in place (written as the run went: :mod:`~anc_audio.records`)
+    and the figure."""
     from .figures import run_figure
 
-    folder.mkdir(parents=True, exist_ok=True)
-    ctl = result.controller
-    n = min(ctl.block, ctl.log.shape[0])
-    t = np.arange(n) * ctl.block_s
-    health = result.health.at(t) if result.health is not None else np.full((n, 2), np.nan)
-    data = np.column_stack([t, ctl.log[:n], ctl.callback_s[:n] * 1e3, health])
-    header = "time_s," + ",".join(LOG_FIELDS) + ",callback_ms,inner_mismatch_db,outer_mismatch_db"
-    with replacing(folder / "log.csv") as tmp:
-        np.savetxt(tmp, data, delimiter=",", header=header, comments="", fmt="%.6g")
-    result.summary["log"] = str(folder / "log.csv")
+    records = result.records
+    if records.error:
+        raise OSError(records.error[0], records.error[1])
+    result.summary["log"] = str(records.finish())
     result.summary["figure"] = str(run_figure(result, folder / "run.png"))
 
 
@@ -529,8 +534,9 @@ class _Live:
         from rich.table import Table
 
         ctl = self.ctl
-        row = ctl.log[max(min(ctl.block, ctl.log.shape[0]) - 1, 0)]
-        load = 100 * ctl.callback_s[max(ctl.block - 1, 0)] / ctl.block_s if ctl.block else 0.0
+        last = max(ctl.block - 1, 0) % ctl.log.shape[0]  # (rings)
+        row = ctl.log[last]
+        load = 100 * ctl.callback_s[last] / ctl.block_s if ctl.block else 0.0
         title = (f"{ctl.rig.name}  t = {ctl.block * ctl.block_s:5.1f} s  state: {ctl.mode}"
                  f"{' (' + ctl.reason + ')' if ctl.reason else ''}  load {load:4.1f} %  xruns {ctl.xruns}  "
                  f"|W| {np.sqrt(row[LOG_FIELDS.index('w_norm2')]):.3g}")

@@ -180,7 +180,7 @@ def test_run_exits_3_when_it_diverges(calibrated, tmp_path, monkeypatch):
     monkeypatch.setattr(cli, "load_rig", lambda name: rig)
     monkeypatch.setattr(cli, "_backend", lambda args, r, **kw: backend)
     code = main(["run", "sphere-test", "--calibration", str(tmp_path / "cal"), "--duration", "10", "--before",
-                 "2", "--step", "10", "--no-display", "--json", str(tmp_path / "run.json")])
+                 "2", "--step", "0.2", "--no-display", "--json", str(tmp_path / "run.json")])
     assert code == monitor.EXIT_DIVERGED
     import json
 
@@ -293,24 +293,19 @@ def test_paper_config3_broadband_whole_pipeline(tmp_path):
 def test_convergence_of_a_noise_reference_reads_its_level_over_seconds():
     """One block's |e|^2 of band-limited noise wanders by more than the 1 dB tolerance: its convergence is
     read from the level over NOISE_LEVEL_S; a tone's from the block's."""
-    from types import SimpleNamespace
-
-    from anc_audio.control import kernels
     from anc_audio.control.evaluate import NOISE_LEVEL_S, converged_after_s
 
     rng = np.random.default_rng(0)
     block_s = 256 / 48000
     t = np.arange(int(40 / block_s)) * block_s
     level = np.where(t < 5, 1.0, 1e-3 + (1 - 1e-3) * np.exp(-(t - 5) / 0.5))  # within 1 dB 4.1 s after 5 s
-    log = np.zeros((len(t), len(kernels.LOG_FIELDS)))
-    log[:, kernels.LOG_E_POWER] = level * rng.chisquare(8, len(t)) / 8  # one block's estimate: +-3 dB
-    log[:, kernels.LOG_MODE] = kernels.ADAPTING
-    ctl = SimpleNamespace(log=log, block=len(t), block_s=block_s, broadband=True, tones=np.array([280.0]))
-    assert 4.1 <= converged_after_s(ctl, 5.0) <= 4.1 + NOISE_LEVEL_S
-    ctl.broadband = False
-    assert converged_after_s(ctl, 5.0) > 30.0  # block by block: the whole run
-    log[:, kernels.LOG_E_POWER] = level  # a tone's level is steady block by block
-    assert 4.0 <= converged_after_s(ctl, 5.0) <= 4.2
+    noisy = level * rng.chisquare(8, len(t)) / 8  # one block's estimate: +-3 dB
+    assert 4.1 <= converged_after_s(t, noisy, 5.0, NOISE_LEVEL_S) <= 4.1 + NOISE_LEVEL_S
+    assert converged_after_s(t, noisy, 5.0, 0.0) > 30.0  # block by block: the whole run
+    assert 4.0 <= converged_after_s(t, level, 5.0, 0.0) <= 4.2  # a tone's level is steady block by block
+    # a trace whose blocks were merged in pairs, twice (a long run's): the same time, to its rows' spacing
+    merged_t, merged_p = t[:len(t) // 4 * 4].reshape(-1, 4).mean(1), level[:len(t) // 4 * 4].reshape(-1, 4).mean(1)
+    assert abs(converged_after_s(merged_t, merged_p, 5.0, 0.0) - converged_after_s(t, level, 5.0, 0.0)) <= 4 * block_s
 
 
 def test_the_live_line_names_the_loudest_loudspeaker_and_says_when_the_limit_clips_it():

@@ -17,6 +17,7 @@ import yaml
 from conftest import SPHERE_RIG
 
 from anc_audio import cli
+from anc_audio.backends import open_backend
 from anc_audio.calibration import identify_folder, identify_from, store
 from anc_audio.calibration.exchange import export
 from anc_audio.errors import CalibrationError
@@ -159,16 +160,16 @@ def test_no_command_writes_over_its_inputs_or_inside_a_calibration_folder(calibr
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_a_runs_final_write_waits_until_everything_is_written(calibrated, rig_file, tmp_path, capsys,
                                                                              monkeypatch, signum):
-    from anc_audio import monitor
+    from anc_audio.records import Records
 
     rig, backend, cal = calibrated
-    real = np.savetxt
+    real = Records.finish
 
-    def savetxt_then_signal(path, *args, **kwargs):  # the signal lands while log.csv is being written
+    def signal_then_finish(self):  # the signal lands as the log's last rows are written and it is put in place
         os.kill(os.getpid(), signum)
-        real(path, *args, **kwargs)
+        return real(self)
 
-    monkeypatch.setattr(monitor.np, "savetxt", savetxt_then_signal)
+    monkeypatch.setattr(Records, "finish", signal_then_finish)
     code, err = _main(capsys, "run", rig_file, "--calibration", tmp_path / "cal", "--fast", "--duration", 12,
                       "--no-display", "--out", tmp_path / "runs", "--json", tmp_path / "s.json")
     name = signal.Signals(signum).name
@@ -485,3 +486,29 @@ def test_every_inner_mic_dead_holds_control_and_nulls_the_estimate(calibrated):
     assert s["converged_after_s"] is None
     t = np.arange(ctl.block) * ctl.block_s
     assert np.all(ctl.log[:ctl.block][t > s["holds"][0]["time_s"] + 0.1, LOG_PEAK] == 0.0)
+
+
+# ------------------------------------------------------------------ 12. a run of any length in bounded memory
+def test_a_long_run_keeps_rings_of_its_log_and_signals_and_writes_every_block(calibrated, tmp_path):
+    """A run longer than its rings (the evaluation's longer window and RING_MARGIN_S): the kernel's log and
+    control-rate signals wrap, the main thread drains every block into log.csv as it goes, keeps the window
+    before control out of the ring, and the evaluation, the convergence time and the callback's statistics
+    read the same as a short run's. Its memory is the rings', whatever the duration (it was 13.7 GB for 24 h)."""
+    from anc_audio import monitor
+
+    rig, backend, cal = calibrated
+    duration = monitor.EVAL_S + monitor.RING_MARGIN_S + 40.0  # 105 s, 40 past the rings
+    res = monitor.run(rig, backend, cal, duration_s=duration, display=False, out_dir=tmp_path / "run")
+    s, ctl = res.summary, res.controller
+    blocks = ctl.block
+    assert ctl.log.shape[0] < 0.7 * blocks and ctl.rec.shape[0] < 0.7 * duration * ctl.rate_hz  # the rings wrapped
+    rows = np.loadtxt(tmp_path / "run" / "log.csv", delimiter=",", skiprows=1)
+    assert len(rows) == blocks and s["log_blocks_lost"] == 0
+    assert np.allclose(rows[:, 0], np.arange(blocks) * ctl.block_s, rtol=0, atol=1e-5)
+    mode = monitor.LOG_FIELDS.index("mode") + 1
+    assert np.all(rows[: int(4.9 / ctl.block_s), mode] == 0) and np.all(rows[-100:, mode] == 2)  # off, adapting
+    red = s["reduction_db"]
+    short = monitor.run(rig, open_backend(rig, cache_dir=tmp_path / "c2"), cal, duration_s=30.0, display=False).summary
+    assert abs(red["truth_mean"] - short["reduction_db"]["truth_mean"]) < 1.0, (red, short["reduction_db"])
+    assert abs(red["measured_mean"] - short["reduction_db"]["measured_mean"]) < 1.0
+    assert 0 < s["converged_after_s"] < duration - 5 and s["callback"]["p99_ms"] <= s["callback"]["max_ms"]

@@ -125,7 +125,9 @@ class Controller:
     blocksize : int
         Frames per callback.
     record_s : float
-        Control-rate signals kept for the evaluation (seconds).
+        How many seconds of the per-block log and of the control-rate signals the rings hold (the whole run
+        for a short one; for a long one, enough that the main thread drains the log and keeps the evaluation's
+        windows in time: :meth:`retain`, :meth:`log_rows`).
     step : float or 'auto', optional
         Default: the rig's ``control.step``.
     band_hz : (float, float), optional
@@ -161,6 +163,7 @@ class Controller:
         self.delta_scale = 1.0  # of the preconditioner's delta: raised by retry()
         self.retries = []  # (block, the delta scale after it) of each retry
         self.suspended = None  # why control is held, the loudspeakers faded (suspend), or None
+        self._kept = {}  # (start, stop) -> control-rate signals kept out of the ring (retain)
         self.started = False  # control started (start_control ran)
         self.H_f0 = response(self.H, ctl.frequency_hz, self.rate_hz)
         self.band_hz = tuple(float(b) for b in (band_hz or ctl.band_hz))
@@ -402,8 +405,7 @@ class Controller:
         self.xruns += xrun
         block = int(self.fs[BLOCKS])
         self._call(indata, outdata, xrun)
-        if block < self.callback_s.shape[0]:
-            self.callback_s[block] = time.perf_counter() - t0
+        self.callback_s[block % self.callback_s.shape[0]] = time.perf_counter() - t0  # a ring, as the log
 
     @property
     def block(self):
@@ -544,8 +546,7 @@ class Controller:
     @property
     def silent(self):
         """True once the gain is zero and the last block played nothing (the interpolation filter's tail out)."""
-        row = min(self.block, self.log.shape[0]) - 1
-        return self.faded and row >= 0 and self.log[row, LOG_PEAK] == 0.0
+        return self.faded and self.block > 0 and self.log[(self.block - 1) % self.log.shape[0], LOG_PEAK] == 0.0
 
     @property
     def diverged(self):
@@ -581,8 +582,45 @@ class Controller:
     def block_s(self):
         return self.blocksize / self.fs_hz
 
-    def recorded(self):
-        """Control-rate signals so far: outer mics (decimated), estimate e, reference x."""
-        n = int(self.rec_pos[0])
+    def recorded(self, start=None, stop=None):
+        """Control-rate signals of samples ``start:stop`` (counted from the stream's start; default everything
+        the ring still holds; a `stop` past the last sample recorded reads to it): outer mics (decimated),
+        estimate e, reference x. From the ring, or from a window kept by :meth:`retain` that holds them; a
+        ValueError where neither does."""
+        n, rows = int(self.rec_pos[0]), self.rec.shape[0]
+        start = max(n - rows, 0) if start is None else int(start)
+        stop = n if stop is None else min(int(stop), n)  # (as a slice past the end: what is recorded)
+        if not 0 <= start <= stop:
+            raise ValueError(f"control samples {start}:{stop} are not recorded (0:{n} so far)")
+        if start >= n - rows:
+            data = np.take(self.rec, np.arange(start, stop), axis=0, mode="wrap")
+        else:
+            held = [(a, b, d) for (a, b), d in self._kept.items() if a <= start and stop <= b]
+            if not held:
+                raise ValueError(f"control samples {start}:{stop} have left the recording's ring "
+                                 f"({rows} samples) and were not kept")
+            a, _, d = held[0]
+            data = d[start - a:stop - a]
         m_o = self.counts[1]
-        return self.rec[:n, :m_o], self.rec[:n, m_o:2 * m_o], self.rec[:n, 2 * m_o]
+        return data[:, :m_o], data[:, m_o:2 * m_o], data[:, 2 * m_o]
+
+    def retain(self, start, stop):
+        """Keep the control samples ``start:stop`` (a window the evaluation reads) once they are recorded, before
+        the ring overwrites them (main thread, as it polls); True once kept."""
+        if (start, stop) in self._kept:
+            return True
+        if int(self.rec_pos[0]) < stop:
+            return False
+        outer, e, x = self.recorded(start, stop)
+        self._kept[(start, stop)] = np.hstack([outer, e, x[:, None]])
+        return True
+
+    def log_rows(self, start, stop):
+        """The per-block log and callback seconds of blocks ``start:stop`` from their rings (a ValueError for
+        blocks the ring no longer holds)."""
+        rows = self.log.shape[0]
+        if not max(self.block - rows, 0) <= start <= stop <= self.block:
+            raise ValueError(f"blocks {start}:{stop} are not in the log's ring ({self.block} blocks so far, "
+                             f"{rows} rows)")
+        idx = np.arange(start, stop) % rows
+        return self.log[idx], self.callback_s[idx]

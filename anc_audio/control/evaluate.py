@@ -131,14 +131,14 @@ class Levels:
     def window(self, start, stop):
         """(E, S, Sxx) over control samples ``start:stop``; Sxx is the reference's spectrum (broadband)."""
         ctl = self.ctl
-        outer, e, x = ctl.recorded()
+        outer, e, x = ctl.recorded(start, stop)
         fc = ctl.rate_hz
         if not ctl.broadband:
             f0 = self.frequencies[0]
-            span = dict(start=start, stop=stop)
+            span = dict(start=0, stop=stop - start, origin=start)
             S = lock_in(outer, f0, fc, **span) - self.incident[0] * lock_in(x, f0, fc, **span)[0]
             return lock_in(e, f0, fc, **span), S, None
-        T, Sxx = band_response(np.hstack([e, outer]), x, self.frequencies, fc, start=start, stop=stop,
+        T, Sxx = band_response(np.hstack([e, outer]), x, self.frequencies, fc, start=0, stop=stop - start,
                                segment=self.segment, lag=self.lag)
         T_e, T_o = T[:, :e.shape[1]], T[:, e.shape[1]:]
         return band_level(T_e, Sxx), band_level(T_o - self.incident, Sxx), Sxx
@@ -174,9 +174,9 @@ def _evaluate_tracked(ctl, before, after, truth):
     estimate's power in the band the tone may move in, before and after control; the truth (`truth`: the
     primary's scattered field alone and the residual, both in the last window) where the simulator tells it."""
     fc = ctl.rate_hz
-    e = ctl.recorded()[1]
     band = ctl.evaluation_band_hz
-    Eb, Ea = (band_amplitude(e[int(round(a * fc)):int(round(b * fc))], fc, band) for a, b in (before, after))
+    Eb, Ea = (band_amplitude(ctl.recorded(int(round(a * fc)), int(round(b * fc)))[1], fc, band)
+              for a, b in (before, after))
     out = {"estimated_mean": reduction_db(Eb, Ea)[1], "band_hz": [float(band[0]), float(band[1])]}
     per_mic = {}
     if truth is not None:
@@ -248,23 +248,18 @@ NOISE_LEVEL_S = 2.0  # a broadband estimate's level for convergence: |e|^2 over 
 TONES_LEVEL_S = 0.25  # several tones beat within a block (140 Hz apart: 7 ms): their level over this much
 
 
-def converged_after_s(ctl, start_s, tolerance_db=1.0):
-    """Seconds from the start of control until the level of e stays within `tolerance_db` of its end, over
-    the blocks that adapted or could have (not those frozen: an estimate from an xrun's or a faulty input's
-    samples says nothing about convergence). The level is the block's |e|^2 for a tone; for band-limited
-    noise its mean over the last NOISE_LEVEL_S (one block's wanders by more than the tolerance: measured
-    here, a plain FELMS run of 40 s read 35 s whatever its state, and 26 s with the mean over 2 s)."""
-    from .kernels import FROZEN, LOG_E_POWER, LOG_MODE
+def converged_after_s(t, power, start_s, span_s, tolerance_db=1.0):
+    """Seconds from the start of control until the level of e stays within `tolerance_db` of its end.
 
-    log = ctl.log[: min(ctl.block, ctl.log.shape[0])]
-    t = np.arange(len(log)) * ctl.block_s
-    kept = log[:, LOG_MODE] != FROZEN
-    log, t = log[kept], t[kept]
-    if len(log) < 4:
+    `t`, `power`: the times and levels |e|^2 of the blocks that adapted or could have (not those frozen: an
+    estimate from an xrun's or a faulty input's samples says nothing about convergence), one row a block or
+    a few (:class:`~anc_audio.records.Records`' trace). Over `span_s` (:func:`level_span_s`) the level is the
+    trailing mean of the rows (a broadband block's wanders by more than the tolerance: measured here, a
+    plain FELMS run of 40 s read 35 s whatever its state, and 26 s with the mean over 2 s)."""
+    if len(power) < 4:
         return float("nan")
-    power = log[:, LOG_E_POWER]
-    span = NOISE_LEVEL_S if ctl.broadband else TONES_LEVEL_S if len(ctl.tones) > 1 else 0.0
-    n = max(int(round(span / ctl.block_s)), 1)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    n = max(int(round(span_s / dt)), 1)
     if 1 < n < len(power):
         c = np.cumsum(np.r_[0.0, power])
         power, t = (c[n:] - c[:-n]) / n, t[n - 1:]  # trailing means
@@ -273,3 +268,9 @@ def converged_after_s(ctl, start_s, tolerance_db=1.0):
     outside = np.flatnonzero((np.abs(level - final) > tolerance_db) & (t >= start_s))
     last = t[outside[-1]] if outside.size else start_s
     return float(max(last - start_s, 0.0))
+
+
+def level_span_s(ctl):
+    """Over how long the estimate's level is averaged for the convergence time: band-limited noise's over
+    NOISE_LEVEL_S, several tones' over TONES_LEVEL_S (they beat within a block), one tone's a block's."""
+    return NOISE_LEVEL_S if ctl.broadband else TONES_LEVEL_S if len(ctl.tones) > 1 else 0.0

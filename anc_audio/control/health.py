@@ -43,6 +43,8 @@ changes of the field.
 
 """
 
+from collections import deque
+
 import numpy as np
 
 from ..calibration import fit
@@ -53,6 +55,7 @@ from .evaluate import energy_db
 PREDICT_TAPS = 64  # per path, after its bulk delay (fit error in band ~1 % of the path's peak on config3-broadband)
 PREDICT_BUDGET = 2_000_000  # multiply-adds per control sample the callback may spend predicting the mics
 
+HISTORY_ROWS = 8192  # the latest comparisons kept (an hour of 0.5 s windows); the log is written as the run goes
 MISMATCH_WARN_DB = -20.0  # a group's mismatch above this warns (healthy runs here: -50 to -65 dB)
 CLEAR_DB = 3.0  # a warning ends when the mismatch is this far back under the threshold
 XRUN_MARGIN_S = 0.1  # a window starting this soon after an xrun is left out too
@@ -81,7 +84,11 @@ class Health:
             self.available = has_present and ctl.watch.pred.h_rev.shape[2] > 0
         else:  # (an internal reference: nothing relates the mics to the primary to predict its part)
             self.available = has_present and len(ctl.lockin_hz) > 0 and not ctl.tracked
-        self.history = []  # (time_s, inner_mismatch_db, outer_mismatch_db)
+        # (time_s, inner_mismatch_db, outer_mismatch_db) of the latest comparisons (the log's columns read them as
+        # the run goes), and over every one the count and the worst: a run of any length in bounded memory
+        self.history = deque(maxlen=HISTORY_ROWS)
+        self.compared = 0
+        self.worst = np.full(2, np.nan)
         self.warnings = []
         self.skipped = 0  # windows left out for an xrun in them
         self.skipped_for_reference = 0  # ... for a faulty reference input
@@ -149,9 +156,9 @@ class Health:
 
         ctl = self.ctl
         per_block = ctl.block_s * ctl.rate_hz
-        lo = max(int((a - XRUN_MARGIN_S * ctl.rate_hz) // per_block), 0)
-        hi = min(int(b // per_block) + 1, ctl.block, ctl.log.shape[0])
-        return hi > lo and bool(np.any(ctl.log[lo:hi, LOG_XRUN]))
+        lo = max(int((a - XRUN_MARGIN_S * ctl.rate_hz) // per_block), 0, ctl.block - ctl.log.shape[0])
+        hi = min(int(b // per_block) + 1, ctl.block)
+        return hi > lo and bool(np.any(ctl.log_rows(lo, hi)[0][:, LOG_XRUN]))
 
     def _compare(self, a, b, exclude):
         if self._xrun_in(a[0], b[0]):
@@ -169,6 +176,8 @@ class Health:
         inner[n_i:], outer[:n_i] = False, False
         db = [float(energy_db(err[g].sum(), power[g].sum())) if g.any() else np.nan for g in (inner, outer)]
         self.history.append((t, *db))
+        self.compared += 1
+        self.worst = np.fmax(self.worst, db)
         new = []
         for group, value in zip(("inner", "outer"), db):
             w = self._open.get(group)
@@ -217,11 +226,10 @@ class Health:
         """The JSON's ``health``: the worst mismatch per group over the run's comparisons, and the warnings."""
         if not self.available:
             return None
-        h = np.array([row[1:] for row in self.history]) if self.history else np.full((1, 2), np.nan)
-        last = h[-1]
+        last = self.history[-1][1:] if self.history else (np.nan, np.nan)
         return {"inner_mismatch_db": _num(last[0]), "outer_mismatch_db": _num(last[1]),
-                "inner_mismatch_max_db": _num(np.nanmax(h[:, 0])), "outer_mismatch_max_db": _num(np.nanmax(h[:, 1])),
-                "windows": len(self.history), "windows_skipped_for_xruns": self.skipped,
+                "inner_mismatch_max_db": _num(self.worst[0]), "outer_mismatch_max_db": _num(self.worst[1]),
+                "windows": self.compared, "windows_skipped_for_xruns": self.skipped,
                 "windows_skipped_for_the_reference": self.skipped_for_reference, "warnings": self.warnings}
 
     def at(self, times_s):

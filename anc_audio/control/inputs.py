@@ -78,11 +78,10 @@ class InputWatch:
 
     def reference_power(self):
         """The reference's mean square over the last second recorded (None before a second is)."""
-        x = self.ctl.recorded()[2]
-        n = int(self.ctl.rate_hz)
-        if len(x) < 2 * n:
+        n, pos = int(self.ctl.rate_hz), int(self.ctl.rec_pos[0])
+        if pos < 2 * n:
             return None
-        return float(np.mean(x[-n:] ** 2))
+        return float(np.mean(self.ctl.recorded(pos - n, pos)[2] ** 2))
 
     def _current(self, i, now):
         """(kind, onset frame) of input i's fault now, or None."""

@@ -88,9 +88,10 @@ into the ring `snapshots` (S, inputs + A + 1, 2 W) every ``settings.lockin_sampl
 (``taken[0]`` so far): the main thread's phasors over those windows of audio, however late it looks, for the
 calibration's health at f0; `pred` the same windows' residuals of the mics predicted over the band (Prediction)."""
 Record = namedtuple("Record", "log signals position peaks")
-Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS), the recorded control-rate
-`signals` (outer mics, estimate e, reference), how many rows of them are filled (``position[0]``) and each
-actuator's peak output in the last block (`peaks`, full scale 1)."""
+Record.__doc__ = """What the main thread reads back: the per-block `log` (LOG_FIELDS) and the recorded control-rate
+`signals` (outer mics, estimate e, reference), both rings (block b in log row b, sample i in signals row i, modulo
+their rows), how many samples were recorded (``position[0]``) and each actuator's peak output in the last block
+(`peaks`, full scale 1)."""
 
 
 def tuple_type(cls, **fields):
@@ -404,17 +405,18 @@ def _ramp(u, x, k, io, state, settings):
 
 @njit(**_OPTS)
 def _record(rec, k, dec_out, sig, io):
-    """The block's outer mics, estimate and reference appended to the recording (while it has room)."""
+    """The block's outer mics, estimate and reference into the recording: a ring (`position` counts every
+    sample recorded; sample i is row i modulo its rows)."""
     out, pos = rec.signals, rec.position
     m_o = io.outer
+    rows = out.shape[0]
     for n in range(k):
-        r = pos[0]
-        if r < out.shape[0]:
-            for m in range(m_o):
-                out[r, m] = dec_out[n, io.inner + m]
-                out[r, m_o + m] = sig.e[n, m]
-            out[r, 2 * m_o] = sig.x[n, 0]
-            pos[0] = r + 1
+        r = pos[0] % rows
+        for m in range(m_o):
+            out[r, m] = dec_out[n, io.inner + m]
+            out[r, m_o + m] = sig.e[n, m]
+        out[r, 2 * m_o] = sig.x[n, 0]
+        pos[0] += 1
 
 
 @njit(**_OPTS)
@@ -506,8 +508,8 @@ def process_block(indata, outdata, xrun, io, watch, dec, ref, fe, steer, itp, si
     :class:`~anc_audio.dsp.kernels.Interpolation`), the output limit and the
     primary's drive. `sig` holds the block's control-rate signals. A nonzero
     `xrun` holds adaptation for ``settings.hold_samples``, like a fault of an
-    input that the FELMS reads; the log's row ``state[BLOCKS]`` (the last one
-    once they are all used) gets the block's summary. Every array is preallocated by
+    input that the FELMS reads; the log's row ``state[BLOCKS]`` (modulo its rows:
+    a ring the main thread drains) gets the block's summary. Every array is preallocated by
     :class:`~anc_audio.control.controller.Controller`; nothing here allocates.
     """
     state, settings = steer.state, steer.settings
@@ -540,7 +542,7 @@ def process_block(indata, outdata, xrun, io, watch, dec, ref, fe, steer, itp, si
     _primary(outdata, frames, itp.out, io, ref.noise.tones, dec.factor, state, settings)
     # 5. the block's log row (adapting with adaptation held reads frozen)
     log = rec.log
-    row = min(int(state[BLOCKS]), log.shape[0] - 1)
+    row = int(state[BLOCKS]) % log.shape[0]  # a ring too: block b is row b modulo its rows
     state[BLOCKS] += 1.0
     log[row, LOG_MODE] = FROZEN if (state[MODE] == ADAPTING and state[HOLD] > 0.0) else state[MODE]
     log[row, LOG_REASON] = state[REASON]
