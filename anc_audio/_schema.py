@@ -225,7 +225,8 @@ class Reader:
 
 
 def _join(key, k):
-    return f"{key}.{k}" if key else str(k)
+    k = str(k) if re.fullmatch(r"[\w\-]+", str(k)) else repr(k)  # a key of spaces, dots or newlines: quoted
+    return f"{key}.{k}" if key else k
 
 
 def _kind(value):

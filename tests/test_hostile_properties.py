@@ -263,7 +263,8 @@ def test_damaged_npz_files_are_one_line_or_a_finite_calibration(calibrated, tmp_
         a.flat[damage[2] % a.size] = damage[3]
         data[damage[1]] = a
         np.savez(path, **data)
-    outside = {k: v for k, v in _tree(tmp_path).items() if not k.startswith(str(c))}
+    asked = (str(tmp_path / "x.sofa"), str(tmp_path / "x-ir.sofa"))  # what export is asked to write
+    outside = {k: v for k, v in _tree(tmp_path).items() if not k.startswith(str(c)) and k not in asked}
     for argv in (("identify", c), ("export", c, "--sofa", tmp_path / "x.sofa")):
         code, err = _main(capsys, *argv)
         if code == 0 and argv[0] == "identify":
@@ -274,5 +275,5 @@ def test_damaged_npz_files_are_one_line_or_a_finite_calibration(calibrated, tmp_
         assert "\n" not in str(exc)
     else:
         _finite_calibration(c, rig)
-    now = {k: v for k, v in _tree(tmp_path).items() if not k.startswith(str(c))}
-    assert {k: v for k, v in now.items() if k in outside} == outside  # nothing else changed (x.sofa may be new)
+    now = {k: v for k, v in _tree(tmp_path).items() if not k.startswith(str(c)) and k not in asked}
+    assert now == outside  # nothing else changed

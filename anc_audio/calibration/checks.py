@@ -2,7 +2,7 @@
 or WAV) or measured, and every set of paths before it is used or written, is checked here once.
 
 A stage is refused, in one line naming where it came from, the stage, the mic or source and the frequency,
-when a FRF or a noise floor is not finite, a noise floor is negative, the frequencies do not rise, a mic
+when a FRF or a noise floor is not finite or past MAX_GAIN, a noise floor is negative, the frequencies do not rise, a mic
 hears nothing from any source, or a loudspeaker is heard by no mic (a primary heard by none was not
 measured: no validation, as the calibration then says). Identified paths with a value that is not
 finite are never written nor run (:func:`check_paths`). Past this door the identification may trust them.
@@ -11,6 +11,8 @@ finite are never written nor run (:func:`check_paths`). Past this door the ident
 import numpy as np
 
 from ..errors import CalibrationError
+
+MAX_GAIN = 1e6  # a FRF, noise floor or impulse response past this (120 dB, full scale per full scale) is no measurement
 
 
 def labels(key, acoustic_row):
@@ -52,8 +54,8 @@ def check_stage(stage, key, where, hint=""):
     mics, sources = labels(key, stage.reference_frf is not None)
     for frf, noise, reference in rows:
         names = mics[-1:] if reference else mics[:frf.shape[1]]
-        for what, data, bad in (("FRF", frf, ~np.isfinite(frf)),
-                                ("noise floor", noise, np.isinf(noise) | (noise < 0))):
+        for what, data, bad in (("FRF", frf, ~(np.abs(frf) <= MAX_GAIN)),
+                                ("noise floor", noise, np.isinf(noise) | (noise < 0) | (noise > MAX_GAIN))):
             if np.any(bad):
                 i, m, s = np.argwhere(bad)[0]
                 raise CalibrationError(f"{where}: stage {stage.stage}: the {what} of {names[m]} from "

@@ -26,7 +26,7 @@ import yaml
 
 from ..errors import AncError, CalibrationError
 from ..files import MB, check_destination, describe, plain
-from .checks import check_stage, labels
+from .checks import MAX_GAIN, check_stage, labels
 from .measure import STAGES, Stage, frequency_grid, sources
 
 MAP = "map.yaml"
@@ -372,8 +372,8 @@ def _read_sofa(path, rig):
             raise CalibrationError(f"{path}: Data.SamplingRate {rate:g} Hz is not a sampling rate")
         _check_band(path, np.array([0.0, rate / 2]), grid)
         _check_length(path, ir.shape[2], rate, grid)
-        if not np.all(np.isfinite(ir)):
-            m, r, n, e = np.argwhere(~np.isfinite(ir))[0]
+        if not np.all(np.abs(ir) <= MAX_GAIN):
+            m, r, n, e = np.argwhere(~(np.abs(ir) <= MAX_GAIN))[0]
             mics, emitters = _labels(rig_key(rig))
             raise CalibrationError(f"{path}: Data.IR of stage {order[m]}, {mics[r]}, {emitters[e]}, sample {n} is "
                                    f"{ir[m, r, n, e]}: not a measurement")
@@ -530,8 +530,8 @@ def _read_wav(folder, rig):
                                        "responses of one measurement are all as long (a file cut short?)")
             frames = frames or (ir.shape[0], wav)
             _check_length(wav, ir.shape[0], rate, grid)
-            if not np.all(np.isfinite(ir)):
-                n, c = np.argwhere(~np.isfinite(ir))[0]
+            if not np.all(np.abs(ir) <= MAX_GAIN):
+                n, c = np.argwhere(~(np.abs(ir) <= MAX_GAIN))[0]
                 raise CalibrationError(f"{wav}: sample {n} of column {c + 1} is {ir[n, c]}: not a measurement")
             frf[:, :, e] = frequency_responses(ir[:, cols], rate, grid)
         out[s] = _split(_stage(s, grid, frf, np.full(frf.shape, np.nan), folder), rig.control.source == "acoustic")
