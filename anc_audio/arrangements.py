@@ -24,6 +24,7 @@ LATENCY_S = (0.003, 0.008)  # at least the simulator's resampling delay (2.2-2.5
 BACKGROUND_DB_SPL = (30.0, 45.0)
 MIC_SELF_DB_SPL = (20.0, 30.0)
 GAIN_SPREAD_DB = (0.0, 3.0)
+BOX_BAND_HZ = 150.0  # a lab box's scene (and calibration) band: the tone +- this
 
 
 def random_rig(seed, shape=None, counts=None, lab=False):
@@ -40,7 +41,8 @@ def random_rig(seed, shape=None, counts=None, lab=False):
         Also draw what an interface and a room bring: the device rate (44.1, 48 or 96 kHz) and a control rate
         that divides it, a block that is not a power of two, the converters' latency, background noise
         (30-45 dB SPL), the mics' self-noise and the gains' spread (drawn after the rest: the same seed
-        gives the same arrangement either way).
+        gives the same arrangement either way); the calibration's own default sweeps, and for a box a band
+        of the tone +- BOX_BAND_HZ (its BEM).
     """
     rng = np.random.default_rng(seed)
     shape = shape or str(rng.choice(["sphere", "box"]))
@@ -76,7 +78,10 @@ def random_rig(seed, shape=None, counts=None, lab=False):
         "scene": {"body": spec, "inner": positions["inner"], "actuators": positions["actuators"],
                   "outer": positions["outer"], "primary": primary},
     }
-    if lab:
+    if lab:  # default calibration (2 s sweeps), as a lab would measure
+        del d["calibration"]
+        if shape == "box":  # the BEM over a band around the tone (over 40-600 Hz: 50 min for a 1 m box here)
+            d["scene"]["band_hz"] = [max(40.0, f0 - BOX_BAND_HZ), f0 + BOX_BAND_HZ]
         rate = int(rng.choice(list(RATES_HZ)))
         d["device"] = {"samplerate_hz": rate, "blocksize": rate // int(rng.choice(BLOCK_DIVISORS))}
         d["control"]["rate_hz"] = int(rng.choice(RATES_HZ[rate]))

@@ -20,7 +20,8 @@ from .control.slots import FROZEN, LOG_E_POWER, LOG_FIELDS, LOG_MODE
 TRACE_ROWS = 1 << 21  # blocks' levels kept for the convergence time and the figure (16 MB), then merged in pairs
 CALLBACK_BIN_S = 1e-5  # the callback histogram's resolution ...
 CALLBACK_BINS = 100_000  # ... up to 1 s (a longer callback counts in the last bin; the maximum is kept apart)
-CSV_ROW_BYTES = 16 * (len(LOG_FIELDS) + 4)  # (the time to the microsecond: a day is 86400.000000 s)  # at most, per block in log.csv (the disk a run needs is checked first)
+# at most, per block in log.csv (the disk a run needs is checked first); the time to the microsecond (86400.000000)
+CSV_ROW_BYTES = 16 * (len(LOG_FIELDS) + 4)
 HEADER = "time_s," + ",".join(LOG_FIELDS) + ",callback_ms,inner_mismatch_db,outer_mismatch_db"
 
 

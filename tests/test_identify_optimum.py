@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from anc_audio.calibration.identify import estimation_error, gcv_lambda, identify, tikhonov
+from anc_audio.calibration.identify import (choose_lambda, discrepancy_lambda, estimation_error, gcv_lambda, identify,
+                                            lambda_rule, loo_lambda, loo_press, tikhonov)
 from anc_audio.control.optimum import optimal_control, residual
 from anc_audio.errors import CalibrationError
 
@@ -47,6 +48,44 @@ def test_regularisation_helps_against_noise_and_gcv_finds_it():
     gcv = estimation_error(identify(T_in, S_out, "gcv").G, p, G_true @ p)
     assert 1e-8 * s[0] < lam < s[0]
     assert gcv < 0.1 * none
+
+
+@pytest.mark.parametrize("n_i, sources, outer", [(24, 12, 12), (8, 14, 5), (10, 10, 3)])
+def test_leave_one_out_is_the_error_of_every_refit_without_a_source(n_i, sources, outer):
+    """PRESS from one SVD against G identified again without each source in turn, predicting that source: more
+    inner mics than sources (no part outside the span), fewer, as many; a weak source; lambda from 1e-9 s_max
+    (where the folds' residuals and 1 - h_ii both vanish) to s_max."""
+    T_in, S_out = _c(n_i, sources), _c(outer, sources)
+    T_in[:, 0] *= 1e-3
+    svd = np.linalg.svd(T_in, full_matrices=False)
+    lams = svd[1][0] * np.array([1e-9, 1e-6, 1e-3, 0.05, 0.3, 1.0])
+    refits = [sum(np.sum(np.abs(S_out[:, i] - tikhonov(np.delete(T_in, i, 1), np.delete(S_out, i, 1), lam).G
+                                @ T_in[:, i]) ** 2) for i in range(sources)) for lam in lams]
+    assert np.allclose(loo_press(T_in, S_out, svd, lams), refits, rtol=1e-9, atol=0)
+    best = loo_lambda(T_in, S_out, svd)
+    grid = svd[1][0] * np.logspace(-8, 0, 400)
+    assert loo_press(T_in, S_out, svd, [best])[0] <= loo_press(T_in, S_out, svd, grid).min() * (1 + 1e-6)
+
+
+def test_lambda_auto_is_the_larger_of_the_noise_and_the_models():
+    """The discrepancy principle asks for at least the lambda the noise needs; leave-one-out for what the
+    scattering's model needs: auto takes the larger, says which, and without a noise level is leave-one-out."""
+    G_true, T_in = _c(6, 10), _c(10, 8)
+    S_out = G_true @ T_in + 1e-3 * _c(6, 8)
+    s_max = np.linalg.svd(T_in, compute_uv=False)[0]
+    model = loo_lambda(T_in, S_out)
+    for noise in (1e-4, 1.0, 5.0):  # far under the model's error, about it, far over it
+        noisy = discrepancy_lambda(T_in, S_out, noise)
+        auto = choose_lambda(T_in, S_out, "auto", noise)
+        expected = model if noisy is None else max(noisy, model)
+        assert auto == pytest.approx(expected)
+        assert lambda_rule(T_in, S_out, "auto", noise) == ("discrepancy" if noisy is not None and noisy >= model
+                                                          else "cross-validation")
+    assert choose_lambda(T_in, S_out, "auto") == pytest.approx(model)
+    assert choose_lambda(T_in, S_out, "loo") == pytest.approx(model)
+    assert choose_lambda(T_in, S_out, "discrepancy", 1.0) == pytest.approx(discrepancy_lambda(T_in, S_out, 1.0))
+    assert choose_lambda(T_in, S_out, "discrepancy") == pytest.approx(gcv_lambda(T_in, S_out))
+    assert 0 < model < s_max
 
 
 def test_relative_lambda_and_bad_input():

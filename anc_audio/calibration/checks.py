@@ -2,8 +2,8 @@
 or WAV) or measured, and every set of paths before it is used or written, is checked here once.
 
 A stage is refused, in one line naming where it came from, the stage, the mic or source and the frequency,
-when a FRF or a noise floor is not finite or past MAX_GAIN, a noise floor is negative, the frequencies do not rise, a mic
-hears nothing from any source, or a loudspeaker is heard by no mic (a primary heard by none was not
+when a FRF or a noise floor is not finite or past MAX_GAIN, a noise floor is negative, the frequencies do
+not rise, a mic hears nothing from any source, or a loudspeaker is heard by no mic (a primary heard by none was not
 measured: no validation, as the calibration then says). Identified paths with a value that is not
 finite are never written nor run (:func:`check_paths`). Past this door the identification may trust them.
 """
