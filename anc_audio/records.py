@@ -63,7 +63,9 @@ class Records:
         stop = ctl.block
         if not final and self.health is not None and self.health.available:
             seen = self.health.history[-1][0] if self.health.history else 0.0
-            stop = min(stop, int(seen / ctl.block_s))  # rows whose mismatch columns are known
+            # rows whose mismatch columns are known, but never half a ring behind (a health that compares
+            # nothing for a while, its reference dead, must not cost the log its rows)
+            stop = min(stop, max(int(seen / ctl.block_s), stop - ctl.log.shape[0] // 2))
         start = max(self.done, ctl.block - ctl.log.shape[0])  # what the ring still holds
         self.lost += start - self.done
         if stop <= start:
