@@ -512,3 +512,4 @@ def test_a_long_run_keeps_rings_of_its_log_and_signals_and_writes_every_block(ca
     assert abs(red["truth_mean"] - short["reduction_db"]["truth_mean"]) < 1.0, (red, short["reduction_db"])
     assert abs(red["measured_mean"] - short["reduction_db"]["measured_mean"]) < 1.0
     assert 0 < s["converged_after_s"] < duration - 5 and s["callback"]["p99_ms"] <= s["callback"]["max_ms"]
+

@@ -342,3 +342,21 @@ def test_an_internal_reference_that_loses_its_tone_holds_control_and_says_so(mak
     assert red["estimated_mean"] is None and red["truth_mean"] is None
     assert red["truth_null_because"].startswith("the primary's scattered field in the last window is ")
     assert s["converged_after_s"] is None
+
+
+def test_a_long_run_whose_health_compares_nothing_still_writes_every_block(calibrated, scene_cache, tmp_path):
+    """The reference mic dead from 10 s of 100 (past the rings' 65 s): the health compares no window (nothing
+    predicts the primary's part), and the log's rows, which wait for its columns, wait at most half a ring:
+    none is lost."""
+    from anc_audio import monitor
+    from anc_audio.backends.events import Event
+
+    rig, cal = calibrated["acoustic"]
+    res = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=100.0, display=False,
+                      out_dir=tmp_path / "run", events=[Event(at_s=10.0, kind="dead_mic",
+                                                              channel=rig.channels.reference)])
+    rows = np.loadtxt(tmp_path / "run" / "log.csv", delimiter=",", skiprows=1)
+    assert res.summary["log_blocks_lost"] == 0 and len(rows) == res.controller.block
+    assert res.controller.log.shape[0] < res.controller.block  # the ring wrapped
+    assert res.summary["holds"][0]["lost"] == "reference"
+    assert res.summary["health"]["windows_skipped_for_the_reference"] > 100
