@@ -513,3 +513,41 @@ def test_a_long_run_keeps_rings_of_its_log_and_signals_and_writes_every_block(ca
     assert abs(red["measured_mean"] - short["reduction_db"]["measured_mean"]) < 1.0
     assert 0 < s["converged_after_s"] < duration - 5 and s["callback"]["p99_ms"] <= s["callback"]["max_ms"]
 
+
+
+# ------------------------------------------------------------------ 13. export to a full disk
+def test_export_to_a_full_disk_is_one_line_and_leaves_nothing(calibrated, tmp_path, monkeypatch):
+    """netCDF4 reports a full disk as "RuntimeError: NetCDF: HDF error", libsndfile as its own error: both one
+    line; the first SOFA file, written, is not left without its pair; no temporary file stays. The disk's
+    room is checked first (a tmpfs of 300 kB here: "0 MB free, the --sofa files ... need about 5 MB")."""
+    import sofar
+    import soundfile
+
+    from anc_audio.calibration import exchange
+    from anc_audio.errors import AncError
+
+    rig, backend, cal = calibrated
+    monkeypatch.setattr(exchange, "check_destination", lambda *a, **k: None)  # as if the room ran out later
+    real, calls = sofar.write_sofa, []
+
+    def second_fails(path, *a, **k):
+        calls.append(path)
+        if len(calls) == 2:
+            raise RuntimeError("NetCDF: HDF error")
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(sofar, "write_sofa", second_fails)
+    (tmp_path / "out").mkdir()
+    with pytest.raises(AncError) as exc:
+        export(tmp_path / "cal", sofa=tmp_path / "out" / "x.sofa")
+    assert str(exc.value) == f"{tmp_path / 'out' / 'x-ir.sofa'}: cannot write the SOFA file: NetCDF: HDF error"
+    assert list((tmp_path / "out").iterdir()) == []
+
+    def full(*a, **k):
+        raise soundfile.LibsndfileError(0, "System error.")
+
+    monkeypatch.setattr(soundfile, "write", full)
+    with pytest.raises(AncError) as exc:
+        export(tmp_path / "cal", wav=tmp_path / "out" / "w")
+    assert str(exc.value).startswith(f"{tmp_path / 'out' / 'w'}: cannot write the WAV files: ")
+    assert list((tmp_path / "out").iterdir()) == []
