@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 P_REF = 20e-6  # Pa
+PLOT_POINTS = 20_000  # at most this many points on a run's line of the estimate's level
 
 
 def _save(fig, path, dpi):
@@ -133,6 +134,10 @@ def run_figure(result, path):
     from matplotlib.figure import Figure
 
     t, e_pow = result.records.trace()  # every block's level (not frozen ones), merged in pairs in a long run
+    if len(t) > PLOT_POINTS:  # a long run's: means of consecutive rows (a line of a million points is 100s of MB)
+        n = len(t) // PLOT_POINTS + 1
+        m = len(t) // n * n
+        t, e_pow = t[:m].reshape(-1, n).mean(axis=1), e_pow[:m].reshape(-1, n).mean(axis=1)
     s = result.summary
     red = s["reduction_db"]
     fig = Figure(figsize=(9, 7))

@@ -5,7 +5,7 @@ The block kernel writes its per-block log and its control-rate signals into ring
 rows (:meth:`Records.drain`): into ``log.csv``, written a block at a time under a temporary name that replaces
 it once the run is over (a run cut short leaves no half-written log behind its name); into the trace that
 the convergence time and the figure read (each block's estimate level, at most TRACE_ROWS of them: past that,
-neighbours merge in pairs, so that a day's run keeps the level every 43 ms); and the callback's durations into
+neighbours merge in pairs, so that a day's run keeps the level every 0.17 s); and the callback's durations into
 a histogram (their mean, p99 and maximum). The evaluation's window before control is kept out of the
 recordings' ring (``Controller.retain``); the last one is still in it at the end.
 """
@@ -17,7 +17,7 @@ import numpy as np
 
 from .control.slots import FROZEN, LOG_E_POWER, LOG_FIELDS, LOG_MODE
 
-TRACE_ROWS = 1 << 21  # blocks' levels kept for the convergence time and the figure (16 MB), then merged in pairs
+TRACE_ROWS = 1 << 19  # blocks' levels kept for the convergence time and the figure (8 MB), then merged in pairs
 CALLBACK_BIN_S = 1e-5  # the callback histogram's resolution ...
 CALLBACK_BINS = 100_000  # ... up to 1 s (a longer callback counts in the last bin; the maximum is kept apart)
 # at most, per block in log.csv (the disk a run needs is checked first); the time to the microsecond (86400.000000)
