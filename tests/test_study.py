@@ -136,8 +136,9 @@ def test_an_arrangement_that_cannot_identify_g_well_is_told_what_to_change():
 
 
 def test_the_study_predicts_the_noise_and_the_estimation_error_calibrate_finds(calibrated_sphere):
-    """The study's default lambda is calibrate's rule against the noise the rig's calibration will measure:
-    that noise, drawn from the rig alone, is the calibration's measured floor; the estimation error follows."""
+    """The study's default lambda is calibrate's rule (the larger of the discrepancy principle's against the
+    noise the rig's calibration will measure, and leave-one-out cross-validation's): that noise, drawn from the
+    rig alone, is the calibration's measured floor; lambda and the estimation error follow."""
     from anc_audio.calibration import noise, paths
 
     r, cal, _ = calibrated_sphere
@@ -147,9 +148,7 @@ def test_the_study_predicts_the_noise_and_the_estimation_error_calibrate_finds(c
     predicted = noise.noise_norm(r, 280.0) * noise.full_scale_per_unit(r, cal.frequencies[i])
     assert abs(20 * np.log10(predicted / measured[i])) < 1.5
     res = study.run_case(study.Case(r, 280.0))
-    assert res["lambda_rule"] == "discrepancy"
-    # measured: the noise 0.4 dB under the calibration's floor, lambda 0.0566 against 0.0574 of s_max, the
-    # estimation error 12.1 % against 12.5 %
+    assert res["lambda_rule"] == "cross-validation"  # on this rig the larger (the discrepancy's: 0.0566 of s_max)
     assert abs(np.log(res["lambda_relative"] / cal.lam_relative[i])) < np.log(1.3)
     assert cal.estimation_error / 1.5 <= res["estimation_error"] <= 1.5 * cal.estimation_error
 

@@ -84,8 +84,8 @@ def test_a_wrong_temperature_is_refused_in_one_line(two_temperatures, capsys):
         with pytest.raises(SystemExit):
             cli.main(argv)
     err = capsys.readouterr().err.strip().splitlines()
-    assert "anc-audio run: error: argument --temperature: 500 degC is not an air temperature (-50 to 60)" in err
-    assert "anc-audio calibrate: error: argument --temperature: 'hot' is not a number of degC" in err
+    assert "anc-audio: error: run: argument --temperature: 500 degC is not an air temperature (-50 to 60)" in err
+    assert "anc-audio: error: calibrate: argument --temperature: 'hot' is not a number of degC" in err
     meta = tmp / "c20" / "calibration.yaml"
     text = meta.read_text()
     meta.write_text(text.replace("temperature_c: 20.0", "temperature_c: warm"))
