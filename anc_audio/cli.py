@@ -484,59 +484,13 @@ def build_parser():
 
 def _check_outputs(args):
     """Refuse, before any work, a --json file that could not be written at the end, and an output that would
-    land on an input, on another output, or inside a calibration folder the command does not write
-    (:mod:`~anc_audio.destinations`)."""
-    from . import destinations as d
+    land on an input, on another output, or inside a calibration folder the command does not write."""
+    from .destinations import check_command
     from .files import check_destination
 
     if getattr(args, "json", None):
         check_destination(args.json, what="--json file", file=True)
-    rigs = getattr(args, "rig", None)
-    rigs = [rigs] if isinstance(rigs, str) else list(rigs or [])
-    if getattr(args, "simulator", None) and not getattr(args, "no_simulator", False):
-        rigs.append(args.simulator)
-    inputs, names = [], []
-    for name in rigs:
-        try:
-            path = resolve_rig(name)
-        except AncError:
-            continue  # the command says so
-        inputs.append(d.Input("the rig file", path))
-        names.append(path)
-    if getattr(args, "events", None):
-        inputs.append(d.Input("the --events file", Path(args.events)))
-    if getattr(args, "calibration", None):
-        inputs.append(d.Input("the calibration folder", Path(args.calibration), folder=True))
-    if getattr(args, "folder", None):
-        inputs.append(d.Input("the calibration folder", Path(args.folder), folder=True))
-    source = getattr(args, "source", None)
-    if source:
-        inputs.append(d.Input("the --from measurements", Path(source), folder=Path(source).is_dir()))
-    outputs = [d.Output("--json", Path(args.json))] if getattr(args, "json", None) else []
-    if getattr(args, "sofa", None):
-        sofa = Path(args.sofa)
-        outputs += [d.Output("--sofa", sofa), d.Output("--sofa", sofa.with_name(sofa.stem + "-ir" + (sofa.suffix or
-                                                                                                  ".sofa")))]
-    if getattr(args, "wav", None):
-        outputs.append(d.Output("--wav", Path(args.wav), d.REPLACED))
-    writes = []
-    if args.command in ("calibrate", "identify"):  # the calibration folder the command writes
-        writes = [Path(args.out)] if args.out else [Path(args.folder)] if getattr(args, "folder", None) else []
-        if not writes and names:
-            writes = [Path("calibrate") / _rig_name(names[0])]
-    elif getattr(args, "out", None):  # run, demo, study: a folder of results made inside --out
-        outputs.append(d.Output("--out", Path(args.out), d.FOLDER))
-    d.check(inputs, outputs, writes)
-
-
-def _rig_name(path):
-    """The name of the rig in file `path` (its file name where it cannot be read: the command says why)."""
-    from . import rig
-
-    try:
-        return rig.load(path).name
-    except AncError:
-        return Path(path).stem
+    check_command(args, resolve_rig)
 
 
 def main(argv=None):

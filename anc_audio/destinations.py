@@ -88,3 +88,55 @@ def check(inputs, outputs, writes=()):
                            "does not write: a calibration folder holds what anc-audio measured; write it elsewhere")
         if o.parent == cal and o.name in OUR_FILES:
             raise AncError(f"{out.option} {out.path}: is a file of the calibration in {cal}: give another name")
+
+
+def check_command(args, resolve_rig):
+    """:func:`check` for a parsed command line: its inputs (the rig files, the events file, the calibration
+    folders, the --from measurements) against its outputs (--json, the --sofa pair, --wav, a run's or study's
+    --out), the calibration folder that calibrate and identify write being theirs to write. `resolve_rig`
+    turns a rig argument into its file (a rig that does not resolve is left to the command to refuse)."""
+    rigs = getattr(args, "rig", None)
+    rigs = [rigs] if isinstance(rigs, str) else list(rigs or [])
+    if getattr(args, "simulator", None) and not getattr(args, "no_simulator", False):
+        rigs.append(args.simulator)
+    inputs, files = [], []
+    for name in rigs:
+        try:
+            path = resolve_rig(name)
+        except AncError:
+            continue
+        inputs.append(Input("the rig file", path))
+        files.append(path)
+    if getattr(args, "events", None):
+        inputs.append(Input("the --events file", Path(args.events)))
+    for folder in (getattr(args, "calibration", None), getattr(args, "folder", None)):
+        if folder:
+            inputs.append(Input("the calibration folder", Path(folder), folder=True))
+    source = getattr(args, "source", None)
+    if source:
+        inputs.append(Input("the --from measurements", Path(source), folder=Path(source).is_dir()))
+    outputs = [Output("--json", Path(args.json))] if getattr(args, "json", None) else []
+    if getattr(args, "sofa", None):
+        sofa = Path(args.sofa)
+        outputs += [Output("--sofa", sofa), Output("--sofa", sofa.with_name(sofa.stem + "-ir" + (sofa.suffix or
+                                                                                              ".sofa")))]
+    if getattr(args, "wav", None):
+        outputs.append(Output("--wav", Path(args.wav), REPLACED))
+    writes = []
+    if args.command in ("calibrate", "identify"):  # the calibration folder the command writes
+        writes = [Path(args.out)] if args.out else [Path(args.folder)] if getattr(args, "folder", None) else []
+        if not writes and files:
+            writes = [Path("calibrate") / _rig_name(files[0])]
+    elif getattr(args, "out", None):  # run, demo, study: a folder of results made inside --out
+        outputs.append(Output("--out", Path(args.out), FOLDER))
+    check(inputs, outputs, writes)
+
+
+def _rig_name(path):
+    """The name of the rig in file `path` (its file name where it cannot be read: the command says why)."""
+    from . import rig
+
+    try:
+        return rig.load(path).name
+    except AncError:
+        return Path(path).stem

@@ -23,13 +23,13 @@ from .backends.sim_paths import PRIMARY_DRIVE
 from .backends.stream import CallbackStop, Watchdog, no_stalls
 from .control.controller import LOG_FIELDS, NOISE_RMS, Controller, paths
 from .control.basis import Basis
-from .control.evaluate import (Levels, band_amplitude, converged_after_s, energy_db, evaluate, level_span_s,
-                               lock_in)
+from .control.evaluate import Levels, converged_after_s, evaluate, level_span_s
 from .control.health import Health, lockin_frequencies, prediction_firs, warning_line
 from .control.inputs import InputWatch, fault_lines
 from .control.swap import DeadMics
 from .files import describe
 from .records import Records
+from .truth import Truth
 from .levels import amplitude_levels
 from .signals import Interrupts
 
@@ -50,75 +50,6 @@ class RunResult:
     records_error: str = None  # why the log folder could not be written
     health: object = None  # the Health comparisons (for the log's columns)
     records: object = None  # the Records that drained the log (its trace for the figure)
-
-
-class _Truth:
-    """The simulator's true residual (scattered + actuators) at the outer mics, per window: its lock-in at
-    f0 (several tones: at each), or its amplitude in the band (the square root of its power there). With
-    `same_window` (a tone that may move: an internal reference), the levels are those of the last window, the
-    primary's scattered field alone (what it would be without control) and the residual, both in the band."""
-
-    def __init__(self, sim, windows, f0, band_hz=None, same_window=False):
-        self.sim, self.windows, self.f0, self.band_hz = sim, windows, f0, band_hz
-        self.same_window = same_window
-        self.n0 = sim.samples
-        self.n_i = len(sim.rig.channels.inner)
-        self.parts = {w: [] for w in range(len(windows))}
-        sim.record_truth()
-
-    def pull(self):
-        """Keep the parts of the new truth blocks that fall in the windows (only those are copied: the
-        callback waits for the GIL while this runs)."""
-        fs, mics = self.sim.rate_hz, self.sim.mics
-        for start, block in self.sim.truth_chunks():
-            start -= self.n0
-            for w, (a, b) in enumerate(self.windows):
-                lo, hi = max(int(a * fs) - start, 0), min(int(b * fs) - start, len(block))
-                if hi > lo:
-                    part = block[lo:hi]
-                    scat = part[:, mics:2 * mics]
-                    resid = scat + part[:, 2 * mics:]  # scattered + actuators
-                    self.parts[w].append((start + lo, resid[:, self.n_i:], scat[:, self.n_i:]))
-
-    def primary_drop_db(self):
-        """How far the primary's scattered field alone (the field control works on) fell from the window
-        before control to the last one, dB (positive: it fell), as the truth reads it (in the band, or at the
-        tones); None where a window holds nothing."""
-        fs = self.sim.rate_hz
-
-        def energy(w):
-            parts = self.parts[w]
-            if not parts:
-                return None
-            scat = np.concatenate([p[2] for p in parts])
-            if self.band_hz is not None:
-                return float(np.sum(band_amplitude(scat, fs, self.band_hz) ** 2))
-            return float(sum(np.sum(np.abs(lock_in(scat, f, fs, start=0, stop=len(scat), origin=parts[0][0])) ** 2)
-                             for f in self.f0))
-
-        a, b = energy(0), energy(len(self.windows) - 1)
-        return None if a is None or b is None else float(energy_db(a, b))
-
-    def levels(self):
-        out = []
-        fs = self.sim.rate_hz
-        if self.same_window:
-            last = self.parts[len(self.windows) - 1]
-            if not last:
-                return None
-            return tuple(band_amplitude(np.concatenate([p[i] for p in last]), fs, self.band_hz) for i in (2, 1))
-        for w in range(len(self.windows)):
-            if not self.parts[w]:
-                return None
-            origin = self.parts[w][0][0]
-            sig = np.concatenate([p for _, p, _ in self.parts[w]])
-            if self.band_hz is None and len(self.f0) > 1:  # several tones: a lock-in at each (tones x mics)
-                out.append(np.stack([lock_in(sig, f, fs, start=0, stop=len(sig), origin=origin) for f in self.f0]))
-            elif self.band_hz is None:
-                out.append(lock_in(sig, self.f0[0], fs, start=0, stop=len(sig), origin=origin))
-            else:
-                out.append(band_amplitude(sig, fs, self.band_hz))
-        return tuple(out)
 
 
 def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
@@ -190,7 +121,7 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
                 sim.set_primary("noise", level=PRIMARY_DRIVE * NOISE_RMS)
             else:
                 sim.set_primary("tone", rig.control.frequencies)
-        truth = _Truth(sim, windows, rig.control.frequencies, ctl.evaluation_band_hz, same_window=ctl.tracked)
+        truth = Truth(sim, windows, rig.control.frequencies, ctl.evaluation_band_hz, same_window=ctl.tracked)
     if events and (sim is None or not isinstance(backend, LoopbackBackend)):
         raise ControlError("--events: scripted changes need the loopback simulator (backend sim)")
     script = _Script(events, sim, fs, backend.blocksize)
