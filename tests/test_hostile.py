@@ -551,3 +551,17 @@ def test_export_to_a_full_disk_is_one_line_and_leaves_nothing(calibrated, tmp_pa
         export(tmp_path / "cal", wav=tmp_path / "out" / "w")
     assert str(exc.value).startswith(f"{tmp_path / 'out' / 'w'}: cannot write the WAV files: ")
     assert list((tmp_path / "out").iterdir()) == []
+
+
+def test_a_wav_export_of_a_rig_whose_tone_is_off_the_grid_reads_back(make_rig, scene_cache, tmp_path):
+    """The grid holds the tone (283 Hz between 280 and 285): its step is still 5 Hz, and the export's impulse
+    responses, rate / 5 Hz long, are long enough for it (refused when the length check took the closest two
+    frequencies for the step: tried)."""
+    from anc_audio.calibration import calibrate
+
+    rig = make_rig(control__frequency_hz=283, calibration__sweep_s=1.0, calibration__tail_s=0.3)
+    cal = calibrate(rig, open_backend(rig, cache_dir=scene_cache), tmp_path / "cal", figures=False,
+                    say=lambda line: None)
+    (w,) = export(tmp_path / "cal", wav=tmp_path / "w")
+    imp = identify_from(w, rig, tmp_path / "imp", figures=False, say=lambda line: None)
+    assert np.allclose(imp.stages["present"].frf, cal.stages["present"].frf, rtol=0, atol=1e-6)

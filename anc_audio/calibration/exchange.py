@@ -416,7 +416,8 @@ def _delays(path, s, shape):
 
 def _check_length(where, frames, rate, grid):
     """Impulse responses long enough to resolve the calibration grid's step (its frequencies apart)."""
-    step = float(np.min(np.diff(grid))) if len(grid) > 1 else float(grid[0])
+    step = float(np.median(np.diff(grid))) if len(grid) > 1 else float(grid[0])  # (as impulse_responses: a tone
+    # off the grid adds a closer frequency, not a finer step)
     need = int(np.ceil(rate / step))
     if frames < need:
         raise CalibrationError(f"{where}: impulse responses of {frames} samples at {rate:g} Hz: the calibration "
