@@ -143,6 +143,23 @@ def loo_press(T_in, S_out, svd, lams):
     return np.sum(np.maximum(res2, 0.0) / np.maximum(d, 1e-300) ** 2, axis=1)
 
 
+def pooled_loo_lambdas(T_in, S_out, svds, half):
+    """:func:`loo_lambda` at every frequency of a band, each pooling the 2 `half` + 1 frequencies around it,
+    with each frequency's folds computed once on LOO_GRID (not once per neighbour), then refined once around
+    the pooled best. (F,) absolute lambdas."""
+    F = len(svds)
+    base = np.stack([loo_press(T_in[i], S_out[i], svds[i], LOO_GRID * svds[i][1][0]) for i in range(F)])
+    step = LOO_GRID[1] / LOO_GRID[0]
+    out = np.empty(F)
+    for i in range(F):
+        near = range(max(0, i - half), min(F, i + half + 1))
+        best = LOO_GRID[int(np.argmin(base[list(near)].sum(axis=0)))]
+        rel = best * step ** np.linspace(-1, 1, 11)
+        press = sum(loo_press(T_in[j], S_out[j], svds[j], rel * svds[j][1][0]) for j in near)
+        out[i] = rel[int(np.argmin(press))] * svds[i][1][0]
+    return out
+
+
 def loo_lambda(T_in, S_out, svd=None, neighbours=()):
     """The lambda that minimises the leave-one-source-out prediction error (:func:`loo_press`): how well G,
     identified without a source, estimates that source's scattered field from its field at the inner mics,
@@ -158,8 +175,9 @@ def loo_lambda(T_in, S_out, svd=None, neighbours=()):
     return float(best * systems[0][2][1][0])
 
 
-def choose_lambda(T_in, S_out, lam, noise_norm=None, svd=None, neighbours=()):
-    """Absolute lambda for a method name or a number relative to s_max (`neighbours`: see :func:`loo_lambda`).
+def choose_lambda(T_in, S_out, lam, noise_norm=None, svd=None, neighbours=(), model=None):
+    """Absolute lambda for a method name or a number relative to s_max (`neighbours`: see :func:`loo_lambda`;
+    `model`: cross-validation's lambda, computed already).
 
     'discrepancy' is Morozov's principle with `noise_norm` (the lambda the measurement's noise asks for at
     least), GCV where it has no answer; 'loo' leave-one-source-out cross-validation (what the scattering's
@@ -181,7 +199,7 @@ def choose_lambda(T_in, S_out, lam, noise_norm=None, svd=None, neighbours=()):
             noisy = discrepancy_lambda(T_in, S_out, noise_norm, svd)
         if lam == "discrepancy":
             return noisy if noisy is not None else gcv_lambda(T_in, S_out, svd=svd)
-        model = loo_lambda(T_in, S_out, svd, neighbours)
+        model = loo_lambda(T_in, S_out, svd, neighbours) if model is None else model
         return model if noisy is None else max(noisy, model)
     if lam < 0:
         raise CalibrationError(f"lambda {lam:g} must not be negative")
@@ -227,11 +245,9 @@ def identify_band(T_in, S_out, lam, noise_norm=None, smooth=2):
     F = T_in.shape[0]
     svds = [np.linalg.svd(T_in[i], full_matrices=False) for i in range(F)]
     s_max = np.array([sv[1][0] for sv in svds])
-    def near(i):
-        return [(T_in[j], S_out[j], svds[j]) for j in range(max(0, i - smooth), min(F, i + smooth + 1)) if j != i]
-
+    models = pooled_loo_lambdas(T_in, S_out, svds, smooth) if lam in ("auto", "loo") else [None] * F
     rel = np.array([choose_lambda(T_in[i], S_out[i], lam, None if noise_norm is None else noise_norm[i], svds[i],
-                                  near(i)) for i in range(F)]) / s_max
+                                  model=models[i]) for i in range(F)]) / s_max
     if isinstance(lam, str) and lam != "none" and F > 1:
         logs = np.log(np.maximum(rel, 1e-300))
         rel = np.exp([np.median(logs[max(0, i - smooth):i + smooth + 1]) for i in range(F)])
