@@ -104,6 +104,12 @@ class Reader:
             self.fail(key, f"expected text, got {_kind(value)}")
         return value
 
+    def name_or_index(self, value, key):
+        """A device: a substring of its name, or its index."""
+        if isinstance(value, bool) or not isinstance(value, (str, int)):
+            self.fail(key, f"{value!r} must be a name substring or a device index")
+        return value
+
     def choice(self, value, key, choices):
         if not isinstance(value, str) or value not in choices:
             self.fail(key, f"{value!r} is not one of: {', '.join(choices)}")

@@ -4,8 +4,8 @@
 everything before any device or solver is touched. Every problem raises a
 :class:`~anc_audio.errors.RigError` whose one-line message names the file and
 the key path, e.g. ``rigs/x.yaml: scene.outer[3]: position (0.1, 0, 0) m lies
-inside the body``. Every key, its unit and its default are documented in
-README.md.
+inside the body``. Every key, its type, unit, range and default are in docs/rig-files.md, read
+from this reader itself (:mod:`anc_audio.rig_reference`).
 """
 
 import dataclasses
@@ -221,9 +221,10 @@ def load(path):
     return from_dict(read_yaml(path, "rig file"), str(path))
 
 
-def from_dict(data, source="<rig>"):
-    """Validate plain data (as parsed from YAML) into a :class:`Rig`."""
-    r = Reader(source)
+def from_dict(data, source="<rig>", reader=Reader):
+    """Validate plain data (as parsed from YAML) into a :class:`Rig`; `reader` checks each value (the rig
+    reference's records what it is asked: :mod:`anc_audio.rig_reference`)."""
+    r = reader(source)
     top = r.mapping(data, "", required=("name", "backend", "channels"),
                     optional=("description", "device", "control", "safety", "scene", "calibration"))
     backend = r.choice(top["backend"], "backend", BACKENDS)
@@ -288,9 +289,7 @@ def _device(r, data, channels, backend):
     d = r.mapping(data or {}, "device", optional=("name", "samplerate_hz", "blocksize", "latency", "inputs",
                                                   "outputs", "full_scale_v", "mic_sensitivity"))
     get = _defaults(d, Device)  # a key's value, else the dataclass's own default
-    name = d.get("name")
-    if isinstance(name, bool) or (name is not None and not isinstance(name, (str, int))):
-        r.fail("device.name", f"{name!r} must be a name substring or a device index")
+    name = None if d.get("name") is None else r.name_or_index(d["name"], "device.name")
     inputs_used = channels.inner + channels.outer + ((channels.reference,) if channels.reference else ())
     outputs_used = channels.actuators + ((channels.primary,) if channels.primary else ())
     latency = get("latency")

@@ -234,44 +234,30 @@ def test_lattice_count_formula_matches_the_generator():
         assert len(geometry.lattice((1.0, 1.0, 1.0), counts)) == geometry.lattice_count(counts)
 
 
-def test_the_readme_table_states_the_defaults_the_reader_uses():
-    """One source of defaults: the dataclasses. Every literal default in the README's table of rig keys is the
-    dataclass field's own, and every field of the settings dataclasses has a row."""
-    import re
-
+def test_the_reference_states_the_defaults_the_dataclasses_hold():
+    """One source of defaults: the dataclasses. The rig reference (docs/rig-files.md, made by
+    anc_audio.rig_reference from the reader itself) gives every settings field's own default, and has a row
+    for every field."""
     from anc_audio import rig as rigs
+    from anc_audio import rig_reference
 
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    rows = dict(re.findall(r"^\| `([a-z0-9_.]+)` \|[^|]*\|([^|]*)\|", readme, re.M))
+    keys = rig_reference.schema()
     classes = {"device": rigs.Device, "control": rigs.Control, "safety": rigs.Safety,
                "calibration": rigs.CalibrationSettings, "scene": rigs.Scene, "scene.noise": rigs.Noise,
                "scene.primary": rigs.Primary}
     renamed = {("calibration", "lam"): "lambda"}
+    skip = {("scene", n) for n in ("body", "inner", "outer", "actuators", "primary", "noise")} | {
+        ("scene.primary", n) for n in ("kind", "position", "direction")} | {("control", "tones"), ("control", "source")}
     checked = 0
     for section, cls in classes.items():
         for name, f in cls.__dataclass_fields__.items():
+            if (section, name) in skip:
+                continue  # mappings of their own, generator keys, or a list form of another key
             key = f"{section}.{renamed.get((section, name), name)}"
-            if section == "scene" and name in ("body", "inner", "outer", "actuators", "primary", "noise"):
-                continue  # mappings of their own, with rows for their keys
-            if section == "scene.primary" and name in ("kind", "position", "direction"):
-                continue  # the generator keys point / plane_wave
-            if (section, name) == ("control", "tones"):
-                continue  # control.frequency_hz given as a list
-            if (section, name) == ("control", "source"):
-                continue  # control.reference: acoustic
-            assert key in rows, f"README: no row for {key}"
-            text, default = rows[key].strip(), f.default
-            literal = re.fullmatch(r"`?(-?[0-9.]+|true|false|\[[-0-9., ]+\]|[a-z0-9]+|\"\")`?", text)
-            if literal is None or default is None:
-                continue  # a derived default, said in words ("the scene's band", "sim: highest input used")
-            v = literal.group(1)
-            if isinstance(default, bool):
-                assert v == str(default).lower(), key
-            elif isinstance(default, (int, float)):
-                assert float(v) == float(default), (key, v, default)
-            elif isinstance(default, tuple):
-                assert [float(x) for x in v.strip("[]").split(",")] == list(default), (key, v, default)
-            else:
-                assert v == default, (key, v, default)
+            assert key in keys, f"the reference has no row for {key}"
+            if f.default in (None, ()) or isinstance(rig_reference.MEANINGS[key], tuple):
+                continue  # no default, or one said in words ("the scene's band", "sim: the highest input used")
+            default = keys[key].get("default", "no default recorded")
+            assert (list(f.default) if isinstance(f.default, tuple) else f.default) == default, (key, default)
             checked += 1
     assert checked >= 40
