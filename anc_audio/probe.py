@@ -506,6 +506,6 @@ def _faults(inputs):
 
 def probe(rig, backend, prompt=print, progress=None, calibrator_db=None, calibrator_hz=CALIBRATOR_HZ,
           calibration=None):
-    """The probe's summary (plain data); see the module's docstring and README.md for its keys. With a
+    """The probe's summary (plain data); see the module's docstring and docs/commands/probe.md for its keys. With a
     `calibration` of the rig, the wiring is compared with what it measured, else with the rig's scene."""
     return Probe(rig, backend, prompt, progress, calibration).run(calibrator_db, calibrator_hz)

@@ -9,7 +9,7 @@ from .acoustics.scene import spec_from_rig
 
 
 def check_summary(rig):
-    """The JSON summary of ``anc-audio check``: see README.md for its keys."""
+    """The JSON summary of ``anc-audio check``: see docs/commands/check.md for its keys."""
     out = {
         "name": rig.name,
         "backend": rig.backend,

@@ -142,7 +142,7 @@ def spread_subset(points, count):
 
 
 def run_case(case):
-    """Evaluate one :class:`Case`; returns a plain dict (see README.md for its keys)."""
+    """Evaluate one :class:`Case`; returns a plain dict (see docs/commands/study.md for its keys)."""
     rig, f = case.rig, float(case.frequency_hz)
     spec = spec_from_rig(rig)
     sc = rig.scene

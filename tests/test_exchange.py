@@ -184,7 +184,7 @@ def test_a_wav_map_that_is_wrong_is_named_in_one_line(calibrated_sphere, tmp_pat
     (out,) = export(folder / "cal", wav=tmp_path / "wav")
     mapping = yaml.safe_load((out / "map.yaml").read_text())
     for bad, message in [
-        ("just text", f"{out / 'map.yaml'}: is not a mapping of keys (mics, stages: see README.md)"),
+        ("just text", f"{out / 'map.yaml'}: is not a mapping of keys (mics, stages: see docs/commands/identify.md)"),
         ({**mapping, "mics": [1, 2, 3, 4, 5, 6, "seven"]}, f"{out / 'map.yaml'}: mics: [1, 2, 3, 4, 5, 6, 'seven'] "
                                                          "must list the rig's 7 mic inputs (1, 2, 3, 4, 5, 6, 7) in "
                                                          "the files' column order"),

@@ -426,7 +426,7 @@ def _check_length(where, frames, rate, grid):
 
 def _stage_order(attribute, path):
     if attribute is None:
-        return STAGES  # another tool's file: the measurements in anc-audio's order, as README.md says
+        return STAGES  # another tool's file: the measurements in anc-audio's order, as docs/commands/identify.md says
     order = tuple(x.strip() for x in str(attribute).split(","))
     if sorted(order) != sorted(STAGES):
         raise CalibrationError(f"{path}: GLOBAL_ANCAudioMeasurements {attribute!r}: expected the two stages "
@@ -482,12 +482,12 @@ def _read_wav(folder, rig):
     try:
         mapping = yaml.safe_load(map_path.read_text())
     except FileNotFoundError:
-        raise CalibrationError(f"{folder}: no {MAP}: a folder of WAV impulse responses needs one (see README.md)") \
+        raise CalibrationError(f"{folder}: no {MAP}: a folder of WAV impulse responses needs one (see docs/commands/identify.md)") \
             from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise CalibrationError(f"{map_path}: damaged ({type(exc).__name__}: {exc})") from None
     if not isinstance(mapping, dict):
-        raise CalibrationError(f"{map_path}: is not a mapping of keys (mics, stages: see README.md)")
+        raise CalibrationError(f"{map_path}: is not a mapping of keys (mics, stages: see docs/commands/identify.md)")
     if not isinstance(mapping.get("stages"), dict):
         raise CalibrationError(f"{map_path}: stages: missing: a mapping of present and removed to the WAV files")
     ch = rig.channels

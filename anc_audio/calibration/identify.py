@@ -113,14 +113,14 @@ LOO_REFINE = 2  # ... then twice again, each time 10 times finer around the best
 
 def loo_press(T_in, S_out, svd, lams):
     """Leave-one-source-out prediction error (Allen's PRESS) of the Tikhonov G at each absolute lambda of `lams`:
-    the sum over the calibration sources i of ||s_i - G_(i) t_i||^2, G_(i) identified without source i, t_i and
+    the sum over the calibration sources i of ``||s_i - G_(i) t_i||^2``, G_(i) identified without source i, t_i and
     s_i that source's column of T_in and S_out.
 
     For the system T_in^T G^T = S_out^T (a source per row) the held-out residual of row i is r_i / (1 - h_ii),
     r the residual of the fit on every source and h its hat matrix W diag(f) W^H (W = conj(V), the left
     singular vectors of T_in^T; f = s^2 / (s^2 + lambda^2)): one SVD serves every fold and every lambda. The
     residual is summed from its part outside W's span and its part inside, and 1 - h_ii from the rows' norm
-    outside W and sum (1 - f) |W_ik|^2, so that neither loses its digits as lambda -> 0.
+    outside W and sum ``(1 - f) |W_ik|^2``, so that neither loses its digits as lambda -> 0.
     """
     U, s, Vh = svd
     W = Vh.T  # S x r
