@@ -195,10 +195,6 @@ class _Recorder(Reader):
         self._note(key, "text", value)
         return super().string(value, key)
 
-    def name_or_index(self, value, key):
-        self._note(key, kind="text or index", value=value)
-        return super().name_or_index(value, key)
-
     def choice(self, value, key, choices):
         self._note(key, "choice", value, choices=tuple(choices))
         return super().choice(value, key, choices)

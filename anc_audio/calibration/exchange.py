@@ -482,8 +482,8 @@ def _read_wav(folder, rig):
     try:
         mapping = yaml.safe_load(map_path.read_text())
     except FileNotFoundError:
-        raise CalibrationError(f"{folder}: no {MAP}: a folder of WAV impulse responses needs one (see docs/commands/identify.md)") \
-            from None
+        raise CalibrationError(f"{folder}: no {MAP}: a folder of WAV impulse responses needs one (see "
+                               "docs/commands/identify.md)") from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise CalibrationError(f"{map_path}: damaged ({type(exc).__name__}: {exc})") from None
     if not isinstance(mapping, dict):
