@@ -414,48 +414,26 @@ def cmd_devices(args):
 
 
 def cmd_sim_jack(args):
-    import threading
-
-    from .backends.events import COMMANDS
-    from .backends.jack_sim import JackSimulator, command
+    from .backends.jack_sim import serve
     from .backends.simulator import Simulator
-    from .backends.stream import no_stalls
-    from .errors import DeviceError
 
-    r = load_rig(args.rig)
-    sim = Simulator(r, noise=not args.no_noise)
-    with no_stalls(), JackSimulator(sim, name=args.name) as js:
-        print(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
-              f"(loudspeakers), {sim.rate_hz} Hz, rig {r.name}", flush=True)
-        print(f"use it as the sound card: --backend soundcard --device {js.name} (or device.name: {js.name}); "
-              f"commands on stdin: {COMMANDS}; Ctrl+C to stop", flush=True)
-        stop = threading.Event()
-        if args.duration:
-            threading.Timer(args.duration, stop.set).start()
+    serve(Simulator(load_rig(args.rig), noise=not args.no_noise), name=args.name, duration_s=args.duration)
+    return 0
 
-        def commands():
-            for line in sys.stdin:
-                if line.strip() == "quit":
-                    break
-                reply = command(sim, line)
-                if reply:
-                    print(reply, flush=True)
-            else:
-                return  # end of input: keep running until the duration or Ctrl+C
-            stop.set()
 
-        threading.Thread(target=commands, daemon=True).start()
-        try:
-            while not stop.wait(0.2) and js.lost is None and js.error is None:
-                pass
-        except KeyboardInterrupt:
-            pass
-        if js.lost is not None:
-            raise DeviceError(f"the JACK server let {js.name!r} go after {js.periods} periods: {js.lost}")
-        if js.error is not None:
-            raise js.error
-        print(f"{js.periods} periods simulated, {js.xruns} JACK xruns, {js.late} periods late (recorded as NaN)",
-              flush=True)
+def cmd_rig(args):
+    """``rig new FILE``: a commented rig file for a sound card, from what PortAudio reports of it."""
+    from . import rig_new
+
+    name = rig_new.check_file(args.file)  # before PortAudio: a file that exists is refused at once
+    device = rig_new.query_device(args.device)
+    text = rig_new.rig_text(device, name, inner=args.inner, outer=args.outer, actuators=args.actuators,
+                            primary=args.primary, reference=args.reference, frequency_hz=args.frequency,
+                            device_arg=args.device)
+    rig = rig_new.write(args.file, text)
+    print(f"wrote {args.file}: rig {rig.name!r} for {device['name']!r} ({rig.device.inputs} inputs, "
+          f"{rig.device.outputs} outputs, {rig.device.samplerate_hz} Hz; control {rig.control.frequency_hz:g} Hz at "
+          f"{rig.control.rate_hz:g} Hz); set the lines marked DECIDE, then: anc-audio check {args.file}")
     return 0
 
 
@@ -472,6 +450,7 @@ COMMANDS = {
     "bench": cmd_bench,
     "devices": cmd_devices,
     "sim-jack": cmd_sim_jack,
+    "rig": cmd_rig,
 }
 
 
@@ -497,6 +476,9 @@ def main(argv=None):
     """The command line; `argv` defaults to the process's (then a hung audio device cannot hang the exit)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is None:  # `anc-audio` alone: the commands, one line each
+        parser.print_help()
+        return 0
     code, message = 0, None
     try:
         _check_outputs(args)

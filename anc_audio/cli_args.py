@@ -2,8 +2,6 @@
 
 import argparse
 
-from . import __version__
-
 
 SCHEDULER_HELP = ("a dask.distributed scheduler (tcp://host:8786) whose workers compute the frequencies (scene) or "
                   "the cases (study) instead of this machine's cores; its workers need anc-audio installed")
@@ -18,6 +16,17 @@ class Parser(argparse.ArgumentParser):
         cmd = self.prog.split(" ", 1)[1] + ": " if " " in self.prog else ""
         sys.stderr.write(f"anc-audio: error: {cmd}{message}\n")
         sys.exit(1)
+
+
+class Formatter(argparse.RawDescriptionHelpFormatter):
+    """The description and epilog as written, and each command's help beside its name: argparse counts the
+    commands' names two columns short of their indentation, which put 'calibrate' on a line of its own."""
+
+    def add_argument(self, action):
+        super().add_argument(action)
+        if isinstance(action, argparse._SubParsersAction) and action.choices:
+            longest = max(map(len, action.choices))
+            self._action_max_length = max(self._action_max_length, self._current_indent + 2 + longest)
 
 
 def number(unit="", low=None, high=None, open_low=False, integer=False):
@@ -111,6 +120,9 @@ A rig file (YAML) describes the interface's channels, or a simulated rig that re
 
 EPILOG = """typical session:
   anc-audio demo                      calibrate and run the bundled simulated rig (paper-config3)
+  anc-audio devices                   the sound cards PortAudio sees: channels, default rates
+  anc-audio rig new F.yaml --device D --inner 1-8 --outer 9-16 --actuators 1-6 --primary 7
+                                      a commented rig file for that card: set its DECIDE lines
   anc-audio check RIG                 validate a rig file (anything a later command would refuse)
   anc-audio probe RIG                 pre-flight: input levels, which inputs hear each output, wiring mismatches
   anc-audio export DIR --sofa F.sofa  a calibration's FRFs and impulse responses for other tools (SOFA, WAV)
@@ -119,8 +131,59 @@ EPILOG = """typical session:
   anc-audio study RIG                 what the arrangement can achieve, from the physics alone
 
 RIG is a YAML file or the name of a bundled rig (paper-config1, -2, -3, soundcard-template).
-Errors are one line and exit status 1 (--debug: the traceback). Every command's keys and figures are
-in README.md."""
+Errors are one line and exit status 1 (--debug: the traceback).
+Documentation: docs/index.md and the pages beside it (a site: docs/build), README.md"""
+
+
+def version():
+    """anc-audio's version: the installed distribution's (importlib.metadata), else the package's own."""
+    from importlib.metadata import PackageNotFoundError, version as installed
+
+    try:
+        return installed("anc-audio")
+    except PackageNotFoundError:
+        from . import __version__
+
+        return __version__
+
+
+class _Version(argparse.Action):
+    """``--version``: ``anc-audio VERSION`` on standard output, exit status 0 (the version read only then)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"anc-audio {version()}")
+        parser.exit()
+
+
+MAX_CHANNEL = 4096  # a channel list's numbers: more than any interface has
+
+
+def _channels(text):
+    """A channel list as a rig file's: numbers and ranges, comma-separated (``1-8``, ``1-4,7``), 1-based."""
+    out = []
+    for item in text.split(","):
+        lo, sep, hi = item.strip().partition("-")
+        lo, hi = lo.strip(), hi.strip() if sep else lo.strip()
+        if not (lo.isdigit() and hi.isdigit()) or int(lo) > int(hi):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a channel list like 1-8 or 1-4,7")
+        if int(lo) < 1:
+            raise argparse.ArgumentTypeError(f"{text!r}: channel 0 does not exist: channels are numbered from 1")
+        if int(hi) > MAX_CHANNEL:
+            raise argparse.ArgumentTypeError(f"{text!r}: channel {int(hi)} is beyond any interface's "
+                                             f"(at most {MAX_CHANNEL})")
+        out.extend(range(int(lo), int(hi) + 1))
+    return tuple(out)
+
+
+def _channel(text):
+    """One channel number, 1-based."""
+    numbers = _channels(text)
+    if len(numbers) != 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give one channel number")
+    return numbers[0]
 
 
 def _with_debug(add_parser):
@@ -134,13 +197,53 @@ def _with_debug(add_parser):
     return add
 
 
+RIG_NEW_HELP = """Write a commented rig file (backend soundcard) for a sound card, from its channel counts
+and default rate as PortAudio reports them, and the channels of each group. Inputs: --inner,
+--outer, --reference; outputs: --actuators, --primary. A channel list is given as in a rig file:
+numbers and ranges, comma-separated (1-8, 1-4,7), numbered from 1 as printed on the interface, in
+the order of the transducers. Every value only you can know (sensitivities, levels, limits, the
+latency, the control rate, a scene) is marked DECIDE in the file, with what it is for and its unit.
+FILE is never written over."""
+
+
+def _rig_args(sub, func):
+    """`rig` and its actions (`rig new`)."""
+    p = sub.add_parser("rig", help="write a rig file for a sound card (rig new)",
+                       description="rig files: `rig new FILE --device D ...` writes a commented one for a sound "
+                                   "card", formatter_class=Formatter)
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    actions.add_parser = _with_debug(actions.add_parser)
+    q = actions.add_parser("new", help="a commented rig file for a sound card",
+                           description=RIG_NEW_HELP, formatter_class=Formatter,
+                           epilog="example: anc-audio rig new lab.yaml --device Fireface --inner 1-8 --outer 9-16 "
+                                  "--actuators 1-6 --primary 7")
+    q.add_argument("file", metavar="FILE", help="the rig file to write (its name, without .yaml, is the rig's)")
+    q.add_argument("--device", required=True, help="the sound card: a part of its name, as `anc-audio devices` "
+                   "lists it, or its index")
+    q.add_argument("--inner", type=_channels, required=True, metavar="INPUTS",
+                   help="the inner mics' inputs (near the body), e.g. 1-8")
+    q.add_argument("--outer", type=_channels, required=True, metavar="INPUTS",
+                   help="the outer (error) mics' inputs, e.g. 9-16")
+    q.add_argument("--actuators", type=_channels, required=True, metavar="OUTPUTS",
+                   help="the control loudspeakers' outputs, e.g. 1-6")
+    q.add_argument("--primary", type=_channel, metavar="OUTPUT",
+                   help="the primary loudspeaker's output, when anc-audio plays the noise to cancel")
+    q.add_argument("--reference", type=_channel, metavar="INPUT",
+                   help="instead of --primary: the input carrying the primary's drive (or a reference mic); "
+                        "neither: the tone is tracked from the inner mics")
+    q.add_argument("--frequency", type=number("Hz", low=10.0, high=20000.0), default=280.0, metavar="HZ",
+                   help="the tone to cancel (default 280)")
+    q.set_defaults(func=func)
+
+
 def build_parser(commands):
     """The parser of every command; `commands` maps each name to the function that runs it (args -> exit code)."""
-    parser = Parser(prog="anc-audio", description=HELP, epilog=EPILOG,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=f"anc-audio {__version__}")
+    parser = Parser(prog="anc-audio", description=HELP, epilog=EPILOG, formatter_class=Formatter)
+    parser.add_argument("--version", action=_Version, help="print anc-audio's version and exit")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    # not required: `anc-audio` alone prints this help (the command line's main does)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands (anc-audio COMMAND --help: "
+                                "its arguments)")
     sub.add_parser = _with_debug(sub.add_parser)
 
     p = sub.add_parser("check", help="validate a rig file and print a summary")
@@ -156,7 +259,8 @@ def build_parser(commands):
     p.add_argument("--scheduler", metavar="ADDRESS", help=SCHEDULER_HELP)
     p.set_defaults(func=commands["scene"])
 
-    p = sub.add_parser("study", help="the paper's numerical study: estimation, optimal control, far field")
+    p = sub.add_parser("study", help="the paper's numerical study of a rig's arrangement",
+                       description="the paper's numerical study: estimation, optimal control, far field")
     p.add_argument("rig", nargs="+", help="rig files or names of bundled rigs (each needs a scene)")
     p.add_argument("--frequency", type=number("Hz", low=0.0, open_low=True), nargs="+", metavar="HZ",
                    help="default: each rig's control tones")
@@ -175,7 +279,8 @@ def build_parser(commands):
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=commands["study"])
 
-    p = sub.add_parser("calibrate", help="measure FRFs with and without the body; identify G, H_i and H_p")
+    p = sub.add_parser("calibrate", help="sweeps with and without the body; identify the paths",
+                       description="measure FRFs with and without the body; identify G, H_i and H_p")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
     p.add_argument("--out", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
     p.add_argument("--stage", choices=("present", "removed"), help="measure one stage only (the other is kept "
@@ -192,8 +297,9 @@ def build_parser(commands):
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=commands["calibrate"])
 
-    p = sub.add_parser("probe", help="pre-flight: every input's level and state, which inputs hear each output "
-                                     "(delay, polarity), mismatches with the rig's channel map")
+    p = sub.add_parser("probe", help="pre-flight: levels, wiring, mismatches with the rig",
+                       description="pre-flight: every input's level and state, which inputs hear each output "
+                                   "(delay, polarity), mismatches with the rig's channel map")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
     p.add_argument("--yes", action="store_true", help="answer the prompts for scripts")
     p.add_argument("--calibrator", type=number("dB SPL", low=70.0, high=140.0), metavar="DB",
@@ -208,8 +314,9 @@ def build_parser(commands):
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=commands["probe"])
 
-    p = sub.add_parser("identify", help="identify again from the FRFs stored in a calibration folder, or build a "
-                                        "calibration from another tool's measurements (--from)")
+    p = sub.add_parser("identify", help="identify again from stored FRFs, or import (--from)",
+                       description="identify again from the FRFs stored in a calibration folder, or build a "
+                                   "calibration from another tool's measurements (--from)")
     p.add_argument("folder", nargs="?", help="calibration folder (e.g. calibrate/paper-config3)")
     p.add_argument("--from", dest="source", metavar="FILE", help="measurements made elsewhere: a SOFA file "
                    "(GeneralTF-E or GeneralFIR-E) or a folder of WAV impulse responses with its map.yaml")
@@ -220,29 +327,33 @@ def build_parser(commands):
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=commands["identify"])
 
-    p = sub.add_parser("export", help="write a calibration's measurements for other tools: SOFA (AES69), WAV "
-                                      "impulse responses")
+    p = sub.add_parser("export", help="a calibration's FRFs for other tools (SOFA, WAV)",
+                       description="write a calibration's measurements for other tools: SOFA (AES69), WAV "
+                                   "impulse responses")
     p.add_argument("folder", help="calibration folder (e.g. calibrate/paper-config3)")
     p.add_argument("--sofa", metavar="FILE", help="FILE (GeneralTF-E: the FRFs) and FILE-ir.sofa (GeneralFIR-E)")
     p.add_argument("--wav", metavar="DIR", help="one multichannel WAV impulse response per stage and source, and "
                    "map.yaml")
     p.set_defaults(func=commands["export"])
 
-    p = sub.add_parser("run", help="run the controller: FELMS on the scattered-error estimate, live levels")
+    p = sub.add_parser("run", help="run the controller, with live levels",
+                       description="run the controller: FELMS on the scattered-error estimate, live levels")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
     p.add_argument("--calibration", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
     _run_args(p)
     _backend_args(p)
     p.set_defaults(func=commands["run"])
 
-    p = sub.add_parser("demo", help="calibrate a rig (paper-config3) on the simulator if needed, run it, show the "
-                                    "result")
+    p = sub.add_parser("demo", help="calibrate and run a rig on the simulator",
+                       description="calibrate a rig (paper-config3) on the simulator if needed, run it, show the "
+                                   "result")
     p.add_argument("rig", nargs="?", default="paper-config3",
                    help="rig file or bundled rig with a scene (default: paper-config3; also paper-config3-broadband)")
     _run_args(p)
     p.set_defaults(func=commands["demo"])
 
-    p = sub.add_parser("bench", help="how much of one core the controller needs, rig by rig, and the simulator")
+    p = sub.add_parser("bench", help="how much of one core the controller needs",
+                       description="how much of one core the controller needs, rig by rig, and the simulator")
     p.add_argument("rig", nargs="*", default=[],
                    help="rigs to time besides the paper's three configurations (their channel counts, rates, "
                         "block size, update block and precision)")
@@ -261,11 +372,15 @@ def build_parser(commands):
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=commands["bench"])
 
-    p = sub.add_parser("devices", help="list the audio devices PortAudio sees, with channels and rates")
+    p = sub.add_parser("devices", help="the audio devices PortAudio sees: channels, rates",
+                       description="list the audio devices PortAudio sees, with channels and rates")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
     p.set_defaults(func=commands["devices"])
 
-    p = sub.add_parser("sim-jack", help="run a rig's simulator as a JACK client: a virtual sound card")
+    _rig_args(sub, commands["rig"])
+
+    p = sub.add_parser("sim-jack", help="a rig's simulator as a JACK client: a sound card",
+                       description="run a rig's simulator as a JACK client: a virtual sound card")
     p.add_argument("rig", help="rig file, or the name of a bundled rig (needs a scene)")
     p.add_argument("--name", default="anc-sim", help="JACK client and device name (default: anc-sim)")
     p.add_argument("--no-noise", action="store_true", help="no background or microphone noise")

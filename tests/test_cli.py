@@ -59,8 +59,48 @@ def test_errors_are_one_line_with_a_non_zero_exit(tmp_path):
 
 
 def test_version():
+    from importlib.metadata import version
+
+    import anc_audio
+
     res = _run("--version")
-    assert res.returncode == 0 and res.stdout.startswith("anc-audio ")
+    assert (res.returncode, res.stdout, res.stderr) == (0, f"anc-audio {version('anc-audio')}\n", "")
+    pyproject = (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text()
+    assert f'\nversion = "{anc_audio.__version__}"\n' in pyproject  # the fallback is the package's version
+
+
+def _help(*args):
+    import os
+
+    return subprocess.run([sys.executable, "-m", "anc_audio", *args], capture_output=True, text=True,
+                          env={**os.environ, "COLUMNS": "80"})
+
+
+@pytest.mark.parametrize("args", [("--help",), ()])
+def test_help_lists_every_command_on_one_line_and_points_to_the_documentation(args):
+    """`anc-audio --help`, and `anc-audio` alone: each command of COMMANDS with its one-line help (in an 80
+    column terminal), then the epilog, whose last line points to the documentation."""
+    from anc_audio.cli import COMMANDS, build_parser
+
+    res = _help(*args)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    lines = res.stdout.splitlines()
+    start = lines.index("  COMMAND") + 1
+    listed = lines[start:lines.index("", start)]
+    assert [line.split()[0] for line in listed] == list(build_parser()._subparsers._group_actions[0].choices)
+    assert sorted(line.split()[0] for line in listed) == sorted(COMMANDS)  # every command, once, on one line each
+    for line in listed:
+        assert line.startswith("    ") and len(line.split(None, 1)) == 2, line  # a name, then its help
+    assert res.stdout.rstrip().endswith(
+        "\nDocumentation: docs/index.md and the pages beside it (a site: docs/build), README.md")
+
+
+def test_every_command_has_a_help_line():
+    from anc_audio.cli import COMMANDS, build_parser
+
+    sub = build_parser()._subparsers._group_actions[0]
+    helps = {a.dest: a.help for a in sub._choices_actions}
+    assert set(helps) == set(COMMANDS) and all(h and "\n" not in h for h in helps.values()), helps
 
 
 def test_scene_builds_then_reuses_its_cache(tmp_path):

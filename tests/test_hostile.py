@@ -411,7 +411,8 @@ def test_check_refuses_what_calibrate_would_fail_on(make_rig, changes, message):
     (("bench", "--taps", "x"), "bench: argument --taps: 'x' is not a whole number of taps"),
     (("run", "R", "--frobnicate"), "unrecognized arguments: --frobnicate"),
     (("frobnicate",), "argument COMMAND: invalid choice: 'frobnicate' (choose from 'check', 'scene', 'study', "
-                      "'calibrate', 'probe', 'identify', 'export', 'run', 'demo', 'bench', 'devices', 'sim-jack')"),
+                      "'calibrate', 'probe', 'identify', 'export', 'run', 'demo', 'bench', 'devices', 'rig', "
+                      "'sim-jack')"),
 ])
 def test_numbers_on_the_command_line_are_checked_as_rig_keys_are(capsys, argv, message):
     assert _main(capsys, *argv) == (1, f"anc-audio: error: {message}\n")

@@ -197,3 +197,62 @@ def command(sim, line):
     except AncError as exc:
         return f"error: {line.strip()}: {exc} (commands: {COMMANDS})"
     return f"ok {line.strip()}"
+
+
+def serve(sim, name="anc-sim", duration_s=0.0, lines=None, say=None):
+    """Run `sim` as the JACK client `name` (the virtual sound card of ``anc-audio sim-jack``) until
+    `duration_s` seconds have passed (0: no limit), a ``quit`` line comes on `lines` (each other line is a
+    :func:`command`, its reply said; the end of `lines` keeps it running) or Ctrl+C; `say(line)` prints
+    (default: to standard output at once). Returns the closed :class:`JackSimulator`.
+
+    Raises
+    ------
+    DeviceError
+        The JACK server let the client go (it stopped, or threw the client out).
+    Exception
+        The simulator's own error in the worker thread, raised again here.
+    """
+    import sys
+
+    from .events import COMMANDS
+    from .stream import no_stalls
+
+    if say is None:
+        def say(line):
+            print(line, flush=True)
+    with no_stalls(), JackSimulator(sim, name=name) as js:
+        say(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
+            f"(loudspeakers), {sim.rate_hz} Hz, rig {sim.rig.name}")
+        say(f"use it as the sound card: --backend soundcard --device {js.name} (or device.name: {js.name}); "
+            f"commands on stdin: {COMMANDS}; Ctrl+C to stop")
+        stop = threading.Event()
+        timer = threading.Timer(duration_s, stop.set) if duration_s else None
+        if timer is not None:
+            timer.start()
+
+        def commands():
+            for line in sys.stdin if lines is None else lines:
+                if line.strip() == "quit":
+                    break
+                reply = command(sim, line)
+                if reply:
+                    say(reply)
+            else:
+                return  # end of input: keep running until the duration or Ctrl+C
+            stop.set()
+
+        threading.Thread(target=commands, daemon=True).start()
+        try:
+            while not stop.wait(0.2) and js.lost is None and js.error is None:
+                pass
+        except KeyboardInterrupt:
+            pass
+        finally:
+            if timer is not None:
+                timer.cancel()  # a stop before the duration: the process need not wait for the timer
+        if js.lost is not None:
+            raise DeviceError(f"the JACK server let {js.name!r} go after {js.periods} periods: {js.lost}")
+        if js.error is not None:
+            raise js.error
+        say(f"{js.periods} periods simulated, {js.xruns} JACK xruns, {js.late} periods late (recorded as NaN)")
+    return js
