@@ -228,17 +228,18 @@ def _cli(*args):
 
 @pytest.mark.jack
 def test_rig_new_for_the_jack_simulators_sound_card(sim_card, tmp_path):
-    """`rig new` against sim-jack's device, as PortAudio reports it; the file loads, `check` passes, and a
-    channel the device lacks or a device that is not there is one line."""
+    """`rig new` against sim-jack's device, as PortAudio reports it, with the tutorial's channels (docs/tutorial.md:
+    paper-config3's); the file loads, `check` passes, and a channel the device lacks or a device that is not
+    there is one line."""
     path = tmp_path / "sim-card.yaml"
     res = _cli("rig", "new", path, "--device", sim_card, "--inner", "1-18", "--outer", "19-34", "--actuators", "1-14",
-               "--reference", "35")
+               "--primary", "15", "--reference", "35", "--frequency", "280")
     assert res.returncode == 0, res.stderr
     assert res.stdout == (f"wrote {path}: rig 'sim-card' for '{sim_card}' (35 inputs, 15 outputs, 48000 Hz; control "
                           f"280 Hz at 1200 Hz); set the lines marked DECIDE, then: anc-audio check {path}\n")
     r = rig.load(path)
     assert (r.device.name, r.device.inputs, r.device.outputs, r.device.samplerate_hz) == (sim_card, 35, 15, 48000)
-    assert r.channels.inner == tuple(range(1, 19)) and r.channels.reference == 35 and r.channels.primary is None
+    assert r.channels.inner == tuple(range(1, 19)) and (r.channels.reference, r.channels.primary) == (35, 15)
     res = _cli("check", path)
     assert res.returncode == 0 and "rig OK" in res.stdout, res.stderr
     res = _cli("rig", "new", tmp_path / "other.yaml", "--device", sim_card, "--inner", "1-18", "--outer", "19-36",
