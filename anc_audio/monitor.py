@@ -52,9 +52,49 @@ class RunResult:
     records: object = None  # the Records that drained the log (its trace for the figure)
 
 
+@dataclass
+class _Run:
+    """What one run works with (made by :func:`_set_up`): its arguments, the schedule, the controller and the
+    main thread's watchers around it."""
+    rig: object
+    backend: object
+    calibration: object
+    duration_s: float
+    before_s: float
+    after_s: float
+    windows: tuple  # ((start_s, end_s) before control, (start_s, end_s) converged)
+    kept: tuple  # the window before control in control-rate samples, kept out of the rings (Controller.retain)
+    start_block: int  # the block at which control starts
+    end_block: int  # the block at which the stream stops
+    gate_stream: bool  # the stream may wait for the main thread (a loopback simulator run faster than real time)
+    ctl: Controller
+    inputs: InputWatch
+    basis: Basis
+    health: Health
+    dead: DeadMics
+    records: Records
+    truth: object  # the simulator's truth taps (Truth), None on hardware
+    script: "_Script"
+
+
+@dataclass
+class _Ending:
+    """How the stream went (made by :func:`_stream`): what the summary reports of it."""
+    code: int = EXIT_OK  # the exit code: EXIT_OK, EXIT_DIVERGED, or 128 + a signal's number
+    stop_s: float = None  # when a signal stopped the run (None: it ran its course)
+    stopped_by: dict = None  # {"signal", "at_s"} for the summary, None when no signal stopped it
+    retries: list = field(default_factory=list)  # one record of _retry's for each ramp-in after a divergence
+    wall_s: float = None  # wall-clock seconds the stream ran
+    audio_s: float = None  # seconds of audio the stream ran
+
+
 def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, display=True, out_dir=None,
         on_block=None, events=(), after_s=EVAL_S, held=None):
     """Run the controller for `duration_s` seconds on `backend`; evaluate; write the log and figure.
+
+    The steps, each a function below: :func:`_check` the schedule, :func:`_set_up` the controller and its
+    watchers, :func:`_stream` (the callback and the main thread's loop), :func:`_evaluation`, :func:`_summary`,
+    and :func:`_write` the log folder.
 
     Parameters
     ----------
@@ -75,6 +115,22 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     -------
     RunResult
     """
+    _check(rig, duration_s, before_s, after_s, events)
+    s = _set_up(rig, backend, calibration, duration_s, before_s, after_s, step, out_dir, events)
+    ending = _stream(s, on_block, display, held)  # with `held`, the signals are held from its end on
+    reductions, per_mic = _evaluation(s, ending)
+    s.records.drain(final=True)  # the log's last rows, before the summary reads its timings and trace
+    summary = _summary(s, ending, reductions, per_mic)
+    result = RunResult(summary, per_mic, s.ctl, ending.code, health=s.health, records=s.records)
+    if out_dir is not None:
+        _write(result, out_dir)
+    return result
+
+
+def _check(rig, duration_s, before_s, after_s, events):
+    """Refuse (ControlError, one line naming the option) a schedule that cannot be evaluated: windows before
+    control and converged too short, or too short to tell the rig's tones apart, a run too short for both, an
+    event after the run's end. Returns nothing."""
     from .errors import ControlError
 
     if before_s < SETTLE_S + 0.5:
@@ -96,6 +152,15 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if late:
         raise ControlError(f"--events: the event {late[0].kind} at {late[0].at_s:g} s comes after the "
                            f"run's end ({duration_s:g} s): it would never happen; give a longer --duration or drop it")
+
+
+def _set_up(rig, backend, calibration, duration_s, before_s, after_s, step, out_dir, events):
+    """Build what the run works with: the controller (its log and signals in rings long enough for the
+    evaluation), the main thread's watchers (inputs, basis, health, dead mics, records into `out_dir`, the
+    simulator's truth) and the events' script; the simulator's own primary switched on. Refuses events
+    without the loopback simulator (ControlError). Returns a :class:`_Run`."""
+    from .errors import ControlError
+
     ring_s = min(duration_s + 1.0, max(before_s, after_s) + RING_MARGIN_S)  # a long run's log and signals: rings
     ctl = Controller(rig, paths(calibration), backend.blocksize, record_s=ring_s, step=step,
                      lockin_hz=lockin_frequencies(calibration), predict=prediction_firs(calibration, rig))
@@ -125,8 +190,16 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
     if events and (sim is None or not isinstance(backend, LoopbackBackend)):
         raise ControlError("--events: scripted changes need the loopback simulator (backend sim)")
     script = _Script(events, sim, fs, backend.blocksize)
-    done = threading.Event()
-    stopping = {"asked": False, "quiet": 0}
+    return _Run(rig, backend, calibration, duration_s, before_s, after_s, windows, kept, start_block, end_block,
+                gate_stream, ctl, inputs, basis, health, dead, records, truth, script)
+
+
+def _callback(s, on_block, stopping):
+    """The stream's callback for the run `s` (a :class:`_Run`): the events' hold, `on_block`, the kernel, the
+    gate for a dead mic, control switched on at its block, and the stop: at the run's last block, or a few
+    silent blocks after the fade-out that the main thread asks for in `stopping` ({"asked", "quiet"}). Real
+    time: it allocates nothing and waits only where the script holds the simulated stream."""
+    ctl, script, gate_stream, start_block, end_block = s.ctl, s.script, s.gate_stream, s.start_block, s.end_block
 
     def callback(indata, outdata, frames, time_info, status):
         script.hold_if_due(ctl.block)
@@ -144,77 +217,106 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         if ctl.block >= end_block:
             raise CallbackStop
 
-    def look():
-        """The main thread's look at the kernel's watch: faults, what control can work from, then the health
-        (without the faulty inputs); the log's new rows drained, the window before control kept."""
-        inputs.poll()
-        line = basis.update()
-        if line:
-            print(f"{rig.name}: {line}", file=sys.stderr, flush=True)
-        for w in health.poll(exclude=inputs.faulty()):
-            print(warning_line(rig.name, w), file=sys.stderr, flush=True)
-        records.drain()
-        ctl.retain(*kept)
+    return callback
 
-    code = EXIT_OK
-    retries = []
-    live = _Live(ctl, calibration, windows, inputs, health) if display else None
+
+def _stream(s, on_block, display, held):
+    """Run the stream of the run `s` (a :class:`_Run`) to its end, the main thread watching it (:func:`_watch`)
+    and drawing the live table if `display`; SIGINT and SIGTERM fade it out (:class:`~anc_audio.signals.Interrupts`),
+    then are held by `held` from the stream's end on. Then the last look at what the stream left. Returns an
+    :class:`_Ending`."""
+    done = threading.Event()
+    stopping = {"asked": False, "quiet": 0}
+    callback = _callback(s, on_block, stopping)
+    ending = _Ending()
+    live = _Live(s.ctl, s.calibration, s.windows, s.inputs, s.health) if display else None
     t0 = time.perf_counter()
-    stop_s, stopped_by = None, None
-    stream = backend.stream(callback, finished_callback=done.set)
+    stream = s.backend.stream(callback, finished_callback=done.set)
     try:
         with Interrupts(then=held) as interrupts, no_stalls(), stream:
             watchdog = Watchdog(stream)
-            print(f"{rig.name}: running {duration_s:g} s, control from {before_s:g} s; Ctrl+C fades the "
+            print(f"{s.rig.name}: running {s.duration_s:g} s, control from {s.before_s:g} s; Ctrl+C fades the "
                   "loudspeakers out and stops", file=sys.stderr, flush=True)
             if live:
                 live.start()
             try:
-                while not watchdog.wait(done, 0.01 if script.pending else 0.1):
-                    if script.apply_due(ctl.block * ctl.block_s):
-                        watchdog.touch()
-                    if interrupts.requested and not stopping["asked"]:
-                        # Ctrl+C or SIGTERM: fade the loudspeakers out while the stream still runs, then close
-                        stop_s = ctl.block * ctl.block_s
-                        ctl.stop()
-                        stopping["asked"] = True
-                        code = 128 + interrupts.signum
-                        stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": stop_s}
-                    look()
-                    if ctl.can_retry():
-                        retries.append(_retry(ctl, rig))
-                    dead.update(inputs)
-                    if script.gated:
-                        watchdog.touch()
-                        if dead.busy is None:  # nothing (more) to identify: the stream goes on
-                            script.ungate()
-                    if truth:
-                        truth.pull()
-                    if live:
-                        live.update()
+                while not watchdog.wait(done, 0.01 if s.script.pending else 0.1):
+                    _watch(s, ending, stopping, interrupts, watchdog, live)
             finally:
-                script.release()
+                s.script.release()
     finally:
         if live:
             live.close()
-    wall = time.perf_counter() - t0
-    look()
-    if truth:
-        truth.pull()
-    if ctl.diverged:
-        code = EXIT_DIVERGED
-    elapsed = ctl.block * ctl.block_s
-    end_s = elapsed if stop_s is None else stop_s
-    after = (max(end_s - after_s, before_s), end_s) if stop_s is not None else windows[1]
+    ending.wall_s = time.perf_counter() - t0
+    _look(s)
+    if s.truth:
+        s.truth.pull()
+    if s.ctl.diverged:
+        ending.code = EXIT_DIVERGED
+    ending.audio_s = s.ctl.block * s.ctl.block_s
+    return ending
+
+
+def _watch(s, ending, stopping, interrupts, watchdog, live):
+    """One turn of the main thread's loop while the stream of the run `s` runs: the events due applied, a first
+    signal's fade-out asked for (`stopping`, and the signal noted in `ending`), a look at the kernel's watch
+    (:func:`_look`), a ramp-in again after a divergence (noted in `ending`), the paths swapped for dead mics,
+    a gated stream let go on, the truth pulled, the live table redrawn. Returns nothing."""
+    ctl, script = s.ctl, s.script
+    if script.apply_due(ctl.block * ctl.block_s):
+        watchdog.touch()
+    if interrupts.requested and not stopping["asked"]:
+        # Ctrl+C or SIGTERM: fade the loudspeakers out while the stream still runs, then close
+        ending.stop_s = ctl.block * ctl.block_s
+        ctl.stop()
+        stopping["asked"] = True
+        ending.code = 128 + interrupts.signum
+        ending.stopped_by = {"signal": signal.Signals(interrupts.signum).name, "at_s": ending.stop_s}
+    _look(s)
+    if ctl.can_retry():
+        ending.retries.append(_retry(ctl, s.rig))
+    s.dead.update(s.inputs)
+    if script.gated:
+        watchdog.touch()
+        if s.dead.busy is None:  # nothing (more) to identify: the stream goes on
+            script.ungate()
+    if s.truth:
+        s.truth.pull()
+    if live:
+        live.update()
+
+
+def _look(s):
+    """The main thread's look at the kernel's watch: faults, what control can work from, then the health
+    (without the faulty inputs); the log's new rows drained, the window before control kept."""
+    s.inputs.poll()
+    line = s.basis.update()
+    if line:
+        print(f"{s.rig.name}: {line}", file=sys.stderr, flush=True)
+    for w in s.health.poll(exclude=s.inputs.faulty()):
+        print(warning_line(s.rig.name, w), file=sys.stderr, flush=True)
+    s.records.drain()
+    s.ctl.retain(*s.kept)
+
+
+def _evaluation(s, ending):
+    """The run's evaluation: the window before control against the converged one (the run's last `after_s`
+    seconds, or those before a signal stopped it), with the truth where the simulator has it and the run ended
+    well; whether the measured and estimated figures can be trusted, and the per-mic levels in dB. Takes the
+    :class:`_Run` and the :class:`_Ending`; returns (reductions, per_mic), two dicts, empty when the run
+    stopped before control had run half a second."""
+    rig, ctl, truth, windows = s.rig, s.ctl, s.truth, s.windows
+    end_s = ending.audio_s if ending.stop_s is None else ending.stop_s
+    after = (max(end_s - s.after_s, s.before_s), end_s) if ending.stop_s is not None else windows[1]
     if after[1] - after[0] >= 0.5:
-        reductions, per_mic = evaluate(ctl, calibration, windows[0], after,
-                                       truth.levels() if truth and code == EXIT_OK else None)
+        reductions, per_mic = evaluate(ctl, s.calibration, windows[0], after,
+                                       truth.levels() if truth and ending.code == EXIT_OK else None)
     else:  # stopped before control ran long enough to say anything
         reductions, per_mic = {}, {}
     if reductions:
-        reductions.update(measured_reliability(inputs.faults, health.warnings, windows[0], after,
-                                               dropped=dead.changes))
-        _without_basis(reductions, basis.during(*after), truth.primary_drop_db() if truth else None)
+        reductions.update(measured_reliability(s.inputs.faults, s.health.warnings, windows[0], after,
+                                               dropped=s.dead.changes))
+        _without_basis(reductions, s.basis.during(*after), truth.primary_drop_db() if truth else None)
         if "measured_mean" not in reductions:  # an internal reference: nothing measured to vouch for
             for k in ("measured_reliable", "measured_unreliable_because"):
                 reductions.pop(k)
@@ -222,39 +324,49 @@ def run(rig, backend, calibration, duration_s=40.0, before_s=5.0, step=None, dis
         if k in per_mic:
             per_mic[f"{k}_level"], unit = amplitude_levels(per_mic[k], rig, rig.channels.outer, peak=not ctl.broadband)
             per_mic["level_unit"] = unit
-    records.drain(final=True)
+    return reductions, per_mic
+
+
+def _summary(s, ending, reductions, per_mic):
+    """The run's summary (what --json writes and report.print_run prints), from the :class:`_Run`, its
+    :class:`_Ending` and the evaluation's `reductions` and `per_mic`, once the records are drained to the end
+    (their callback timings and trace). Returns the dict (without "log" and "figure": :func:`_write` adds them)."""
+    rig, ctl, records, code = s.rig, s.ctl, s.records, ending.code
     cb_mean, cb_p99, cb_max = records.callback_ms()
-    summary = {
+    return {
         "name": rig.name, "frequency_hz": rig.control.frequency_hz, "reference": rig.control.reference,
         "reference_source": rig.control.source, "tracked_hz": ctl.tracked_hz,
         "band_hz": list(ctl.band_hz) if ctl.broadband else None,
         "reduction_db": {k: v for k, v in reductions.items() if k != "tones"},
         "tones": reductions.get("tones"),  # several tones: {frequency_hz, measured_mean, ...} each
         "per_mic": {k: v if isinstance(v, str) else np.round(v, 6).tolist() for k, v in per_mic.items()},
-        "converged_after_s": _converged(ctl, records, before_s, code, stop_s),
+        "converged_after_s": _converged(ctl, records, s.before_s, code, ending.stop_s),
         "xruns": int(ctl.xruns),
         "callback": {"mean_ms": cb_mean, "p99_ms": cb_p99, "max_ms": cb_max, "block_ms": 1e3 * ctl.block_s},
         "log_blocks_lost": records.lost,
-        "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode, "retries": retries,
-        "step": ctl.step, "audio_seconds": elapsed, "wall_seconds": wall,
-        "backend": getattr(backend, "name", type(backend).__name__),
-        "stopped_by": stopped_by,
-        "events": script.applied,
-        "faults": inputs.faults,
-        "health": health.summary(),
-        "path_changes": dead.changes,
-        "holds": basis.holds,
-        "temperature_c": calibration.temperature_c,  # the air the paths were made for (after --temperature)
+        "diverged": bool(ctl.diverged), "reason": ctl.reason, "state": ctl.mode, "retries": ending.retries,
+        "step": ctl.step, "audio_seconds": ending.audio_s, "wall_seconds": ending.wall_s,
+        "backend": getattr(s.backend, "name", type(s.backend).__name__),
+        "stopped_by": ending.stopped_by,
+        "events": s.script.applied,
+        "faults": s.inputs.faults,
+        "health": s.health.summary(),
+        "path_changes": s.dead.changes,
+        "holds": s.basis.holds,
+        "temperature_c": s.calibration.temperature_c,  # the air the paths were made for (after --temperature)
     }
-    result = RunResult(summary, per_mic, ctl, code, health=health, records=records)
-    if out_dir is not None:
-        try:
-            write_records(result, Path(out_dir))
-        except OSError as exc:  # the summary and --json still get written by the caller
-            records.discard()
-            result.summary["log"] = result.summary["figure"] = None
-            result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
-    return result
+
+
+def _write(result, out_dir):
+    """The run's log folder `out_dir`: log.csv and the figure (:func:`write_records`), their paths in the
+    summary's "log" and "figure". A folder that cannot be written leaves them None and says why in
+    `result.records_error`, for the caller to write the summary and --json all the same. Returns nothing."""
+    try:
+        write_records(result, Path(out_dir))
+    except OSError as exc:  # the summary and --json still get written by the caller
+        result.records.discard()
+        result.summary["log"] = result.summary["figure"] = None
+        result.records_error = f"{out_dir}: cannot write the log and the figure: {describe(exc)}"
 
 
 TRUTH_DROP_DB = 40.0  # the primary's scattered field this far under its level before control: nothing to reduce
