@@ -59,6 +59,32 @@ class Body:
         return outside + inside
 
 
+    def lowest_z(self):
+        """Height of the body's lowest point in metres (+inf without a body)."""
+        if self.shape == "none":
+            return np.inf
+        if self.shape == "sphere":
+            return self.center[2] - self.radius
+        return self.center[2] - 0.5 * float(np.abs(self.rotation()[2]) @ np.asarray(self.size))
+
+
+@dataclass(frozen=True)
+class Floor:
+    """A rigid infinite plane z = `z` (metres) under the scene: exact by the image method.
+
+    The half-space Green's function is G(x, y) + G(x, y'), y' the image of y in the plane: the field of any
+    source over the floor is its free field plus that free field taken at the image of the receiver.
+    """
+
+    z: float
+
+    def mirror(self, points):
+        """The images of `points` (n x 3) in the plane."""
+        out = np.array(points, float, copy=True)
+        out[..., 2] = 2 * self.z - out[..., 2]
+        return out
+
+
 def rotation_matrix(rotation_deg):
     """Rotation matrix of intrinsic z-y'-x'' Euler angles (yaw, pitch, roll) in degrees."""
     yaw, pitch, roll = np.radians(rotation_deg)

@@ -25,8 +25,9 @@ def check_summary(rig):
     }
     sc = rig.scene
     if sc is None:
-        out.update(speed_of_sound=None, body=None, positions=None)
+        out.update(speed_of_sound=None, body=None, positions=None, floor=None)
         return out
+    out["floor"] = None if sc.floor is None else {"z": sc.floor.z}
     b = sc.body
     pr = sc.primary
     out["speed_of_sound"] = sc.speed_of_sound

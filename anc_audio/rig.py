@@ -149,6 +149,7 @@ class Scene:
     elements_per_wavelength: float = 10.0
     solver: str = "auto"
     reference_mic: tuple = None  # (x, y, z) m of the acoustic reference's mic (channels.reference), or None
+    floor: object = None  # a geometry.Floor: a rigid plane under the scene, or None (free field)
 
     @property
     def speed_of_sound(self):
@@ -175,6 +176,8 @@ class Rig:
         """SHA-256 of everything in the rig that a calibration depends on (not its description or file)."""
         d = to_dict(self, path=False)
         d.pop("description")
+        if d["scene"] is not None and d["scene"]["floor"] is None:
+            del d["scene"]["floor"]  # a rig without a floor keeps the hash (and the calibrations) it had
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
@@ -521,7 +524,7 @@ def _scene(r, data, channels):
                   optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
                             "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
                             "loudspeaker_pa_at_1m", "loudspeaker_thd", "mic_full_scale_pa", "gain_spread_db",
-                            "seed", "reference_mic"))
+                            "seed", "reference_mic", "floor"))
     get = _defaults(d, Scene)  # a key's value, else the dataclass's own default
     body = _body(r, d.get("body"))
     positions = {}
@@ -540,6 +543,11 @@ def _scene(r, data, channels):
         reference_mic = tuple(r.vector(d["reference_mic"], "scene.reference_mic", "m", length=3))
         _check_outside(r, np.asarray(reference_mic)[None], "scene.reference_mic", body, index=False)
     _check_apart(r, positions, primary, reference_mic)
+    floor = None
+    if d.get("floor") is not None:
+        f = r.mapping(d["floor"], "scene.floor", required=("z",))
+        floor = geometry.Floor(r.number(f["z"], "scene.floor.z", "m"))
+        _check_above(r, floor, body, positions, primary, reference_mic)
     band = r.vector(get("band_hz"), "scene.band_hz", "Hz", length=2)
     if not 0 < band[0] < band[1]:
         r.fail("scene.band_hz", f"[{band[0]:g}, {band[1]:g}] Hz must be increasing and positive")
@@ -566,8 +574,37 @@ def _scene(r, data, channels):
         latency_s=r.number(get("latency_s"), "scene.latency_s", "s", low=0.0, high=1.0),
         elements_per_wavelength=r.number(get("elements_per_wavelength"), "scene.elements_per_wavelength",
                                          "elements", low=3.0, high=50.0),
-        solver=r.choice(get("solver"), "scene.solver", ("auto", "series", "bem")),
-        reference_mic=reference_mic, **positions)
+        solver=_scene_solver(r, get("solver"), body, floor), reference_mic=reference_mic, floor=floor, **positions)
+
+
+def _scene_solver(r, value, body, floor):
+    solver = r.choice(value, "scene.solver", ("auto", "series", "bem"))
+    if solver == "series" and floor is not None and body.shape != "none":
+        r.fail("scene.solver", "a body above a floor has no series solution: give bem, or auto (the BEM with the "
+                               "body's image)")
+    return solver
+
+
+FLOOR_TOLERANCE_M = 1e-3  # a body whose lowest point is within this of the floor rests on it
+
+
+def _check_above(r, floor, body, positions, primary, reference_mic):
+    """Refuse a body, a transducer or the primary below a floor (a body resting on it is within a millimetre)."""
+    low = body.lowest_z()
+    if low < floor.z - FLOOR_TOLERANCE_M:
+        r.fail("scene.body", f"its lowest point (z = {low:.4g} m) is below the floor (scene.floor.z = {floor.z:g} "
+                             f"m): a body stands on the floor (within {1e3 * FLOOR_TOLERANCE_M:g} mm) or above it")
+    points = [(f"scene.{g}[{i}]", p) for g in ("inner", "outer", "actuators") for i, p in enumerate(positions[g])]
+    if primary.kind == "point":
+        points.append(("scene.primary.point", primary.position))
+    elif primary.direction[2] < 0:
+        r.fail("scene.primary.plane_wave.from_elevation_deg", "a wave from below the horizon would come through the "
+                                                              f"floor (scene.floor.z = {floor.z:g} m)")
+    if reference_mic is not None:
+        points.append(("scene.reference_mic", reference_mic))
+    for key, p in points:
+        if p[2] < floor.z:
+            r.fail(key, f"position {_fmt(p)} m is below the floor (scene.floor.z = {floor.z:g} m)")
 
 
 def _body(r, data):

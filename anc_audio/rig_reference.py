@@ -118,6 +118,10 @@ MEANINGS = {
     "scene.seed": "seed of the gains and the noise (simulator)",
     "scene.reference_mic": "[x, y, z] of the reference mic of `control.reference: acoustic` (one more receiver of "
                            "the scene, on `channels.reference`)",
+    "scene.floor": "a rigid infinite plane under the scene (a lab's floor), exact by the image method: every source "
+                   "has its image, the BEM the body's (a body within 1 mm of the floor rests on it); nothing may be "
+                   "below it",
+    "scene.floor.z": "its height",
     "scene.band_hz": "band in which the simulator's paths are exact; computed up to 1.25 times its top",
     "scene.frequency_step_hz": "frequency grid step (paths are then at most 1/step long)",
     "scene.elements_per_wavelength": "BEM mesh density in the band (10 gives about 1 % accuracy, and the paper's 864 "
@@ -258,7 +262,8 @@ def _examples():
                         outer={"lattice": {"offset": 1.0, "counts": [2, 2, 2]}},
                         actuators={"lattice": {"size": [2, 2, 2], "counts": [2, 2, 2], "center": [0, 0, 0],
                                                "rotation_deg": [0, 0, 0]}},
-                        primary={"plane_wave": {"from_azimuth_deg": 0, "from_elevation_deg": 0}})
+                        primary={"plane_wave": {"from_azimuth_deg": 0, "from_elevation_deg": 0}},
+                        floor={"z": -3.0})
     box["channels"].update(outer=["3-10"], actuators=["1-8"], primary=9)
     defaults = _minimal("sim")  # generators and a plane wave with their optional keys left out
     defaults["scene"].update(body={"shape": "box", "size": [0.4, 0.3, 0.2]},

@@ -152,7 +152,7 @@ def run_case(case):
     receivers = np.asarray(spec.receivers)[:n_in + n_out]  # the mics (not a reference mic)
     body = Scatterer(spec, f, receivers)
     src = spec.sources
-    removed = incident(receivers, src, body.k)
+    removed = incident(receivers, src, body.k, spec.floor)
     scattered = body.scattered(receivers, src)
     present = removed + scattered
     T_in, S_out = present[:n_in, :n_act], scattered[n_in:, :n_act]
@@ -181,13 +181,18 @@ def run_case(case):
         weights[n_act, 0] = 1.0
         weights[:n_act, 1] = u
         sc_w = body.scattered(pts, src, weights)
-        return sc_w[:, 0], sc_w[:, 0] + sc_w[:, 1] + incident(pts, src[:n_act], body.k) @ u
+        return sc_w[:, 0], sc_w[:, 0] + sc_w[:, 1] + incident(pts, src[:n_act], body.k, spec.floor) @ u
+
+    def above(pts):
+        """The points the sound reaches: over a floor, those above it."""
+        return pts if spec.floor is None else pts[pts[:, 2] >= spec.floor.z]
 
     # far field, planes, near field
     A, E, dirs = far_field_directions(GRID_STEP_DEG)
     R = FAR_FIELD_WAVELENGTHS * lam_m
-    groups = {"sphere": dirs * R, "plane_z0": plane_points("z0", R), "plane_y0": plane_points("y0", R),
-              "near_z0": plane_points("z0", NEAR_FIELD_RADIUS_M)}
+    sphere_up = dirs * R if spec.floor is None else dirs[dirs[:, 2] * R >= spec.floor.z] * R
+    groups = {"sphere": sphere_up, "plane_z0": above(plane_points("z0", R)), "plane_y0": above(plane_points("y0", R)),
+              "near_z0": above(plane_points("z0", NEAR_FIELD_RADIUS_M))}
     before, after = controlled(np.concatenate(list(groups.values())))
     fields, start = {}, 0
     for name, p in groups.items():
@@ -198,8 +203,10 @@ def run_case(case):
         per, mean = reduction_db(b, a)
         reds[name] = (mean, float(per.min()), per)
     # the minimum between the grid's directions: around its worst ones
-    fine = float(reduction_db(*controlled(refined_directions(A, E, dirs, reds["sphere"][2], GRID_STEP_DEG) * R))[0]
-                 .min())
+    per_dir = np.full(len(dirs), np.inf)  # a direction under the floor is never among the worst
+    per_dir[dirs[:, 2] * R >= (-np.inf if spec.floor is None else spec.floor.z)] = reds["sphere"][2]
+    fine_pts = above(refined_directions(A, E, dirs, per_dir, GRID_STEP_DEG) * R)
+    fine = float(reduction_db(*controlled(fine_pts))[0].min()) if len(fine_pts) else np.inf
     out = {
         "name": rig.name,
         "frequency_hz": f,

@@ -104,6 +104,27 @@ def sphere_mesh(radius, h, center=(0.0, 0.0, 0.0)):
     return radius * verts + np.asarray(center, float), elements
 
 
+def with_image(vertices, elements, floor, tol=1e-3):
+    """A body's mesh and its mirror image in a rigid floor: one scatterer in free space with the same field
+    above the floor (the image method; bempp-cl has no half-space kernel).
+
+    The image's winding is reversed (its normals point out of it too). A body resting on the floor (vertices
+    within `tol` of it) becomes one closed body with its image: those vertices are put on the floor and shared
+    by both halves, and the faces lying on the floor are dropped from both.
+    """
+    v = np.array(vertices, float, copy=True)
+    e = np.asarray(elements)
+    on = np.abs(v[:, 2] - floor.z) <= tol
+    v[on, 2] = floor.z
+    e = e[~on[e].all(axis=1)]  # the faces on the floor: inside the closed body
+    n = len(v)
+    image = np.where(on, np.arange(n), n + np.arange(n))  # a vertex on the floor is its own image
+    elems = np.concatenate([e, image[e][:, ::-1]])
+    verts = np.concatenate([v, floor.mirror(v)])
+    used, elems = np.unique(elems, return_inverse=True)  # drop the vertices no face uses any more
+    return verts[used], elems.reshape(-1, 3)
+
+
 def _level(elements):
     return int(round(np.log(len(elements) / 8) / np.log(4)))
 
@@ -133,7 +154,8 @@ class BemSolver:
     Parameters
     ----------
     vertices, elements : ndarray
-        Outward-oriented triangle mesh of the body surface.
+        Outward-oriented triangle mesh of the body surface (over a `floor`: the body with its image,
+        :func:`with_image`).
     k : float
         Wavenumber in rad/m.
     potential_order : int
@@ -142,10 +164,13 @@ class BemSolver:
     coupling : float
         Burton-Miller coupling eta = coupling * i / k; 0 gives the plain
         direct formulation, which fails at the interior resonances (tests).
+    floor : geometry.Floor, optional
+        A rigid floor: the incident field includes each source's image.
     """
 
-    def __init__(self, vertices, elements, k, potential_order=4, coupling=1.0):
+    def __init__(self, vertices, elements, k, potential_order=4, coupling=1.0, floor=None):
         bempp = _bempp()
+        self.floor = floor  # the mesh is then a body and its image (with_image), lit by each source and its image
         from bempp_cl.api.operators.boundary import helmholtz, sparse
 
         self.k = float(k)
@@ -180,8 +205,8 @@ class BemSolver:
         qp = (v0[:, None, :] + xi[None, :, 0, None] * (v1 - v0)[:, None, :]
               + xi[None, :, 1, None] * (v2 - v0)[:, None, :]).reshape(-1, 3)
         nq = len(xi)
-        p = np.conj(incident(qp, sources, self.k)).reshape(len(elems), nq, -1)
-        dp = np.conj(incident_gradient(qp, sources, self.k)).reshape(len(elems), nq, -1, 3)
+        p = np.conj(incident(qp, sources, self.k, self.floor)).reshape(len(elems), nq, -1)
+        dp = np.conj(incident_gradient(qp, sources, self.k, self.floor)).reshape(len(elems), nq, -1, 3)
         dpn = np.einsum("eqsd,ed->eqs", dp, normals)
         f = p + self.eta * dpn  # E x Q x S
         local = np.einsum("q,qa,eqs->eas", _QUAD_W, basis, f) * area[:, None, None]

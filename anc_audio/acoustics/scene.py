@@ -49,10 +49,13 @@ class SceneSpec:
     speed_of_sound: float
     elements_per_wavelength: float = 10.0
     mesh_cap_hz: float = np.inf  # above it, the mesh stays that of this frequency (the FIR taper region)
+    floor: object = None  # a geometry.Floor: a rigid plane under the scene (the image method), or None
 
     def key(self, frequencies):
         """Hex digest identifying these matrices at `frequencies`."""
         d = dataclasses.asdict(self)
+        if d["floor"] is None:
+            del d["floor"]  # the key of a scene without a floor stays what it was before floors
         d["receivers"] = np.round(np.asarray(self.receivers), 9).tolist()
         d["frequencies"] = np.round(np.asarray(frequencies, float), 9).tolist()
         d["version"] = SCENE_VERSION
@@ -106,18 +109,20 @@ def spec_from_rig(rig):
         sources.append(Source("plane_wave", pr.direction, pr.level_pa))
     extra = [] if sc.reference_mic is None else [sc.reference_mic]
     receivers = tuple(tuple(map(float, p)) for p in np.concatenate([sc.inner, sc.outer, np.reshape(extra, (-1, 3))]))
-    return SceneSpec(body=sc.body, solver=_solver(sc.body, sc.solver), sources=tuple(sources),
+    return SceneSpec(body=sc.body, solver=_solver(sc.body, sc.solver, sc.floor), sources=tuple(sources),
                      receivers=receivers, speed_of_sound=c, elements_per_wavelength=sc.elements_per_wavelength,
-                     mesh_cap_hz=float(sc.band_hz[1]))
+                     mesh_cap_hz=float(sc.band_hz[1]), floor=sc.floor)
 
 
-def _solver(body, choice):
+def _solver(body, choice, floor=None):
     if body.shape == "none":
         return "free"
     if choice == "series" and body.shape != "sphere":
         raise SceneError("the series solver is for a sphere only; use bem for a box")
+    if choice == "series" and floor is not None:
+        raise SceneError("a sphere above a floor has no series solution: use the BEM (scene.solver: bem or auto)")
     if choice == "auto":
-        return "series" if body.shape == "sphere" else "bem"
+        return "series" if body.shape == "sphere" and floor is None else "bem"
     return choice
 
 
@@ -168,9 +173,11 @@ class Scatterer:
                 verts, elems = bem.box_mesh(body.size, h, body.center, body.rotation())
             else:
                 verts, elems = bem.sphere_mesh(body.radius, h, body.center)
+            if spec.floor is not None:
+                verts, elems = bem.with_image(verts, elems, spec.floor)
             near = float(np.min(body.distance(near_points)))
             order = int(np.clip(np.ceil(4 * h / near), 4, 20))
-            self._bem = bem.BemSolver(verts, elems, self.k, potential_order=order)
+            self._bem = bem.BemSolver(verts, elems, self.k, potential_order=order, floor=spec.floor)
             self.elements = self._bem.elements
 
     def scattered(self, points, sources, weights=None):
@@ -208,7 +215,7 @@ def transfer_at(spec, frequency_hz, points=None):
     """
     pts = np.asarray(spec.receivers if points is None else points, float)
     body = Scatterer(spec, frequency_hz, pts)
-    removed = incident(pts, spec.sources, body.k)
+    removed = incident(pts, spec.sources, body.k, spec.floor)
     return removed + body.scattered(pts, spec.sources), removed, body.elements
 
 

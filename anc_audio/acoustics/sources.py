@@ -37,8 +37,8 @@ class Source:
         return -(points @ np.asarray(self.position)) / c
 
 
-def incident(points, sources, k):
-    """Free-field pressure at `points` (P x 3) of each source: complex P x S.
+def incident(points, sources, k, floor=None):
+    """Pressure at `points` (P x 3) of each source without the body: complex P x S.
 
     Parameters
     ----------
@@ -46,8 +46,13 @@ def incident(points, sources, k):
     sources : sequence of Source
     k : float
         Wavenumber omega / c in rad/m.
+    floor : geometry.Floor, optional
+        A rigid floor: each source's field then adds its image's, the free field at the receiver's image
+        (a point source's image at its mirror point; a plane wave's, the wave the floor reflects).
     """
     points = np.atleast_2d(np.asarray(points, float))
+    if floor is not None:
+        return incident(points, sources, k) + incident(floor.mirror(points), sources, k)
     out = np.empty((len(points), len(sources)), complex)
     for s, src in enumerate(sources):
         if src.kind == "point":
@@ -58,9 +63,13 @@ def incident(points, sources, k):
     return out
 
 
-def incident_gradient(points, sources, k):
-    """Gradient of the free-field pressure: complex P x S x 3."""
+def incident_gradient(points, sources, k, floor=None):
+    """Gradient of :func:`incident`: complex P x S x 3."""
     points = np.atleast_2d(np.asarray(points, float))
+    if floor is not None:  # d/dx of p(M x) is M (grad p)(M x), M the mirror
+        image = incident_gradient(floor.mirror(points), sources, k)
+        image[..., 2] *= -1
+        return incident_gradient(points, sources, k) + image
     out = np.empty((len(points), len(sources), 3), complex)
     for s, src in enumerate(sources):
         if src.kind == "point":
