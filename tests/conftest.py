@@ -1,6 +1,9 @@
 """Shared fixtures: small scenes that the exact sphere series computes in milliseconds."""
 
+import contextlib
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -93,6 +96,23 @@ def _jack_client(name="anc-audio-probe", server=None):
         return jack.Client(name, no_start_server=True, servername=server or JACK_SERVER)
     except Exception:  # noqa: BLE001 - no library or no server
         return None
+
+
+@contextlib.contextmanager
+def sim_jack_client(name, rig="paper-config3"):
+    """`anc-audio sim-jack RIG --no-noise --name NAME` in its own process, as a user runs it: a virtual sound
+    card on the tests' own JACK server (the jack_server fixture must be running). Yields its name."""
+    proc = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", rig, "--no-noise", "--name", name],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    line = proc.stdout.readline()
+    if "ready" not in line:
+        proc.kill()
+        pytest.fail(f"sim-jack did not start: {line}{proc.stdout.read()}")
+    try:
+        yield name
+    finally:
+        proc.terminate()
+        proc.wait(10)
 
 
 def start_jackd(name, rate=48000, period=JACK_PERIOD):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import JACK_PERIOD
+from conftest import JACK_PERIOD, sim_jack_client
 
 from anc_audio.backends import playrec
 from anc_audio.backends.simulator import Simulator
@@ -20,15 +20,8 @@ pytestmark = pytest.mark.jack
 @pytest.fixture
 def sim_jack(jack_server):
     """`anc-audio sim-jack paper-config3 --no-noise` in its own process, as a user runs it."""
-    proc = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", "paper-config3", "--no-noise",
-                             "--name", "anc-sim-test"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    line = proc.stdout.readline()
-    if "ready" not in line:
-        proc.kill()
-        pytest.fail(f"sim-jack did not start: {line}{proc.stdout.read()}")
-    yield "anc-sim-test"
-    proc.terminate()
-    proc.wait(10)
+    with sim_jack_client("anc-sim-test") as name:
+        yield name
 
 
 def test_takes_through_sounddevice_match_the_loopback_simulator(sim_jack):

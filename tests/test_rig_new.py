@@ -210,15 +210,10 @@ def test_a_long_device_list_is_cut_short():
 def sim_card(jack_server):
     """`anc-audio sim-jack paper-config3 --no-noise` in its own process (as tests/test_jack.py starts it): a
     virtual sound card of 35 inputs and 15 outputs on the tests' own JACK server."""
-    proc = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", "paper-config3", "--no-noise",
-                             "--name", "anc-sim-rignew"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    line = proc.stdout.readline()
-    if "ready" not in line:
-        proc.kill()
-        pytest.fail(f"sim-jack did not start: {line}{proc.stdout.read()}")
-    yield "anc-sim-rignew"
-    proc.terminate()
-    proc.wait(10)
+    from conftest import sim_jack_client
+
+    with sim_jack_client("anc-sim-rignew") as name:
+        yield name
 
 
 def _cli(*args):
