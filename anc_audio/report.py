@@ -22,6 +22,7 @@ def check_summary(rig):
                      "reference": rig.channels.reference},
         "reference_source": rig.control.source, "track_hz": rig.control.track_hz,
         "hash": rig.hash(),
+        "to_decide": _to_decide(rig),
     }
     sc = rig.scene
     if sc is None:
@@ -42,6 +43,16 @@ def check_summary(rig):
     out["min_distance_to_body_m"] = {g: float(np.min(b.distance(getattr(sc, g)))) if b.shape != "none" else None
                                      for g in ("inner", "outer", "actuators")}
     return out
+
+
+def _to_decide(rig):
+    """The keys its file still marks DECIDE (a file of `rig new`'s), or [] (a file that cannot be read again)."""
+    from .rig_new import undecided
+
+    try:
+        return undecided(open(rig.path, encoding="utf-8").read())
+    except (OSError, UnicodeDecodeError, TypeError):
+        return []
 
 
 def print_check(rig, summary):
@@ -76,6 +87,9 @@ def print_check(rig, summary):
         sc = rig.scene
         console.print(f"body {sc.body.shape} {tuple(sc.body.size)} m, c = {sc.speed_of_sound:.1f} m/s, "
                       f"primary {sc.primary.kind}, solver {summary['solver']}")
+    if summary.get("to_decide"):
+        console.print(f"[yellow]still to decide[/yellow] (marked DECIDE in {rig.path}; until then the values "
+                      f"written there are used): {', '.join(summary['to_decide'])}")
     console.print("[green]rig OK[/green]")
 
 

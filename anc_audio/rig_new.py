@@ -17,6 +17,7 @@ limits, the latency, the control rate, a scene's positions) is marked with a
 
 import json
 import os
+import re
 import secrets
 import textwrap
 from pathlib import Path
@@ -31,6 +32,36 @@ TONE_FRACTION = 0.3  # the tone at most this fraction of the control rate: withi
 # margin (the paper: 280 Hz at 1200 Hz, 0.23)
 DEFAULT_RATE_HZ = 48000  # the device's rate where PortAudio's default is not one a rig file takes
 DEVICES_LISTED = 8  # an unknown device's message lists at most this many of the devices there are
+
+
+DECIDE = "# DECIDE:"  # the mark above a key of the file that only its user can set
+_KEY = re.compile(r"^( *)(# )?([A-Za-z_][\w-]*):(?:\s|$)")
+
+
+def undecided(text):
+    """The keys of a rig file's text still marked DECIDE, as dotted paths (``device.latency``); a key whose
+    line is commented out (the optional scene) is named with ``(commented out)``. What `check` lists."""
+    out, stack, pending = [], [], False
+    for line in text.splitlines():
+        stripped = line.strip()
+        if stripped.startswith(DECIDE):
+            pending = True
+            continue
+        m = _KEY.match(line)
+        if m is None:
+            continue  # a DECIDE comment's continuation, a comment, a list item or a blank line
+        indent, commented, key = len(m.group(1)), m.group(2), m.group(3)
+        if commented:  # a commented-out key: named where it would be, the keys around it unchanged
+            path = ".".join([k for i, k in stack if i < indent] + [key])
+        else:
+            while stack and stack[-1][0] >= indent:
+                stack.pop()
+            path = ".".join([k for _, k in stack] + [key])
+            stack.append((indent, key))
+        if pending:
+            out.append(path + (" (commented out)" if commented else ""))
+            pending = False
+    return out
 
 
 def _quote(text):
@@ -170,7 +201,7 @@ def rig_text(device, name, inner, outer, actuators, primary=None, reference=None
 
     def decide(*lines):
         """A DECIDE comment above a key: what it is for, its unit."""
-        return [f"  # {'DECIDE: ' if i == 0 else '  '}{line}" for i, line in enumerate(lines)]
+        return [f"  {DECIDE + ' ' if i == 0 else '#   '}{line}" for i, line in enumerate(lines)]
 
     out = [
         f"# A rig for the sound card {dev_name!r}{api}: {n_in} input and {n_out} output channels, default",

@@ -1,5 +1,6 @@
 """`anc-audio rig new`: a commented sound-card rig file from a device's channels and rate (issue 29)."""
 
+import json
 import subprocess
 import sys
 
@@ -151,6 +152,35 @@ def test_rig_new_writes_a_file_that_check_passes(tmp_path, fake_card, capsys):
     assert [p.name for p in tmp_path.iterdir()] == ["lab.yaml"]  # no temporary file left
     assert cli.main(["check", str(path)]) == 0
     assert "rig OK" in capsys.readouterr().out
+
+
+UNDECIDED = ["device.blocksize", "device.latency", "device.full_scale_v", "device.mic_sensitivity", "control.rate_hz",
+             "control.primary_level", "calibration.level_dbfs", "calibration.temperature_c", "safety.output_limit",
+             "safety.ramp_s", "scene (commented out)"]
+
+
+def test_check_says_what_is_still_to_decide_until_the_marks_are_gone(tmp_path, fake_card, capsys):
+    path = tmp_path / "lab.yaml"
+    assert cli.main(["rig", "new", str(path), *NEW]) == 0
+    out = tmp_path / "check.json"
+    assert cli.main(["check", str(path), "--json", str(out)]) == 0
+    assert "still to decide" in " ".join(capsys.readouterr().out.split())
+    assert json.loads(out.read_text())["to_decide"] == UNDECIDED
+    text = path.read_text()  # the user settles the latency: its DECIDE lines go
+    lines = text.splitlines()
+    i = next(n for n, line in enumerate(lines) if line.strip().startswith("latency:"))
+    start = max(n for n in range(i) if "# DECIDE:" in lines[n])
+    path.write_text("\n".join(lines[:start] + lines[i:]) + "\n")
+    assert rig_new.undecided(path.read_text()) == [k for k in UNDECIDED if k != "device.latency"]
+    assert cli.main(["check", str(path), "--json", str(out)]) == 0
+    assert "device.latency" not in json.loads(out.read_text())["to_decide"]
+    assert rig_new.undecided("a:\n  # DECIDE: x\n  #   more\n  b: 1\n# DECIDE: y\nc:\n  d: 2\n") == ["a.b", "c"]
+
+
+def test_a_bundled_rig_has_nothing_to_decide(capsys):
+    from anc_audio.report import check_summary
+
+    assert check_summary(cli.load_rig("paper-config3"))["to_decide"] == []
 
 
 def test_an_existing_file_is_refused_and_left_as_it_was(tmp_path, fake_card, capsys):
