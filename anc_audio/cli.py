@@ -57,6 +57,11 @@ def cmd_check(args):
     r = load_rig(args.rig)
     summary = check_summary(r)
     print_check(r, summary)
+    if args.figure:
+        from .figures import rig_figure
+
+        summary["figure"] = str(rig_figure(r, args.figure))
+        print(f"figure {summary['figure']}")
     write_json(args.json, summary)
     return 0
 
@@ -469,6 +474,8 @@ def _check_outputs(args):
 
     if getattr(args, "json", None):
         check_destination(args.json, what="--json file", file=True)
+    if getattr(args, "figure", None):
+        check_destination(args.figure, what="--figure file", file=True)
     check_command(args, resolve_rig)
 
 

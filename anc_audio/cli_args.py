@@ -249,6 +249,7 @@ def build_parser(commands):
     p = sub.add_parser("check", help="validate a rig file and print a summary")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
     p.add_argument("--json", metavar="FILE", help="write a machine-readable summary")
+    p.add_argument("--figure", metavar="FILE", help="draw the arrangement (PNG): the body, mics, loudspeakers, primary")
     p.set_defaults(func=commands["check"])
 
     p = sub.add_parser("scene", help="compute (or reuse) a simulated rig's transfer matrices")

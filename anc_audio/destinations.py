@@ -116,6 +116,8 @@ def check_command(args, resolve_rig):
     if source:
         inputs.append(Input("the --from measurements", Path(source), folder=Path(source).is_dir()))
     outputs = [Output("--json", Path(args.json))] if getattr(args, "json", None) else []
+    if getattr(args, "figure", None):
+        outputs.append(Output("--figure", Path(args.figure)))
     if getattr(args, "sofa", None):
         sofa = Path(args.sofa)
         outputs += [Output("--sofa", sofa), Output("--sofa", sofa.with_name(sofa.stem + "-ir" + (sofa.suffix or

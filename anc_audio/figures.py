@@ -183,3 +183,78 @@ def run_figure(result, path):
     path = Path(path)
     _save(fig, path, 110)
     return path
+
+
+def rig_figure(rig, path):
+    """A picture of a rig's arrangement (`check --figure`), as :func:`draw_rig` draws it: the PNG `path`."""
+    path = Path(path)
+    _save(draw_rig(rig)[0], path, 100)
+    return path
+
+
+def draw_rig(rig):
+    """The body, the inner and outer mics, the loudspeakers, the primary (or where its plane wave comes from),
+    the reference mic and the floor where the rig has them, in 3-D with equal axes and a legend of what each
+    marker is and how many: (figure, axes)."""
+    import mpl_toolkits.mplot3d  # noqa: F401 - registers the 3d projection
+    from matplotlib.figure import Figure
+
+    from .errors import RigError
+
+    sc = rig.scene
+    if sc is None:
+        raise RigError(f"{rig.path}: scene: a picture needs the positions of a scene, and the rig has none")
+    fig = Figure(figsize=(7.5, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    body = sc.body
+    extent = [np.reshape(body.center, (1, 3))]  # what the axes must hold: the body, the transducers
+    if body.shape == "sphere":
+        u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 25), np.linspace(0, np.pi, 13))
+        pts = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1) * body.radius + body.center
+        ax.plot_wireframe(pts[..., 0], pts[..., 1], pts[..., 2], color="0.55", linewidth=0.5)
+        extent.append(pts.reshape(-1, 3))
+    elif body.shape == "box":
+        corners = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)]) * body.size
+        corners = corners @ body.rotation().T + body.center
+        extent.append(corners)
+        for i in range(8):
+            for j in range(i + 1, 8):
+                if bin(i ^ j).count("1") == 1:  # corners one edge apart
+                    ax.plot(*corners[[i, j]].T, color="0.4", linewidth=1.0)
+    ax.plot([], [], color="0.4", label=f"body: {body.shape}")  # the legend's entry, also for a sphere
+    groups = [("inner mics", sc.inner, "o", "tab:blue"), ("outer mics", sc.outer, "^", "tab:green"),
+              ("loudspeakers", sc.actuators, "s", "tab:red")]
+    if sc.reference_mic is not None:
+        groups.append(("reference mic", np.asarray(sc.reference_mic)[None], "x", "tab:purple"))
+    if sc.primary.kind == "point":
+        groups.append(("primary", np.asarray(sc.primary.position)[None], "*", "black"))
+    shown = np.concatenate([np.reshape(p, (-1, 3)) for _, p, _, _ in groups] + extent)
+    for label, p, marker, color in groups:
+        p = np.reshape(p, (-1, 3))
+        ax.scatter(p[:, 0], p[:, 1], p[:, 2], marker=marker, color=color, s=40 if marker == "*" else 14,
+                   depthshade=False, label=f"{label} ({len(p)})")
+    lo, hi = shown.min(axis=0), shown.max(axis=0)
+    half = 0.55 * max(float(np.max(hi - lo)), 0.1)
+    mid = 0.5 * (lo + hi)
+    if sc.primary.kind == "plane_wave":  # an arrow from where the wave comes, towards the body
+        d = np.asarray(sc.primary.direction)
+        d = np.where(np.abs(d) < 1e-9, 0.0, d)  # cos(90 deg) is 6e-17
+        start = np.asarray(body.center) + 0.9 * half * d
+        ax.quiver(*start, *(-0.6 * half * d), color="black", arrow_length_ratio=0.25,
+                  label=f"plane wave from ({d[0]:.2g}, {d[1]:.2g}, {d[2]:.2g})")
+    if sc.floor is not None:
+        mid[2] = max(mid[2], sc.floor.z + half)  # the floor at the bottom of the picture, or below it
+        x, y = np.meshgrid([mid[0] - half, mid[0] + half], [mid[1] - half, mid[1] + half])
+        ax.plot_surface(x, y, np.full_like(x, sc.floor.z), color="tab:brown", alpha=0.15)
+        ax.plot([], [], color="tab:brown", alpha=0.5, linewidth=6, label=f"floor (z = {sc.floor.z:g} m)")
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))  # equal axes: a cube of the same metres each way
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(f"{rig.name}", fontsize=10)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig, ax

@@ -1,9 +1,11 @@
-"""Makes the README's figure again from the demo's own: ``python docs/figures.py``.
+"""Makes the documentation's figures again: ``python docs/figures.py [demo] [rigs]`` (both by default).
 
-Runs ``anc-audio demo --fast --no-display`` in a fresh folder (it calibrates paper-config3 on the loopback
+demo: the README's figure, from the demo's own. Runs ``anc-audio demo --fast --no-display`` in a fresh folder (it calibrates paper-config3 on the loopback
 simulator, then runs the controller 40 s), checks that the run converged and reduced the scattered noise,
 and copies its ``run.png`` (the estimated error over time, and the scattered field at every outer mic
 without and with control) to docs/_static/demo-run.png, with the figures it shows in demo-run.json.
+rigs: a small picture of each bundled rig with a scene (`anc-audio check RIG --figure`'s drawing), in
+docs/_static/rigs/, shown where docs/rig-files.md lists the bundled rigs.
 """
 
 import json
@@ -16,7 +18,28 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-def main():
+def rigs():
+    sys.path.insert(0, str(HERE.parent))
+    from anc_audio import bundled, rig
+    from anc_audio.figures import draw_rig
+
+    out = HERE / "_static" / "rigs"
+    out.mkdir(exist_ok=True)
+    drawn = set()  # one picture per arrangement: paper-config3's variants share its positions
+    for path in sorted(bundled.rigs_dir().glob("*.yaml"), key=lambda p: (len(p.stem), p.stem)):  # base names first
+        r = rig.load(path)
+        sc = r.scene
+        key = None if sc is None else repr((sc.body, sc.inner.tobytes(), sc.outer.tobytes(),
+                                            sc.actuators.tobytes(), sc.primary, sc.reference_mic, sc.floor))
+        if sc is not None and key not in drawn:
+            drawn.add(key)
+            fig, _ = draw_rig(r)
+            fig.set_size_inches(5.5, 5.0)
+            fig.savefig(out / f"{r.name}.png", dpi=60)
+            print(f"wrote {out / f'{r.name}.png'}")
+
+
+def demo():
     anc = Path(sys.executable).with_name("anc-audio")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -35,4 +58,6 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    asked = sys.argv[1:] or ["demo", "rigs"]
+    for name in asked:
+        {"demo": demo, "rigs": rigs}[name]()
