@@ -209,6 +209,9 @@ class Reader:
                 self.fail(k, "a contour follows the body, and the scene has none")
             if body.shape == "box" and any(body.rotation_deg[1:]):
                 self.fail(k, "a contour needs a box rotated about z only")
+            if body.shape not in ("box", "sphere"):
+                self.fail(k, f"a contour follows a box's or a sphere's cross-section, not a {body.shape}'s: give "
+                             "points, an arc or a lattice")
             return geometry.contour(body, self.number(d["offset"], f"{k}.offset", "m", low=0.0, open_low=True),
                                     self.integer(d["count"], f"{k}.count", "points", low=1),
                                     self.number(d.get("z", body.center[2]), f"{k}.z", "m"),

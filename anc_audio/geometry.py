@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BODY_SHAPES = ("none", "sphere", "box")
+BODY_SHAPES = ("none", "sphere", "box", "cylinder")  # a rig's scene.body.shape
+ROUND_CYLINDER = "capsule"  # the Body of a cylinder with round caps (caps: round)
 
 
 @dataclass(frozen=True)
@@ -18,10 +19,12 @@ class Body:
 
     Parameters
     ----------
-    shape : {'none', 'sphere', 'box'}
+    shape : {'none', 'sphere', 'box', 'cylinder', 'capsule'}
+        A cylinder has flat caps, a capsule round ones (hemispheres); their axis is the body frame's x.
     size : tuple of float
         Box edge lengths (x, y, z) in metres in the body frame; for a sphere
-        its diameter three times.
+        its diameter three times; for a cylinder or a capsule its length (end to end) and its diameter
+        twice.
     center : tuple of float
         Position of the centre in metres.
     rotation_deg : tuple of float
@@ -53,10 +56,34 @@ class Body:
             return np.full(len(local), np.inf)
         if self.shape == "sphere":
             return np.linalg.norm(local, axis=1) - self.radius
-        q = np.abs(local) - 0.5 * np.asarray(self.size)
+        if self.shape == ROUND_CYLINDER:  # the distance to its axis segment, less the radius
+            half = 0.5 * self.size[0] - self.radius_yz
+            nearest = np.column_stack([np.clip(local[:, 0], -half, half), np.zeros((len(local), 2))])
+            return np.linalg.norm(local - nearest, axis=1) - self.radius_yz
+        if self.shape == "cylinder":
+            q = np.column_stack([np.abs(local[:, 0]) - 0.5 * self.size[0],
+                                 np.linalg.norm(local[:, 1:], axis=1) - self.radius_yz])
+        else:
+            q = np.abs(local) - 0.5 * np.asarray(self.size)
         outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
         inside = np.minimum(q.max(axis=1), 0.0)
         return outside + inside
+
+    @property
+    def radius_yz(self):
+        """Radius of a cylinder or a capsule (about its axis, the body frame's x) in metres."""
+        return 0.5 * self.size[1]
+
+    def area(self):
+        """Surface area in m^2."""
+        if self.shape == "sphere":
+            return 4 * np.pi * self.radius ** 2
+        if self.shape in ("cylinder", ROUND_CYLINDER):
+            r, length = self.radius_yz, self.size[0]
+            return 2 * np.pi * r * length + 2 * np.pi * r ** 2 if self.shape == "cylinder" else \
+                2 * np.pi * r * (length - 2 * r) + 4 * np.pi * r ** 2
+        a, b, c = self.size
+        return 2 * (a * b + b * c + a * c)
 
 
     def lowest_z(self):
@@ -65,7 +92,12 @@ class Body:
             return np.inf
         if self.shape == "sphere":
             return self.center[2] - self.radius
-        return self.center[2] - 0.5 * float(np.abs(self.rotation()[2]) @ np.asarray(self.size))
+        up = self.rotation()[2]  # the body frame's axes' heights
+        if self.shape == "cylinder":
+            return self.center[2] - 0.5 * self.size[0] * abs(up[0]) - self.radius_yz * float(np.hypot(up[1], up[2]))
+        if self.shape == ROUND_CYLINDER:
+            return self.center[2] - (0.5 * self.size[0] - self.radius_yz) * abs(up[0]) - self.radius_yz
+        return self.center[2] - 0.5 * float(np.abs(up) @ np.asarray(self.size))
 
 
 @dataclass(frozen=True)

@@ -607,23 +607,35 @@ def _check_above(r, floor, body, positions, primary, reference_mic):
             r.fail(key, f"position {_fmt(p)} m is below the floor (scene.floor.z = {floor.z:g} m)")
 
 
+BODY_KEYS = {"none": (), "sphere": ("radius",), "box": ("size",), "cylinder": ("radius", "length", "caps")}
+
+
 def _body(r, data):
     d = r.mapping(data or {"shape": "none"}, "scene.body", required=("shape",),
-                  optional=("size", "radius", "center", "rotation_deg"))
+                  optional=("size", "radius", "length", "caps", "center", "rotation_deg"))
     shape = r.choice(d["shape"], "scene.body.shape", geometry.BODY_SHAPES)
+    for key in ("size", "radius", "length", "caps"):
+        if key in d and key not in BODY_KEYS[shape]:
+            takes = ", ".join(BODY_KEYS[shape]) or "no size"
+            r.fail(f"scene.body.{key}", f"a {shape} takes {takes}, not {key}")
     center = tuple(r.vector(d.get("center", [0, 0, 0]), "scene.body.center", "m", length=3))
     rot = d.get("rotation_deg", 0.0)
     rot = (r.number(rot, "scene.body.rotation_deg", "deg"), 0.0, 0.0) if not isinstance(rot, list) else \
         tuple(r.vector(rot, "scene.body.rotation_deg", "deg", length=3))
     if shape == "none":
         return Body("none", (0.0, 0.0, 0.0), center, rot)
-    if shape == "sphere":
-        if "size" in d:
-            r.fail("scene.body.size", "a sphere takes radius, not size")
+    if shape in ("sphere", "cylinder"):
         radius = r.number(d.get("radius"), "scene.body.radius", "m", low=0.0, open_low=True)
+    if shape == "sphere":
         return Body("sphere", (2 * radius,) * 3, center, rot)
-    if "radius" in d:
-        r.fail("scene.body.radius", "a box takes size, not radius")
+    if shape == "cylinder":  # its axis along x before the rotation
+        length = r.number(d.get("length"), "scene.body.length", "m", low=0.0, open_low=True)
+        caps = r.choice(d.get("caps", "flat"), "scene.body.caps", ("flat", "round"))
+        if caps == "round" and length < 2 * radius:
+            r.fail("scene.body.length", f"{length:g} m is shorter than its two round caps (2 x the radius: "
+                                        f"{2 * radius:g} m)")
+        return Body(geometry.ROUND_CYLINDER if caps == "round" else "cylinder", (length, 2 * radius, 2 * radius),
+                    center, rot)
     size = r.vector(d.get("size"), "scene.body.size", "m", length=3)
     if min(size) <= 0:
         r.fail("scene.body.size", f"{_fmt(size)} m: every edge must be positive")

@@ -87,9 +87,12 @@ MEANINGS = {
                                   "the simulator's air; else unknown"),
     "scene": "the physics of a simulated rig: required for `sim`; optional on hardware, for `study`",
     "scene.body": ("the rigid body", "none"),
-    "scene.body.shape": "`none`, `sphere` or `box`",
+    "scene.body.shape": "`none`, `sphere`, `box` or `cylinder`",
     "scene.body.size": ("edge lengths [x, y, z] in the body frame (a box)", "required for a box"),
-    "scene.body.radius": ("radius (a sphere)", "required for a sphere"),
+    "scene.body.radius": ("radius (a sphere, a cylinder)", "required for a sphere or a cylinder"),
+    "scene.body.length": ("a cylinder's length, end to end (its round caps included); its axis is x before the "
+                          "rotation", "required for a cylinder"),
+    "scene.body.caps": "a cylinder's ends: `flat`, or `round` (hemispheres)",
     "scene.body.center": "centre",
     "scene.body.rotation_deg": "yaw, or [yaw, pitch, roll] (intrinsic z-y'-x'')",
     "scene.inner": "positions of the inner mics, one per channel: a list of points [x, y, z] and generators, "
@@ -265,6 +268,10 @@ def _examples():
                         primary={"plane_wave": {"from_azimuth_deg": 0, "from_elevation_deg": 0}},
                         floor={"z": -3.0})
     box["channels"].update(outer=["3-10"], actuators=["1-8"], primary=9)
+    cylinder = _minimal("sim")
+    cylinder["scene"]["body"] = {"shape": "cylinder", "radius": 0.1, "length": 0.5, "caps": "round"}
+    flat = _minimal("sim")
+    flat["scene"]["body"] = {"shape": "cylinder", "radius": 0.1, "length": 0.5}
     defaults = _minimal("sim")  # generators and a plane wave with their optional keys left out
     defaults["scene"].update(body={"shape": "box", "size": [0.4, 0.3, 0.2]},
                              inner={"contour": {"offset": 0.1, "count": 2}},
@@ -272,7 +279,7 @@ def _examples():
                              outer={"arc": {"radius": 2.0, "count": 1}}, primary={"plane_wave": {}})
     defaults["channels"].update(actuators=["1-8"], primary=9)
     defaults["control"] = {"frequency_hz": [140, 280], "step": 0.1, "leakage": 0.0}
-    return [_minimal("sim"), _minimal("soundcard"), sphere, box, defaults]
+    return [_minimal("sim"), _minimal("soundcard"), sphere, box, cylinder, flat, defaults]
 
 
 def schema():

@@ -1,9 +1,10 @@
 """Makes the documentation's figures again: ``python docs/figures.py [demo] [rigs]`` (both by default).
 
-demo: the README's figure, from the demo's own. Runs ``anc-audio demo --fast --no-display`` in a fresh folder (it calibrates paper-config3 on the loopback
-simulator, then runs the controller 40 s), checks that the run converged and reduced the scattered noise,
-and copies its ``run.png`` (the estimated error over time, and the scattered field at every outer mic
-without and with control) to docs/_static/demo-run.png, with the figures it shows in demo-run.json.
+demo: the README's figure, from the demo's own. Runs ``anc-audio demo --fast --no-display`` in a fresh
+folder (it calibrates paper-config3 on the loopback simulator, then runs the controller 40 s), checks
+that the run converged and reduced the scattered noise, and copies its ``run.png`` (the estimated error
+over time, and the scattered field at every outer mic without and with control) to
+docs/_static/demo-run.png, with the figures it shows in demo-run.json.
 rigs: a small picture of each bundled rig with a scene (`anc-audio check RIG --figure`'s drawing), in
 docs/_static/rigs/, shown where docs/rig-files.md lists the bundled rigs.
 """

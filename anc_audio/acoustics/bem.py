@@ -93,6 +93,65 @@ def box_mesh(size, h, center=(0.0, 0.0, 0.0), rotation=None):
     return vertices + np.asarray(center, float), elements
 
 
+def cylinder_mesh(radius, length, h, round_caps=False, center=(0.0, 0.0, 0.0), rotation=None):
+    """Triangle mesh of a cylinder along the body frame's x (`length` end to end), flat or round capped,
+    outward oriented: rings of vertices along the side, each cap a disc (or a hemisphere) of rings whose
+    points thin towards its centre, triangulated in its own plane (Delaunay of the disc, or of the
+    hemisphere's azimuthal projection).
+
+    Returns
+    -------
+    vertices : ndarray (V, 3)
+    elements : ndarray (E, 3) of int
+    """
+    from scipy.spatial import Delaunay
+
+    n_round = max(8, int(np.ceil(2 * np.pi * radius / h)))
+    straight = length - 2 * radius if round_caps else length
+    n_side = 0 if straight < 1e-9 else max(1, int(np.ceil(straight / h - 1e-9)))  # 0: a sphere, two caps
+    theta = 2 * np.pi * np.arange(n_round) / n_round
+    xs = np.linspace(-straight / 2, straight / 2, n_side + 1)
+    side = np.stack([np.repeat(xs, n_round), radius * np.tile(np.cos(theta), n_side + 1),
+                     radius * np.tile(np.sin(theta), n_side + 1)], axis=1)
+    ring = np.arange(n_round)
+    tris = []
+    for i in range(n_side):
+        a, b = i * n_round + ring, i * n_round + (ring + 1) % n_round
+        c, d = a + n_round, b + n_round
+        tris += [np.stack([a, b, d], 1), np.stack([a, d, c], 1)]
+    verts = [side]
+    n_levels = max(1, int(np.ceil((np.pi / 2 if round_caps else 1.0) * radius / h)))
+    s_k = np.linspace(1.0, 0.0, n_levels + 1)  # each ring's radius in the cap's plane (the rim 1, the centre 0)
+    phi = (1.0 - s_k) * np.pi / 2  # a round cap's latitude: the plane is its azimuthal projection
+    radial, axial = (np.cos(phi), np.sin(phi)) if round_caps else (s_k, np.zeros_like(s_k))
+    plane, where = [np.column_stack([np.cos(theta), np.sin(theta)])], [np.column_stack([np.cos(theta), np.sin(theta)])]
+    height = [np.zeros(n_round)]
+    for k in range(1, n_levels + 1):
+        n_k = 1 if k == n_levels else max(6, int(round(n_round * radial[k])))
+        t_k = 2 * np.pi * (np.arange(n_k) + 0.5 * (k % 2)) / n_k
+        circle = np.column_stack([np.cos(t_k), np.sin(t_k)])
+        plane.append(s_k[k] * circle)
+        where.append(radial[k] * circle)
+        height.append(np.full(n_k, axial[k]))
+    cap_tris = Delaunay(np.concatenate(plane)).simplices  # the same for both caps
+    where, height = np.concatenate(where), np.concatenate(height)
+    for sign in (-1.0, 1.0):  # each cap, its rim the side's end ring
+        pts = np.column_stack([sign * (straight / 2 + radius * height), radius * where])
+        rim = np.arange(n_round) + (0 if sign < 0 else n_side * n_round)
+        index = np.concatenate([rim, sum(len(v) for v in verts) + np.arange(len(pts) - n_round)])
+        verts.append(pts[n_round:])
+        tris.append(index[cap_tris])
+    vertices, elements = np.concatenate(verts), np.concatenate(tris)
+    # outward: the body is convex, so a face's normal points away from the centre
+    v0, v1, v2 = (vertices[elements[:, i]] for i in range(3))
+    centroid = (v0 + v1 + v2) / 3
+    inward = np.einsum("ij,ij->i", np.cross(v1 - v0, v2 - v0), centroid) < 0
+    elements[inward] = elements[inward][:, ::-1]
+    if rotation is not None:
+        vertices = vertices @ np.asarray(rotation).T
+    return vertices + np.asarray(center, float), elements
+
+
 def sphere_mesh(radius, h, center=(0.0, 0.0, 0.0)):
     """Triangle mesh of a sphere: a refined octahedron projected on the sphere, outward oriented."""
     v = [np.array(p, float) for p in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))]

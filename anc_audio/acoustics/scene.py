@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneError
-from ..geometry import Body
+from ..geometry import ROUND_CYLINDER, Body
 from . import sphere
 from .sources import Source, incident
 
@@ -144,9 +144,7 @@ def mesh_size(spec, frequency_hz, points):
     h = spec.speed_of_sound / min(frequency_hz, spec.mesh_cap_hz) / spec.elements_per_wavelength
     positions = [s.position for s in spec.sources if s.kind == "point"]
     near = float(np.min(spec.body.distance(np.concatenate([np.atleast_2d(points), np.reshape(positions, (-1, 3))]))))
-    size = np.asarray(spec.body.size)
-    area = np.pi * size[0] ** 2 if spec.body.shape == "sphere" else 2 * (size[0] * size[1] + size[1] * size[2]
-                                                                          + size[0] * size[2])
+    area = spec.body.area()
     h_bound = np.sqrt(2 * area / MAX_ELEMENTS)  # two triangles per h x h square
     return max(min(h, near), min(h, h_bound))
 
@@ -171,6 +169,9 @@ class Scatterer:
             h = mesh_size(spec, frequency_hz, near_points)
             if body.shape == "box":
                 verts, elems = bem.box_mesh(body.size, h, body.center, body.rotation())
+            elif body.shape in ("cylinder", ROUND_CYLINDER):
+                verts, elems = bem.cylinder_mesh(body.radius_yz, body.size[0], h, body.shape == ROUND_CYLINDER,
+                                                 body.center, body.rotation())
             else:
                 verts, elems = bem.sphere_mesh(body.radius, h, body.center)
             if spec.floor is not None:
