@@ -118,6 +118,14 @@ class Primary:
 
 
 @dataclass(frozen=True)
+class Driver:
+    """A loudspeaker driver in a closed box: its second-order high-pass (resonance and Q) on every source."""
+
+    resonance_hz: float
+    q: float
+
+
+@dataclass(frozen=True)
 class Noise:
     """Noise levels of a simulated rig."""
 
@@ -150,6 +158,7 @@ class Scene:
     solver: str = "auto"
     reference_mic: tuple = None  # (x, y, z) m of the acoustic reference's mic (channels.reference), or None
     floor: object = None  # a geometry.Floor: a rigid plane under the scene, or None (free field)
+    loudspeaker: object = None  # a Driver: the sources' high-pass is its resonance's, or None (the band's)
 
     @property
     def speed_of_sound(self):
@@ -176,8 +185,9 @@ class Rig:
         """SHA-256 of everything in the rig that a calibration depends on (not its description or file)."""
         d = to_dict(self, path=False)
         d.pop("description")
-        if d["scene"] is not None and d["scene"]["floor"] is None:
-            del d["scene"]["floor"]  # a rig without a floor keeps the hash (and the calibrations) it had
+        for key in ("floor", "loudspeaker"):  # keys added later: a rig without them keeps its hash (and calibrations)
+            if d["scene"] is not None and d["scene"][key] is None:
+                del d["scene"][key]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
@@ -524,7 +534,7 @@ def _scene(r, data, channels):
                   optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
                             "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
                             "loudspeaker_pa_at_1m", "loudspeaker_thd", "mic_full_scale_pa", "gain_spread_db",
-                            "seed", "reference_mic", "floor"))
+                            "seed", "reference_mic", "floor", "loudspeaker"))
     get = _defaults(d, Scene)  # a key's value, else the dataclass's own default
     body = _body(r, d.get("body"))
     positions = {}
@@ -559,6 +569,14 @@ def _scene(r, data, channels):
     speaker = r.vector(get("loudspeaker_band_hz"), "scene.loudspeaker_band_hz", "Hz", length=2)
     if not 0 < speaker[0] < speaker[1]:
         r.fail("scene.loudspeaker_band_hz", f"[{speaker[0]:g}, {speaker[1]:g}] Hz must be increasing and positive")
+    driver = None
+    if d.get("loudspeaker") is not None:
+        ls = r.mapping(d["loudspeaker"], "scene.loudspeaker", required=("resonance_hz", "q"))
+        driver = Driver(r.number(ls["resonance_hz"], "scene.loudspeaker.resonance_hz", "Hz", low=0.0, open_low=True),
+                        r.number(ls["q"], "scene.loudspeaker.q", "", low=0.0, high=10.0, open_low=True))
+        if driver.resonance_hz >= band[1]:
+            r.fail("scene.loudspeaker.resonance_hz", f"{driver.resonance_hz:g} Hz: a driver's resonance is below the "
+                                                     f"top of the scene's band ({band[1]:g} Hz, scene.band_hz)")
     return Scene(
         body=body, primary=primary, noise=noise, band_hz=tuple(band), frequency_step_hz=step,
         loudspeaker_band_hz=tuple(speaker),
@@ -574,7 +592,8 @@ def _scene(r, data, channels):
         latency_s=r.number(get("latency_s"), "scene.latency_s", "s", low=0.0, high=1.0),
         elements_per_wavelength=r.number(get("elements_per_wavelength"), "scene.elements_per_wavelength",
                                          "elements", low=3.0, high=50.0),
-        solver=_scene_solver(r, get("solver"), body, floor), reference_mic=reference_mic, floor=floor, **positions)
+        solver=_scene_solver(r, get("solver"), body, floor), reference_mic=reference_mic, floor=floor,
+        loudspeaker=driver, **positions)
 
 
 def _scene_solver(r, value, body, floor):

@@ -113,6 +113,11 @@ MEANINGS = {
     "scene.latency_s": "converter round-trip latency, drive to recording, acoustics excluded (simulator; at "
                        "least its 2.46 ms resampling delay)",
     "scene.loudspeaker_band_hz": "corners of the loudspeakers' second-order high-pass and low-pass (simulator)",
+    "scene.loudspeaker": "the driver of every source (loudspeakers and primary) in its closed box: a second-order "
+                         "high-pass at its resonance with its Q, in place of `loudspeaker_band_hz`'s lower corner "
+                         "(simulator; calibration measures paths that include it)",
+    "scene.loudspeaker.resonance_hz": "the closed box's resonance (below the top of `scene.band_hz`)",
+    "scene.loudspeaker.q": "its total Q (a closed box: 0.5 to 1.2 in practice, R. H. Small, JAES 20, 1972)",
     "scene.loudspeaker_pa_at_1m": "peak pressure at 1 m in free field for a full-scale drive (simulator)",
     "scene.loudspeaker_thd": "every loudspeaker's 2nd and 3rd harmonics of a full-scale sine, each relative to it, "
                              "falling with the drive (simulator)",
@@ -266,7 +271,7 @@ def _examples():
                         actuators={"lattice": {"size": [2, 2, 2], "counts": [2, 2, 2], "center": [0, 0, 0],
                                                "rotation_deg": [0, 0, 0]}},
                         primary={"plane_wave": {"from_azimuth_deg": 0, "from_elevation_deg": 0}},
-                        floor={"z": -3.0})
+                        floor={"z": -3.0}, loudspeaker={"resonance_hz": 80.0, "q": 0.9})
     box["channels"].update(outer=["3-10"], actuators=["1-8"], primary=9)
     cylinder = _minimal("sim")
     cylinder["scene"]["body"] = {"shape": "cylinder", "radius": 0.1, "length": 0.5, "caps": "round"}

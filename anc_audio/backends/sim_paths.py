@@ -38,12 +38,15 @@ def internal_factor(rate_hz, top_hz, step_hz):
                      f"and at least {INTERNAL_OVERSAMPLING:g} x {top_hz:g} Hz: change scene.frequency_step_hz")
 
 
-def loudspeaker_response(frequencies, band_hz):
-    """Second-order high-pass and low-pass (Q = 1/sqrt 2) at the corners `band_hz`: complex (F,)."""
+def loudspeaker_response(frequencies, band_hz, driver=None):
+    """Second-order high-pass and low-pass (Q = 1/sqrt 2) at the corners `band_hz`: complex (F,). With a
+    `driver` (rig.Driver: a closed box's resonance and Q), its high-pass is the driver's instead."""
     s = 2j * np.pi * np.asarray(frequencies, float)
     wl, wh = 2 * np.pi * band_hz[0], 2 * np.pi * band_hz[1]
-    q = 1 / np.sqrt(2)
-    hp = s**2 / (s**2 + s * wl / q + wl**2)
+    q = q_low = 1 / np.sqrt(2)
+    if driver is not None:
+        wl, q_low = 2 * np.pi * driver.resonance_hz, driver.q
+    hp = s**2 / (s**2 + s * wl / q_low + wl**2)
     lp = wh**2 / (s**2 + s * wh / q + wh**2)
     return hp * lp
 
@@ -144,7 +147,7 @@ class PathDesign:
         A = self.actuators
         qdot_fs = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density  # volume acceleration at full scale
         scale = self.loudspeaker_gain * np.r_[np.full(A, qdot_fs), 1.0 / PRIMARY_DRIVE]
-        chain = loudspeaker_response(f, sc.loudspeaker_band_hz)[:, None] * scale[None, :]
+        chain = loudspeaker_response(f, sc.loudspeaker_band_hz, sc.loudspeaker)[:, None] * scale[None, :]
         chain = chain * np.exp(-2j * np.pi * f[:, None] * (self.rest_s + self.plane_wave_delay_s()[None, :]))
         arrival = self.arrival_s(ratio) + self.rest_s
 

@@ -61,4 +61,5 @@ def full_scale_per_unit(rig, frequency_hz):
     its response, over the mic's full scale."""
     sc = rig.scene
     qdot = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density
-    return float(qdot * abs(loudspeaker_response([frequency_hz], sc.loudspeaker_band_hz)[0]) / sc.mic_full_scale_pa)
+    response = loudspeaker_response([frequency_hz], sc.loudspeaker_band_hz, sc.loudspeaker)[0]
+    return float(qdot * abs(response) / sc.mic_full_scale_pa)
