@@ -222,10 +222,9 @@ def draw_rig(rig):
                 if bin(i ^ j).count("1") == 1:  # corners one edge apart
                     ax.plot(*corners[[i, j]].T, color="0.4", linewidth=1.0)
     elif body.shape != "none":  # a cylinder: its BEM mesh, coarse
-        from .acoustics.bem import cylinder_mesh
+        from .acoustics.bem import body_mesh
 
-        v, e = cylinder_mesh(body.radius_yz, body.size[0], body.radius_yz / 2, body.shape == "capsule",
-                             body.center, body.rotation())
+        v, e = body_mesh(body, body.radius_yz / 2)
         ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=e, color="0.6", alpha=0.25, edgecolor="0.45",
                         linewidth=0.3)
         extent.append(v)

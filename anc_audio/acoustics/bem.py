@@ -23,6 +23,7 @@ import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
 from ..errors import SceneError
+from ..geometry import ROUND_CYLINDER
 from .sources import incident, incident_gradient
 
 # Symmetric 6-point Gauss rule on the reference triangle (degree 4), weights summing to 1.
@@ -161,6 +162,19 @@ def sphere_mesh(radius, h, center=(0.0, 0.0, 0.0)):
     while radius * np.pi / 2 / 2 ** _level(elements) > h:
         verts, elements = _refine(verts, elements)
     return radius * verts + np.asarray(center, float), elements
+
+
+def body_mesh(body, h):
+    """The outward triangle mesh of a :class:`~anc_audio.geometry.Body` (box, sphere, cylinder, capsule) with
+    elements of about `h` metres, placed and rotated: (vertices, elements)."""
+    if body.shape == "box":
+        return box_mesh(body.size, h, body.center, body.rotation())
+    if body.shape in ("cylinder", ROUND_CYLINDER):
+        return cylinder_mesh(body.radius_yz, body.size[0], h, body.shape == ROUND_CYLINDER, body.center,
+                             body.rotation())
+    if body.shape == "sphere":
+        return sphere_mesh(body.radius, h, body.center)
+    raise ValueError(f"no mesh for a body of shape {body.shape!r}")
 
 
 def with_image(vertices, elements, floor, tol=1e-3):

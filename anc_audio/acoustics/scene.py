@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneError
-from ..geometry import ROUND_CYLINDER, Body
+from ..geometry import Body
 from . import sphere
 from .sources import Source, incident
 
@@ -167,13 +167,7 @@ class Scatterer:
 
             body = spec.body
             h = mesh_size(spec, frequency_hz, near_points)
-            if body.shape == "box":
-                verts, elems = bem.box_mesh(body.size, h, body.center, body.rotation())
-            elif body.shape in ("cylinder", ROUND_CYLINDER):
-                verts, elems = bem.cylinder_mesh(body.radius_yz, body.size[0], h, body.shape == ROUND_CYLINDER,
-                                                 body.center, body.rotation())
-            else:
-                verts, elems = bem.sphere_mesh(body.radius, h, body.center)
+            verts, elems = bem.body_mesh(body, h)
             if spec.floor is not None:
                 verts, elems = bem.with_image(verts, elems, spec.floor)
             near = float(np.min(body.distance(near_points)))
