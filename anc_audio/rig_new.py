@@ -15,6 +15,7 @@ limits, the latency, the control rate, a scene's positions) is marked with a
 ``# DECIDE:`` comment saying what it is for and its unit.
 """
 
+import contextlib
 import json
 import os
 import re
@@ -310,7 +311,7 @@ def check_file(path):
 
     path = Path(path)
     if path.exists() or path.is_symlink():
-        raise AncError(f"{path}: exists: rig new never writes over a file: give another name, or move it away")
+        raise _exists(path)
     name = path.stem
     if not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
         raise AncError(f"{path}: the rig's name is the file's, {name!r}: letters, digits and . _ - only (it names "
@@ -337,21 +338,21 @@ def write(path, text):
         try:
             os.link(tmp, path)  # a link, not a rename: never over a file that appeared meanwhile
         except FileExistsError:
-            raise AncError(f"{path}: exists: rig new never writes over a file: give another name, "
-                           "or move it away") from None
+            raise _exists(path) from None
         except OSError:  # a file system without links
             if path.exists():
-                raise AncError(f"{path}: exists: rig new never writes over a file: give another name, "
-                               "or move it away") from None
+                raise _exists(path) from None
             os.replace(tmp, path)
     except OSError as exc:
         raise AncError(f"{path}: cannot write the rig file: {describe(exc)}") from None
     finally:
-        try:
+        with contextlib.suppress(OSError):
             tmp.unlink()
-        except OSError:
-            pass
     return rig
+
+
+def _exists(path):
+    return AncError(f"{path}: exists: rig new never writes over a file: give another name, or move it away")
 
 
 def _brief(devices):
