@@ -110,11 +110,11 @@ def _threaded_sum(n):
 
 
 def test_a_scene_computes_in_its_process_pool_after_a_bem_solve_in_this_process(monkeypatch):
-    """The BEM starts GNU OpenMP's threads in this process; a pool that forked workers from it lost them at
-    once ("fork() called from a process already using GNU OpenMP", a study then a calibration's scene in one
-    script): the pool's workers come from a fork server. The workers here run numba's threads as the BEM
-    does (a BEM in each would compile bempp-cl again, a minute of CI per worker), and a BEM scene of several
-    frequencies takes that pool by default."""
+    """numba's threads (GNU OpenMP's, which bempp-cl's parallel kernels start) running in this process: a pool
+    that forked workers from it lost them at once ("fork() called from a process already using GNU OpenMP", a
+    study then a calibration's scene in one script): the pool's workers come from a fork server. The workers
+    here run numba's threads (a BEM in each would build bempp-cl's grids again: 17 s of CI per worker), and a
+    BEM scene of several frequencies takes that pool by default."""
     from concurrent.futures import ThreadPoolExecutor
 
     import numba
@@ -124,10 +124,12 @@ def test_a_scene_computes_in_its_process_pool_after_a_bem_solve_in_this_process(
 
     box = scene.SceneSpec(Body("box", (0.4, 0.3, 0.2)), "bem", (Source("point", (1.0, 0.2, 0.1), 1.204),),
                           ((0.6, 0.0, 0.0), (0.0, 0.5, 0.1)), 343.0)
-    here = scene.transfer_at(box, 150.0)[0]  # the BEM in this process: its threads started
+    here = scene.transfer_at(box, 600.0)[0]  # the BEM in this process
+    assert _threaded_sum(10)[0] == 45.0  # and numba's threads started in it
     with scene.process_pool(2) as pool:
         done = list(pool.map(_threaded_sum, [1000, 2000]))
     assert [d[0] for d in done] == [499500.0, 1999000.0] and {d[1] for d in done} == {numba.threading_layer()}
     pools = []
     monkeypatch.setattr(scene, "process_pool", lambda: pools.append(ThreadPoolExecutor(1)) or pools[-1])
-    assert np.allclose(scene.compute(box, np.array([120.0, 150.0])).present[1], here) and len(pools) == 1
+    # two meshes (two jobs: frequencies sharing a mesh would be one)
+    assert np.allclose(scene.compute(box, np.array([120.0, 600.0])).present[1], here) and len(pools) == 1

@@ -198,6 +198,109 @@ def with_image(vertices, elements, floor, tol=1e-3):
     return verts[used], elems.reshape(-1, 3)
 
 
+# How a solver's matrix is assembled: "fused" (burton_miller_matrices, several frequencies in one pass) or
+# "bempp" (bempp-cl's operators, one frequency at a time: the reference it is tested and timed against).
+ASSEMBLIES = ("fused", "bempp")
+
+
+def p1_space(vertices, elements):
+    """bempp-cl's grid of a triangle mesh and its continuous piecewise-linear space: (grid, space)."""
+    bempp = _bempp()
+    grid = bempp.Grid(np.asarray(vertices, float).T, np.asarray(elements, np.uint32).T)
+    return grid, bempp.function_space(grid, "P", 1)
+
+
+def assemble(space, wavenumbers, coupling=1.0, assembly="fused"):
+    """The Burton-Miller matrices of `space` at `wavenumbers`, (J, N, N) complex, by either assembly: the fused
+    one in runs of equally spaced wavenumbers, bempp-cl's one wavenumber at a time."""
+    ks = np.atleast_1d(np.asarray(wavenumbers, float))
+    if assembly == "bempp":
+        bempp = _bempp()
+        from bempp_cl.api.operators.boundary import helmholtz, sparse
+
+        ident = sparse.identity(space, space, space)
+        return np.stack([np.asarray(bempp.as_matrix((0.5 * ident - helmholtz.double_layer(space, space, space, k)
+                                          + coupling * 1j / k * helmholtz.hypersingular(space, space, space, k))
+                                         .weak_form())) for k in ks])
+    if assembly != "fused":
+        raise ValueError(f"assembly must be one of {ASSEMBLIES}, not {assembly!r}")
+    runs, start = [], 0
+    while start < len(ks):  # the longest run of equal steps from each start
+        end = start + min(2, len(ks) - start)
+        while end < len(ks) and np.isclose(ks[end] - ks[end - 1], ks[start + 1] - ks[start], rtol=1e-9):
+            end += 1
+        runs.append(np.arange(start, end))
+        start = end
+    return np.concatenate([burton_miller_matrices(space, ks[run], coupling) for run in runs])
+
+
+def burton_miller_matrices(space, wavenumbers, coupling=1.0):
+    """The Burton-Miller matrices 1/2 M - K + eta W (eta = coupling i / k) of a P1 space at equally spaced
+    `wavenumbers`: complex (J, N, N), bempp-cl's weak forms to rounding.
+
+    Both parts in one pass over the element pairs for every wavenumber (:mod:`.bem_kernels`): the regular part
+    by bempp-cl's regular rule, the element pairs that share a vertex by its singular (Duffy) rules; the mass
+    matrix M of linear functions exactly.
+    """
+    from bempp_cl.api.integration.triangle_gauss import rule
+    from bempp_cl.core.singular_assembler import _SingularQuadratureRuleInterfaceGalerkin as SingularRule
+    from scipy.sparse import csr_matrix
+
+    from .bem_kernels import burton_miller_regular, burton_miller_singular
+
+    ks = np.atleast_1d(np.asarray(wavenumbers, float))
+    dk = ks[1] - ks[0] if len(ks) > 1 else 0.0
+    if len(ks) > 1 and not np.allclose(np.diff(ks), dk, rtol=1e-9, atol=0.0):
+        raise ValueError("burton_miller_matrices: the wavenumbers must be equally spaced")
+    params = _bempp().DefaultParameters()
+    data = space.grid.data("double")
+    verts, elems = data.vertices.T, data.elements.T
+    sign = np.asarray(space.normal_multipliers, float)[:, None]
+    normals = data.normals * sign
+    gradients = data.jac_inv_trans @ np.array([[-1.0, 1.0, 0.0], [-1.0, 0.0, 1.0]])  # E x 3 x 3: column = basis
+    curls = np.cross(data.normals[:, None, :], np.swapaxes(gradients, 1, 2)) * sign[:, :, None]
+    dofs = np.asarray(space.local2global, np.int64)
+    mult = np.asarray(space.local_multipliers, float)
+    n = space.global_dof_count
+    out = np.zeros((len(ks), n, n), complex)
+
+    xi, w = rule(params.quadrature.regular)  # 2 x Q, weights summing to 1/2
+    phi = space.shapeset.evaluate(xi)[0].T  # Q x 3
+    if not np.allclose(phi, np.column_stack([1 - xi[0] - xi[1], xi[0], xi[1]])):
+        raise ValueError("burton_miller_matrices: the space must be continuous piecewise linear ('P', 1)")
+    v0 = verts[elems[:, 0]]
+    points = v0[:, None] + np.einsum("ecd,dq->eqc", data.jacobians, xi)  # E x Q x 3
+    incidence = csr_matrix((np.ones(elems.size), (np.repeat(np.arange(len(elems)), 3), elems.ravel())),
+                           shape=(len(elems), len(verts)))
+    touching = (incidence @ incidence.T).tocsr()  # the elements sharing a vertex (each with itself)
+    touching.sort_indices()
+    burton_miller_regular(points, w[None, :] * data.integration_elements[:, None], normals, curls, dofs, mult, phi,
+                          touching.indptr.astype(np.int64), touching.indices.astype(np.int64), float(ks[0]),
+                          float(dk), float(coupling), out)
+
+    support = space.localised_space.support
+    singular = SingularRule(space.grid, params.quadrature.singular, support, support)
+    arrays = singular.get_arrays()
+    pairs = len(arrays[3])
+    values = np.zeros((len(ks), 9 * pairs), complex)
+    burton_miller_singular(*arrays, v0, data.jacobians, data.integration_elements, normals, curls, float(ks[0]),
+                           float(dk), float(coupling), values)
+    # each pair's (a, b) entries at its elements' local functions, as bempp-cl's assemble_singular_part numbers them
+    rows = 3 * np.repeat(singular.test_indices, 9) + np.tile(np.repeat(np.arange(3), 3), pairs)
+    cols = 3 * np.repeat(singular.trial_indices, 9) + np.tile(np.tile(np.arange(3), 3), pairs)
+    values *= mult.ravel()[rows] * mult.ravel()[cols]
+    for j in range(len(ks)):
+        np.add.at(out[j], (dofs.ravel()[rows], dofs.ravel()[cols]), values[j])
+
+    # 1/2 M: on a triangle of area |T|, the integral of phi_a phi_b is |T| (1 + [a = b]) / 12
+    local = data.integration_elements[:, None, None] / 48.0 * (np.ones((3, 3)) + np.eye(3))[None]
+    local = local * mult[:, :, None] * mult[:, None, :]
+    for a in range(3):
+        for b in range(3):
+            np.add.at(out, (slice(None), dofs[:, a], dofs[:, b]), local[:, a, b])
+    return out
+
+
 def _level(elements):
     return int(round(np.log(len(elements) / 8) / np.log(4)))
 
@@ -241,23 +344,30 @@ class BemSolver:
         A rigid floor: the incident field includes each source's image.
     """
 
-    def __init__(self, vertices, elements, k, potential_order=4, coupling=1.0, floor=None):
-        bempp = _bempp()
-        self.floor = floor  # the mesh is then a body and its image (with_image), lit by each source and its image
-        from bempp_cl.api.operators.boundary import helmholtz, sparse
+    def __init__(self, vertices, elements, k, potential_order=4, coupling=1.0, floor=None, assembly="fused"):
+        grid, space = p1_space(vertices, elements)
+        self._setup(grid, space, k, assemble(space, [k], coupling, assembly)[0], potential_order, coupling, floor)
 
+    @classmethod
+    def at_wavenumbers(cls, vertices, elements, wavenumbers, potential_order=4, coupling=1.0, floor=None,
+                       assembly="fused"):
+        """Solvers of one mesh at several wavenumbers (a list, in their order), assembled together: the
+        geometry of the mesh's element pairs computed once for all of them (:func:`burton_miller_matrices`)."""
+        grid, space = p1_space(vertices, elements)
+        solvers = []
+        for k, matrix in zip(wavenumbers, assemble(space, wavenumbers, coupling, assembly)):
+            solver = cls.__new__(cls)
+            solver._setup(grid, space, k, matrix, potential_order, coupling, floor)
+            solvers.append(solver)
+        return solvers
+
+    def _setup(self, grid, space, k, matrix, potential_order, coupling, floor):
+        self.floor = floor  # the mesh is then a body and its image (with_image), lit by each source and its image
         self.k = float(k)
-        self.grid = bempp.Grid(np.asarray(vertices, float).T, np.asarray(elements, np.uint32).T)
-        self.space = bempp.function_space(self.grid, "P", 1)
+        self.grid, self.space = grid, space
         self.eta = coupling * 1j / self.k
-        ident = sparse.identity(self.space, self.space, self.space)
-        dlp = helmholtz.double_layer(self.space, self.space, self.space, self.k)
-        hyp = helmholtz.hypersingular(self.space, self.space, self.space, self.k)
-        matrix = bempp.as_matrix((0.5 * ident - dlp + self.eta * hyp).weak_form())
-        self._lu = lu_factor(matrix, check_finite=True)
-        params = bempp.DefaultParameters()
-        params.quadrature.regular = int(potential_order)
-        self._params = params
+        self._lu = lu_factor(matrix, overwrite_a=True, check_finite=True)
+        self.potential_order = int(potential_order)
 
     @property
     def elements(self):
@@ -299,7 +409,7 @@ class BemSolver:
         g = self.grid
         verts, elems = g.vertices.T, g.elements.T
         l2g = np.asarray(self.space.local2global)
-        xi, w = rule(self._params.quadrature.regular)  # 2 x Q, weights summing to 1/2
+        xi, w = rule(self.potential_order)  # 2 x Q, weights summing to 1/2
         xi, w = xi.T, 2 * w
         basis = np.stack([1 - xi[:, 0] - xi[:, 1], xi[:, 0], xi[:, 1]], axis=1)  # Q x 3
         v0, v1, v2 = verts[elems[:, 0]], verts[elems[:, 1]], verts[elems[:, 2]]

@@ -6,10 +6,10 @@ scene has one (an acoustic reference); sources are the actuators
 m^3/s^2) then the primary (normalised so that a unit drive gives the rig's
 ``level_pa`` at the body centre with the body removed).
 
-Frequencies are computed independently through a
-:class:`concurrent.futures.Executor` (a process pool by default; a
-dask.distributed client's ``get_executor()`` works unchanged) and cached on
-disk under a hash of everything they depend on.
+Frequencies are computed in jobs (:func:`plan`: those that share a BEM mesh
+assembled together) through a :class:`concurrent.futures.Executor` (a process
+pool by default; a dask.distributed client's ``get_executor()`` works
+unchanged) and cached on disk under a hash of everything they depend on.
 """
 
 import dataclasses
@@ -36,6 +36,9 @@ SCENE_VERSION = 3
 TAPER_RATIO = 1.25
 # Most BEM elements that refining for transducers near the surface may ask for (dense matrices).
 MAX_ELEMENTS = 4000
+# Frequencies that share a BEM mesh are assembled together, at most this many per job and within this memory.
+TOGETHER = 8
+ASSEMBLY_BYTES = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -149,31 +152,40 @@ def mesh_size(spec, frequency_hz, points):
     return max(min(h, near), min(h, h_bound))
 
 
+def bem_mesh(spec, frequency_hz, near_points):
+    """The BEM's mesh of a scene's body at a frequency (with its image over a floor) and the Gauss order of the
+    field's quadrature for `near_points`: (vertices, elements, potential_order)."""
+    from . import bem
+
+    h = mesh_size(spec, frequency_hz, near_points)
+    verts, elems = bem.body_mesh(spec.body, h)
+    if spec.floor is not None:
+        verts, elems = bem.with_image(verts, elems, spec.floor)
+    near = float(np.min(spec.body.distance(near_points)))
+    return verts, elems, int(np.clip(np.ceil(4 * h / near), 4, 20))
+
+
 class Scatterer:
     """The rigid body of a scene at one frequency: scattered fields of any sources at any points.
 
-    Built by :func:`scatterer`; the BEM's surface solutions are computed once per
-    set of sources and reused for every set of points.
+    Built by :func:`scatterers` (or alone: its own BEM solver); the BEM's surface solutions are computed
+    once per set of sources and reused for every set of points.
     """
 
-    def __init__(self, spec, frequency_hz, near_points):
+    def __init__(self, spec, frequency_hz, near_points, solver=None):
         self.spec = spec
         self.k = 2 * np.pi * frequency_hz / spec.speed_of_sound
         self.elements = 0
         self._bem = None
         self._solutions = {}
         if spec.solver == "bem":
-            from . import bem
+            if solver is None:
+                from . import bem
 
-            body = spec.body
-            h = mesh_size(spec, frequency_hz, near_points)
-            verts, elems = bem.body_mesh(body, h)
-            if spec.floor is not None:
-                verts, elems = bem.with_image(verts, elems, spec.floor)
-            near = float(np.min(body.distance(near_points)))
-            order = int(np.clip(np.ceil(4 * h / near), 4, 20))
-            self._bem = bem.BemSolver(verts, elems, self.k, potential_order=order, floor=spec.floor)
-            self.elements = self._bem.elements
+                verts, elems, order = bem_mesh(spec, frequency_hz, near_points)
+                solver = bem.BemSolver(verts, elems, self.k, potential_order=order, floor=spec.floor)
+            self._bem = solver
+            self.elements = solver.elements
 
     def scattered(self, points, sources, weights=None):
         """Scattered pressure at `points` (P x 3): P x S, or P x N for source `weights` (S x N)."""
@@ -193,6 +205,58 @@ class Scatterer:
         return self._bem.field(pts, coeffs if weights is None else coeffs @ np.conj(weights))
 
 
+def mesh_groups(spec, frequencies, near_points):
+    """The frequencies' indices grouped by the BEM mesh (and field quadrature) they share, in order:
+    a list of (indices, (vertices, elements, potential_order)). Without a BEM, one group."""
+    freqs = np.atleast_1d(np.asarray(frequencies, float))
+    if spec.solver != "bem":
+        return [(np.arange(len(freqs)), None)]
+    groups = {}
+    for i, f in enumerate(freqs):
+        mesh = bem_mesh(spec, f, near_points)
+        key = (mesh[0].round(12).tobytes(), mesh[1].tobytes(), mesh[2])
+        groups.setdefault(key, ([], mesh))[0].append(i)
+    return [(np.array(ix), mesh) for ix, mesh in groups.values()]
+
+
+def chunks(indices, dofs):
+    """`indices` of frequencies sharing a mesh of `dofs` unknowns in pieces that are assembled together: at most
+    TOGETHER each and ASSEMBLY_BYTES of matrices (complex, dofs x dofs each), as even as that allows."""
+    size = int(max(1, min(TOGETHER, ASSEMBLY_BYTES // (16 * dofs**2))))
+    return [part for part in np.array_split(np.asarray(indices), int(np.ceil(len(indices) / size))) if len(part)]
+
+
+def scatterers(spec, frequencies, near_points):
+    """(index, :class:`Scatterer`) at each of `frequencies`, a piece of the frequencies that share a BEM mesh
+    at a time (their matrices assembled together: :meth:`.bem.BemSolver.at_wavenumbers`, in :func:`chunks`),
+    so that only one piece's solvers are held at once."""
+    freqs = np.atleast_1d(np.asarray(frequencies, float))
+    for ix, mesh in mesh_groups(spec, freqs, near_points):
+        if mesh is None:
+            for i in ix:
+                yield int(i), Scatterer(spec, freqs[i], near_points)
+            continue
+        from . import bem
+
+        verts, elems, order = mesh
+        for part in chunks(ix, len(verts)):
+            ks = 2 * np.pi * freqs[part] / spec.speed_of_sound
+            solvers = bem.BemSolver.at_wavenumbers(verts, elems, ks, potential_order=order, floor=spec.floor)
+            for i, solver in zip(part, solvers):
+                yield int(i), Scatterer(spec, freqs[i], near_points, solver)
+
+
+def transfers_at(spec, frequencies, points=None):
+    """Transfer matrices at several frequencies: a list of (present, removed, elements) as :func:`transfer_at`
+    gives them, the frequencies that share a BEM mesh solved together."""
+    pts = np.asarray(spec.receivers if points is None else points, float)
+    out = [None] * len(np.atleast_1d(frequencies))
+    for i, body in scatterers(spec, frequencies, pts):
+        removed = incident(pts, spec.sources, body.k, spec.floor)
+        out[i] = (removed + body.scattered(pts, spec.sources), removed, body.elements)
+    return out
+
+
 def transfer_at(spec, frequency_hz, points=None):
     """Transfer matrices at one frequency.
 
@@ -208,10 +272,7 @@ def transfer_at(spec, frequency_hz, points=None):
     present, removed : ndarray (R, S) complex
     elements : int
     """
-    pts = np.asarray(spec.receivers if points is None else points, float)
-    body = Scatterer(spec, frequency_hz, pts)
-    removed = incident(pts, spec.sources, body.k, spec.floor)
-    return removed + body.scattered(pts, spec.sources), removed, body.elements
+    return transfers_at(spec, [frequency_hz], points)[0]
 
 
 def single_thread_worker():
@@ -232,13 +293,27 @@ def process_pool(workers=None):
                                mp_context=multiprocessing.get_context("forkserver"))
 
 
-def _transfer_job(args):
-    spec, f = args
-    return transfer_at(spec, f)
+def _transfers_job(args):
+    spec, freqs = args
+    return transfers_at(spec, freqs)
+
+
+def plan(spec, frequencies):
+    """The jobs of a scene's computation: lists of frequency indices that share a BEM mesh, at most
+    TOGETHER and within ASSEMBLY_BYTES of matrices each, the costliest first (dofs squared times
+    frequencies: the pool stays busy to the end)."""
+    freqs = np.atleast_1d(np.asarray(frequencies, float))
+    if spec.solver != "bem":
+        return [[int(i)] for i in np.argsort(-freqs)]
+    jobs = []
+    for ix, (verts, _, _) in mesh_groups(spec, freqs, np.asarray(spec.receivers, float)):
+        jobs += [(len(verts)**2 * len(part), list(part)) for part in chunks(ix, len(verts))]
+    jobs.sort(key=lambda job: -job[0])
+    return [[int(i) for i in part] for _, part in jobs]
 
 
 def compute(spec, frequencies, executor=None, progress=None):
-    """Transfer matrices over a frequency grid, each frequency a job of `executor`.
+    """Transfer matrices over a frequency grid, each job of :func:`plan` a task of `executor`.
 
     Parameters
     ----------
@@ -247,23 +322,25 @@ def compute(spec, frequencies, executor=None, progress=None):
     executor : concurrent.futures.Executor, optional
         Default: a process pool with one single-threaded worker per core.
     progress : callable, optional
-        Called as ``progress(done, total)`` after each frequency.
+        Called as ``progress(done, total)`` after each job (in frequencies).
     """
     freqs = np.asarray(frequencies, float)
     t0 = time.perf_counter()
-    # the costliest (highest) frequencies first, so that the pool stays busy to the end
-    order = np.argsort(-freqs)
-    own = executor is None and spec.solver == "bem" and len(freqs) > 1
+    jobs = plan(spec, freqs)
+    own = executor is None and spec.solver == "bem" and len(jobs) > 1
     if own:
         executor = process_pool()
     try:
-        jobs = [(spec, float(freqs[i])) for i in order]
-        results = executor.map(_transfer_job, jobs) if executor is not None else map(_transfer_job, jobs)
+        tasks = [(spec, tuple(float(freqs[i]) for i in job)) for job in jobs]
+        results = executor.map(_transfers_job, tasks) if executor is not None else map(_transfers_job, tasks)
         out = [None] * len(freqs)
-        for n, (i, res) in enumerate(zip(order, results)):
-            out[i] = res
+        done = 0
+        for job, res in zip(jobs, results):
+            for i, r in zip(job, res):
+                out[i] = r
+            done += len(job)
             if progress:
-                progress(n + 1, len(freqs))
+                progress(done, len(freqs))
     finally:
         if own:
             executor.shutdown()
