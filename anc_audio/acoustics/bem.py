@@ -242,11 +242,11 @@ def burton_miller_matrices(space, wavenumbers, coupling=1.0):
     by bempp-cl's regular rule, the element pairs that share a vertex by its singular (Duffy) rules; the mass
     matrix M of linear functions exactly.
     """
-    from bempp_cl.api.integration.triangle_gauss import rule
-    from bempp_cl.core.singular_assembler import _SingularQuadratureRuleInterfaceGalerkin as SingularRule
+    from bempp_cl.api.integration.triangle_gauss import rule as gauss_rule
+    from bempp_cl.core.singular_assembler import _SingularQuadratureRuleInterfaceGalerkin as SingularRuleArrays
     from scipy.sparse import csr_matrix
 
-    from .bem_kernels import burton_miller_regular, burton_miller_singular
+    from .bem_kernels import Elements, SingularRule, Wavenumbers, burton_miller_regular, burton_miller_singular
 
     ks = np.atleast_1d(np.asarray(wavenumbers, float))
     dk = ks[1] - ks[0] if len(ks) > 1 else 0.0
@@ -264,27 +264,29 @@ def burton_miller_matrices(space, wavenumbers, coupling=1.0):
     n = space.global_dof_count
     out = np.zeros((len(ks), n, n), complex)
 
-    xi, w = rule(params.quadrature.regular)  # 2 x Q, weights summing to 1/2
+    xi, w = gauss_rule(params.quadrature.regular)  # 2 x Q, weights summing to 1/2
     phi = space.shapeset.evaluate(xi)[0].T  # Q x 3
     if not np.allclose(phi, np.column_stack([1 - xi[0] - xi[1], xi[0], xi[1]])):
         raise ValueError("burton_miller_matrices: the space must be continuous piecewise linear ('P', 1)")
-    v0 = verts[elems[:, 0]]
-    points = v0[:, None] + np.einsum("ecd,dq->eqc", data.jacobians, xi)  # E x Q x 3
     incidence = csr_matrix((np.ones(elems.size), (np.repeat(np.arange(len(elems)), 3), elems.ravel())),
                            shape=(len(elems), len(verts)))
     touching = (incidence @ incidence.T).tocsr()  # the elements sharing a vertex (each with itself)
     touching.sort_indices()
-    burton_miller_regular(points, w[None, :] * data.integration_elements[:, None], normals, curls, dofs, mult, phi,
-                          touching.indptr.astype(np.int64), touching.indices.astype(np.int64), float(ks[0]),
-                          float(dk), float(coupling), out)
+    v0 = verts[elems[:, 0]]
+    mesh = Elements(points=v0[:, None] + np.einsum("ecd,dq->eqc", data.jacobians, xi),
+                    weights=w[None, :] * data.integration_elements[:, None], normals=normals, curls=curls,
+                    dofs=dofs, multipliers=mult, origins=v0, jacobians=data.jacobians,
+                    integration=data.integration_elements, adjacent_ptr=touching.indptr.astype(np.int64),
+                    adjacent=touching.indices.astype(np.int64), phi=phi)
+    run = Wavenumbers(float(ks[0]), float(dk), float(coupling))
+    burton_miller_regular(mesh, run, out)
 
     support = space.localised_space.support
-    singular = SingularRule(space.grid, params.quadrature.singular, support, support)
-    arrays = singular.get_arrays()
-    pairs = len(arrays[3])
+    singular = SingularRuleArrays(space.grid, params.quadrature.singular, support, support)
+    rule = SingularRule(*singular.get_arrays())
+    pairs = len(rule.test_elements)
     values = np.zeros((len(ks), 9 * pairs), complex)
-    burton_miller_singular(*arrays, v0, data.jacobians, data.integration_elements, normals, curls, float(ks[0]),
-                           float(dk), float(coupling), values)
+    burton_miller_singular(rule, mesh, run, values)
     # each pair's (a, b) entries at its elements' local functions, as bempp-cl's assemble_singular_part numbers them
     rows = 3 * np.repeat(singular.test_indices, 9) + np.tile(np.repeat(np.arange(3), 3), pairs)
     cols = 3 * np.repeat(singular.trial_indices, 9) + np.tile(np.tile(np.arange(3), 3), pairs)

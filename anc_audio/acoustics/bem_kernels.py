@@ -20,8 +20,25 @@ double layer's kernel dG/dn_y, the hypersingular in Maue's form
 G (curl u . curl v - k^2 (n_x . n_y) u v).
 """
 
+from collections import namedtuple
+
 import numba
 import numpy as np
+
+# The kernels' arguments, grouped (numba types a namedtuple field by field):
+# each element's geometry and dofs (E elements, Q regular quadrature points):
+#   points (E, Q, 3), weights (E, Q) the rule's weights times the integration element, normals (E, 3),
+#   curls (E, 3, 3) the surface curl (row) of each basis function, dofs (E, 3) int, multipliers (E, 3)
+#   bempp-cl's local multipliers, origins (E, 3) the first vertex, jacobians (E, 3, 2) the edges from it,
+#   integration (E,) the integration element, adjacent_ptr / adjacent (int, CSR) the elements that share
+#   a vertex with element e, sorted, phi (Q, 3) the basis functions at the regular points;
+Elements = namedtuple("Elements", "points weights normals curls dofs multipliers origins jacobians integration "
+                                  "adjacent_ptr adjacent phi")
+# the wavenumbers k0 + j dk (j < the output's first dimension) and the coupling (eta = coupling i / k);
+Wavenumbers = namedtuple("Wavenumbers", "k0 dk coupling")
+# bempp-cl's singular rule, as _SingularQuadratureRuleInterfaceGalerkin.get_arrays() gives it.
+SingularRule = namedtuple("SingularRule", "test_points trial_points weights test_elements trial_elements "
+                                          "test_offsets trial_offsets weights_offsets number_of_points")
 
 _INV_4PI = 1.0 / (4.0 * np.pi)
 _TWO_PI_HI = 6.283185307179586  # 2 pi in two parts (Cody and Waite): the reduction exact to rounding
@@ -44,32 +61,13 @@ def _cis(x):
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def burton_miller_regular(points, weights, normals, curls, dofs, multipliers, phi, adjacent_ptr, adjacent,
-                          k0, dk, coupling, out):
-    """Add the regular part of -K + eta W at wavenumbers k0 + j dk (j < out.shape[0]) to `out`.
-
-    Parameters
-    ----------
-    points : (E, Q, 3) float
-        Each element's quadrature points.
-    weights : (E, Q) float
-        Quadrature weights times the element's integration element.
-    normals : (E, 3) float
-    curls : (E, 3, 3) float
-        Surface curl (row) of each of the element's three basis functions.
-    dofs : (E, 3) int
-        Global dof of each local basis function.
-    multipliers : (E, 3) float
-        bempp-cl's local multipliers.
-    phi : (Q, 3) float
-        The basis functions at the quadrature points.
-    adjacent_ptr, adjacent : int arrays
-        The elements sharing a vertex with element e: adjacent[adjacent_ptr[e]:adjacent_ptr[e + 1]], sorted.
-    k0, dk : float
-    coupling : float
-        eta = coupling * i / k.
-    out : (J, N, N) complex
-    """
+def burton_miller_regular(mesh, run, out):
+    """Add the regular part of -K + eta W at the wavenumbers of `run` to `out` (J, N, N) complex: every pair
+    of elements that share no vertex, by the regular rule on both (:class:`Elements`, :class:`Wavenumbers`)."""
+    points, weights, normals, curls = mesh.points, mesh.weights, mesh.normals, mesh.curls
+    dofs, multipliers, phi = mesh.dofs, mesh.multipliers, mesh.phi
+    adjacent_ptr, adjacent = mesh.adjacent_ptr, mesh.adjacent
+    k0, dk, coupling = run.k0, run.dk, run.coupling
     n_k = out.shape[0]
     n_e, n_q = weights.shape
     n_m = n_q * n_q  # the pairs of quadrature points (p, q), m = p n_q + q
@@ -148,16 +146,17 @@ def burton_miller_regular(points, weights, normals, curls, dofs, multipliers, ph
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
-def burton_miller_singular(test_points, trial_points, quad_weights, test_elements, trial_elements, test_offsets,
-                           trial_offsets, weights_offsets, number_of_points, origins, jacobians, integration,
-                           normals, curls, k0, dk, coupling, out):
-    """The singular part of -K + eta W (element pairs sharing a vertex) at wavenumbers k0 + j dk, by bempp-cl's
-    singular rule (its arrays: `_SingularQuadratureRuleInterfaceGalerkin.get_arrays()`), linear basis
-    functions: `out[j, 9 i + 3 a + b]` for pair i, test function a, trial function b.
-
-    `origins` (E, 3) are the elements' first vertices, `jacobians` (E, 3, 2) their edges from it, `integration`
-    (E,) their integration elements; the rest as in :func:`burton_miller_regular`.
-    """
+def burton_miller_singular(rule, mesh, run, out):
+    """The singular part of -K + eta W (element pairs sharing a vertex) at the wavenumbers of `run`, by
+    bempp-cl's singular rule, linear basis functions: `out[j, 9 i + 3 a + b]` for the rule's pair i, test
+    function a, trial function b (:class:`SingularRule`, :class:`Elements`, :class:`Wavenumbers`)."""
+    test_points, trial_points, quad_weights = rule.test_points, rule.trial_points, rule.weights
+    test_elements, trial_elements = rule.test_elements, rule.trial_elements
+    test_offsets, trial_offsets = rule.test_offsets, rule.trial_offsets
+    weights_offsets, number_of_points = rule.weights_offsets, rule.number_of_points
+    origins, jacobians, integration = mesh.origins, mesh.jacobians, mesh.integration
+    normals, curls = mesh.normals, mesh.curls
+    k0, dk, coupling = run.k0, run.dk, run.coupling
     n_k = out.shape[0]
     acc_r = np.empty((n_k, 9))
     acc_i = np.empty((n_k, 9))
