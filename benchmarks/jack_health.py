@@ -11,9 +11,11 @@ or a run that did not end adapting.
 """
 
 import argparse
+import atexit
 import json
 import os
 import subprocess
+import shutil
 import sys
 import tempfile
 import time
@@ -37,6 +39,8 @@ def main():
     from anc_audio.calibration import calibrate
 
     tmp = Path(tempfile.mkdtemp(prefix="anc-audio-jack-health-"))
+
+    atexit.register(shutil.rmtree, tmp, True)  # its calibrations are GBs: never left behind
     jackd = subprocess.Popen(["jackd", "-n", SERVER, "-R", "-d", "dummy", "-r", "48000", "-p", "256"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(2)

@@ -15,7 +15,9 @@ error.
 """
 
 import argparse
+import atexit
 import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -36,6 +38,8 @@ def main():
     from anc_audio.calibration import calibrate, paths
 
     tmp = Path(tempfile.mkdtemp(prefix="anc-audio-study-vs-run-"))
+
+    atexit.register(shutil.rmtree, tmp, True)  # its calibrations are GBs: never left behind
     for seed in args.seeds:
         d = random_rig(seed, shape=args.shape, lab=args.lab)
         path = tmp / f"{d['name']}.yaml"
