@@ -165,3 +165,66 @@ def test_a_scheduler_that_does_not_answer_is_one_line(sphere_rig, tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"anc-audio: error: --scheduler {address}: no dask scheduler "
                                                "answers there")
+
+
+
+def _first_job_quick_then_held(args):
+    """A scene job in a forked worker: the costliest (first) returns at once, every other one waits until the
+    test's release file appears (an hour at most)."""
+    import os
+    import time
+
+    spec, freqs = args
+    if max(freqs) < 600.0:
+        for _ in range(36000):
+            if Path(os.environ["ANC_AUDIO_TEST_RELEASE"]).exists():
+                break
+            time.sleep(0.1)
+    return [(np.zeros((1, 1)), np.zeros((1, 1)), 0) for _ in freqs]
+
+
+def test_ctrl_c_in_a_scene_stops_its_pool_at_once(tmp_path, monkeypatch):
+    """Ctrl+C while a scene's pool holds jobs: the pool's workers are terminated in their jobs and the queued
+    jobs cancelled (an executor's shutdown alone waited for every job handed out: minutes of BEM), and the
+    KeyboardInterrupt reaches the caller, nothing returned."""
+    import multiprocessing
+    import threading
+    from concurrent.futures import ProcessPoolExecutor
+
+    from anc_audio.acoustics.sources import Source
+
+    box = scene.SceneSpec(Body("box", (0.4, 0.3, 0.2)), "bem", (Source("point", (1.0, 0.2, 0.1), 1.204),),
+                          ((0.6, 0.0, 0.0), (0.0, 0.5, 0.1)), 343.0)
+    monkeypatch.setenv("ANC_AUDIO_TEST_RELEASE", str(tmp_path / "release"))  # the held jobs' way out
+    workers = []
+
+    class Pool(ProcessPoolExecutor):
+        def shutdown(self, *args, **kwargs):
+            workers.extend((self._processes or {}).values())
+            super().shutdown(*args, **kwargs)
+
+    monkeypatch.setattr(scene, "process_pool", lambda: Pool(2, mp_context=multiprocessing.get_context("fork")))
+    monkeypatch.setattr(scene, "_transfers_job", _first_job_quick_then_held)
+    freqs = np.array([120.0, 200.0, 300.0, 400.0, 600.0])  # five meshes: five jobs, two held in the workers
+    assert len(scene.plan(box, freqs)) == 5
+
+    def ctrl_c(done, total):
+        raise KeyboardInterrupt
+
+    caught = []
+
+    def call():
+        try:
+            scene.compute(box, freqs, progress=ctrl_c)
+        except BaseException as exc:
+            caught.append(exc)
+
+    try:
+        t = threading.Thread(target=call, daemon=True)
+        t.start()
+        t.join(120)  # the held jobs wait an hour: only a stopped pool lets compute end within this
+        assert not t.is_alive(), "compute waited for its pool's jobs after Ctrl+C"
+        assert len(caught) == 1 and type(caught[0]) is KeyboardInterrupt
+        assert len(workers) == 2 and not any(w.is_alive() for w in workers)
+    finally:
+        (tmp_path / "release").touch()

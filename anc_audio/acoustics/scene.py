@@ -293,6 +293,19 @@ def process_pool(workers=None):
                                mp_context=multiprocessing.get_context("forkserver"))
 
 
+def stop_pool(executor):
+    """Stop a process pool at once: its queued jobs cancelled, its workers terminated in the jobs they run
+    (``shutdown`` alone waits for every job already handed to a worker; a worker also catches the SIGINT
+    that Ctrl+C sends to the whole process group as its job's error and goes on to the next)."""
+    workers = list((getattr(executor, "_processes", None) or {}).values())  # (Python 3.14: terminate_workers)
+    executor.shutdown(wait=False, cancel_futures=True)
+    for w in workers:
+        w.terminate()
+    for w in workers:
+        w.join(10)
+    executor.shutdown(wait=True)  # the pool's own thread sees its workers gone and closes its queues
+
+
 def _transfers_job(args):
     spec, freqs = args
     return transfers_at(spec, freqs)
@@ -341,9 +354,13 @@ def compute(spec, frequencies, executor=None, progress=None):
             done += len(job)
             if progress:
                 progress(done, len(freqs))
-    finally:
+    except BaseException:  # Ctrl+C, SIGTERM, a job's error: the queued jobs' minutes are not waited for
         if own:
-            executor.shutdown()
+            stop_pool(executor)
+            executor = None  # collected now: its queues' semaphores released before the exit, not warned of
+        raise
+    if own:
+        executor.shutdown()
     present = np.stack([o[0] for o in out])
     removed = np.stack([o[1] for o in out])
     elements = np.array([o[2] for o in out])
