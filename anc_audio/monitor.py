@@ -181,6 +181,7 @@ def _set_up(rig, backend, calibration, duration_s, before_s, after_s, step, out_
     sim = getattr(backend, "simulator", None)
     truth = None
     if sim is not None:
+        sim.after_calibration(calibration)  # a drifting lab as the calibration left it (scene.between_stages)
         if sim.primary_internal:
             if ctl.broadband:  # white noise of the generated drive's RMS (peaks within full scale)
                 sim.set_primary("noise", level=PRIMARY_DRIVE * NOISE_RMS)

@@ -1,6 +1,7 @@
 """What the commands print: summaries, tables and progress bars (rich)."""
 
 import contextlib
+import dataclasses
 
 import numpy as np
 
@@ -26,9 +27,10 @@ def check_summary(rig):
     }
     sc = rig.scene
     if sc is None:
-        out.update(speed_of_sound=None, body=None, positions=None, floor=None)
+        out.update(speed_of_sound=None, body=None, positions=None, floor=None, between_stages=None)
         return out
     out["floor"] = None if sc.floor is None else {"z": sc.floor.z}
+    out["between_stages"] = None if sc.between_stages is None else dataclasses.asdict(sc.between_stages)
     b = sc.body
     pr = sc.primary
     out["speed_of_sound"] = sc.speed_of_sound

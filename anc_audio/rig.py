@@ -126,6 +126,18 @@ class Driver:
 
 
 @dataclass(frozen=True)
+class BetweenStages:
+    """What changes in a lab between a calibration's stages (the simulator's drift, paper section 5): the
+    minutes each move of the body takes, the air's warming per such minutes, how far each mic is knocked
+    when the body is first moved, each mic's gain drift per such minutes (at most)."""
+
+    minutes: float
+    temperature_c: float = 0.0
+    mic_offset_m: float = 0.0
+    gain_db: float = 0.0
+
+
+@dataclass(frozen=True)
 class Noise:
     """Noise levels of a simulated rig."""
 
@@ -159,6 +171,7 @@ class Scene:
     reference_mic: tuple = None  # (x, y, z) m of the acoustic reference's mic (channels.reference), or None
     floor: object = None  # a geometry.Floor: a rigid plane under the scene, or None (free field)
     loudspeaker: object = None  # a Driver: the sources' high-pass is its resonance's, or None (the band's)
+    between_stages: object = None  # a BetweenStages: the lab's drift between the stages, or None (none)
 
     @property
     def speed_of_sound(self):
@@ -185,7 +198,8 @@ class Rig:
         """SHA-256 of everything in the rig that a calibration depends on (not its description or file)."""
         d = to_dict(self, path=False)
         d.pop("description")
-        for key in ("floor", "loudspeaker"):  # keys added later: a rig without them keeps its hash (and calibrations)
+        # keys added later: a rig without them keeps its hash (and its calibrations)
+        for key in ("floor", "loudspeaker", "between_stages"):
             if d["scene"] is not None and d["scene"][key] is None:
                 del d["scene"][key]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
@@ -534,7 +548,7 @@ def _scene(r, data, channels):
                   optional=("body", "temperature_c", "density", "noise", "latency_s", "band_hz",
                             "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
                             "loudspeaker_pa_at_1m", "loudspeaker_thd", "mic_full_scale_pa", "gain_spread_db",
-                            "seed", "reference_mic", "floor", "loudspeaker"))
+                            "seed", "reference_mic", "floor", "loudspeaker", "between_stages"))
     get = _defaults(d, Scene)  # a key's value, else the dataclass's own default
     body = _body(r, d.get("body"))
     positions = {}
@@ -577,6 +591,8 @@ def _scene(r, data, channels):
         if driver.resonance_hz >= band[1]:
             r.fail("scene.loudspeaker.resonance_hz", f"{driver.resonance_hz:g} Hz: a driver's resonance is below the "
                                                      f"top of the scene's band ({band[1]:g} Hz, scene.band_hz)")
+    drift = None if d.get("between_stages") is None else _between_stages(r, d["between_stages"], body, floor,
+                                                                          positions, primary, reference_mic)
     return Scene(
         body=body, primary=primary, noise=noise, band_hz=tuple(band), frequency_step_hz=step,
         loudspeaker_band_hz=tuple(speaker),
@@ -593,7 +609,36 @@ def _scene(r, data, channels):
         elements_per_wavelength=r.number(get("elements_per_wavelength"), "scene.elements_per_wavelength",
                                          "elements", low=3.0, high=50.0),
         solver=_scene_solver(r, get("solver"), body, floor), reference_mic=reference_mic, floor=floor,
-        loudspeaker=driver, **positions)
+        loudspeaker=driver, between_stages=drift, **positions)
+
+
+def _between_stages(r, data, body, floor, positions, primary, reference_mic):
+    """scene.between_stages; a mic offset must leave every mic outside the body, above the floor and clear of
+    every source, wherever it is knocked to (the nearest mic is named)."""
+    key = "scene.between_stages"
+    b = r.mapping(data, key, required=("minutes",), optional=("temperature_c", "mic_offset_m", "gain_db"))
+    drift = BetweenStages(
+        minutes=r.number(b["minutes"], f"{key}.minutes", "min", low=0.0, high=24 * 60.0, open_low=True),
+        temperature_c=r.number(b.get("temperature_c", 0.0), f"{key}.temperature_c", "degC", low=-20.0, high=20.0),
+        mic_offset_m=r.number(b.get("mic_offset_m", 0.0), f"{key}.mic_offset_m", "m", low=0.0, high=0.2),
+        gain_db=r.number(b.get("gain_db", 0.0), f"{key}.gain_db", "dB", low=0.0, high=6.0))
+    if drift.mic_offset_m > 0:
+        mics = [(f"scene.{g}[{i}]", np.asarray(p)) for g in ("inner", "outer") for i, p in enumerate(positions[g])]
+        if reference_mic is not None:
+            mics.append(("scene.reference_mic", np.asarray(reference_mic)))
+        sources = list(positions["actuators"]) + ([np.asarray(primary.position)] if primary.kind == "point" else [])
+        clear = []
+        for name, p in mics:
+            gaps = [(float(body.distance(p[None])[0]), "the body")]
+            if floor is not None:
+                gaps.append((float(p[2] - floor.z), "the floor"))
+            gaps += [(float(np.linalg.norm(p - q)) - MIN_SOURCE_DISTANCE_M, "a source") for q in sources]
+            clear.append((*min(gaps), name))
+        gap, what, name = min(clear)
+        if drift.mic_offset_m >= gap:
+            r.fail(f"{key}.mic_offset_m", f"{drift.mic_offset_m:g} m could knock {name} into {what} ({gap:.3g} m "
+                                           f"away): at most {gap:.3g} m here")
+    return drift
 
 
 def _scene_solver(r, value, body, floor):

@@ -130,6 +130,16 @@ MEANINGS = {
                    "has its image, the BEM the body's (a body within 1 mm of the floor rests on it); nothing may be "
                    "below it",
     "scene.floor.z": "its height",
+    "scene.between_stages": "what changes in the lab while the body is carried out or in (simulator): its clock is "
+                            "the audio played plus `minutes` per move of the body; a run starts where the "
+                            "calibration's last take ended",
+    "scene.between_stages.minutes": "how long one move of the body takes (someone walks in, carries it, walks out)",
+    "scene.between_stages.temperature_c": "how much the air warms per `minutes`, linearly on the clock (negative: "
+                                          "it cools)",
+    "scene.between_stages.mic_offset_m": "each mic (and the reference mic) is knocked once, at the body's first "
+                                         "move, to a random point within this of where it was (seeded), and stays",
+    "scene.between_stages.gain_db": "each mic's gain drifts linearly on the clock, by at most this per `minutes` "
+                                    "(seeded)",
     "scene.band_hz": "band in which the simulator's paths are exact; computed up to 1.25 times its top",
     "scene.frequency_step_hz": "frequency grid step (paths are then at most 1/step long)",
     "scene.elements_per_wavelength": "BEM mesh density in the band (10 gives about 1 % accuracy, and the paper's 864 "
@@ -271,10 +281,12 @@ def _examples():
                         actuators={"lattice": {"size": [2, 2, 2], "counts": [2, 2, 2], "center": [0, 0, 0],
                                                "rotation_deg": [0, 0, 0]}},
                         primary={"plane_wave": {"from_azimuth_deg": 0, "from_elevation_deg": 0}},
-                        floor={"z": -3.0}, loudspeaker={"resonance_hz": 80.0, "q": 0.9})
+                        floor={"z": -3.0}, loudspeaker={"resonance_hz": 80.0, "q": 0.9},
+                        between_stages={"minutes": 5, "temperature_c": 0.5, "mic_offset_m": 0.005, "gain_db": 0.2})
     box["channels"].update(outer=["3-10"], actuators=["1-8"], primary=9)
     cylinder = _minimal("sim")
     cylinder["scene"]["body"] = {"shape": "cylinder", "radius": 0.1, "length": 0.5, "caps": "round"}
+    cylinder["scene"]["between_stages"] = {"minutes": 10}
     flat = _minimal("sim")
     flat["scene"]["body"] = {"shape": "cylinder", "radius": 0.1, "length": 0.5}
     defaults = _minimal("sim")  # generators and a plane wave with their optional keys left out

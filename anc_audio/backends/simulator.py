@@ -36,6 +36,7 @@ from ..acoustics import scene as scenes
 from ..dsp.multirate import Decimator, Interpolator, lowpass
 from ..errors import DeviceError, SceneError
 from . import sim_kernels
+from .lab_drift import LabDrift, end_of_calibration
 from .sim_paths import (  # noqa: F401
     PRIMARY_DRIVE, Paths, PathDesign, internal_factor, loudspeaker_distortion, loudspeaker_response)
 
@@ -171,6 +172,9 @@ class Simulator:
         self._stuck = np.zeros(self.mics + 1)
         self._hiss = np.zeros(self.mics + 1)  # RMS of a dead input's own noise (full scale 1)
         self._rng_hiss = np.random.default_rng(7)
+        sd = sc.between_stages
+        self.drift = None if sd is None else LabDrift(sd, sc.temperature_c, sc.seed, self.receivers)
+        self._drift_gain = np.ones(self.receivers)
         self._scale = self._receiver_scale.copy()  # full scale per Pa of each receiver, faults included
         self._xruns_pending = 0
         self._calibrator = None  # (mic, amplitude in Pa, radians per sample, first sample) while one is held
@@ -187,10 +191,13 @@ class Simulator:
                                         self.loudspeaker_gain)
         self._present, self._removed = self._paths_design.design(self._transfer.present, self._transfer.removed)
         self._paths = self._present
+        self._knocked_design = None  # the paths' design at the knocked receivers (scene.between_stages)
 
     # ------------------------------------------------------------ user methods
     def remove_body(self):
-        """Take the body out of the field (the mics then record the free field)."""
+        """Take the body out of the field (the mics then record the free field); with a lab's drift, the move
+        takes its minutes on the lab clock (:meth:`drift_to_now`)."""
+        self._moved(False)
         with self._lock:
             self.body_present = False
             self._paths = self._removed
@@ -201,12 +208,63 @@ class Simulator:
         An offset needs the scene of the moved body: seconds for a sphere, a full
         scene computation (cached) for a BEM body.
         """
+        self._moved(True)
         offset = np.zeros(3) if offset_m is None else np.asarray(offset_m, float)
         with self._lock:
             if not np.allclose(offset, self.body_offset_m):
                 self._redesign(offset, self.temperature_c)
             self.body_present = True
             self._paths = self._present
+
+    def _moved(self, present):
+        """A move of the body on a drifting lab's clock (none when it is already where it is asked to be)."""
+        if self.drift is not None and self.drift.held_minutes is None and present != self.body_present:
+            self.drift.moves += 1
+            self.drift_to_now()
+
+    def drift_to_now(self):
+        """Bring the lab's drift (``scene.between_stages``) to the clock's time now: the air's temperature, the
+        mics' gains, the knocked mics once the body has moved. Between takes (a redesign of the paths: up to
+        a second; the first knock computes the knocked mics' scene, cached). No drift: nothing."""
+        d = self.drift
+        if d is None:
+            return
+        minutes = d.minutes(self.samples / self.rate_hz)
+        self._drift_gain = d.gains(minutes)
+        self._rescale()
+        temperature = round(d.temperature_c(minutes), 4)
+        knock = d.knocked and self._paths_design is not self.knocked_design()
+        if knock or temperature != self.temperature_c:
+            with self._lock:
+                if knock:
+                    self._paths_design = self.knocked_design()
+                self._redesign(self.body_offset_m, temperature)
+                self._paths = self._present if self.body_present else self._removed
+
+    def after_calibration(self, calibration):
+        """The lab as `calibration` left it, for a run: the clock held at the end of its last take
+        (:func:`~anc_audio.backends.lab_drift.end_of_calibration`). No drift: nothing."""
+        if self.drift is not None:
+            self.drift.hold(*end_of_calibration(calibration, self.drift.spec))
+            self.drift_to_now()
+
+    def hold_lab(self):
+        """Stop a drifting lab's clock where it is (the calibration's last take has ended: the body's return
+        for the run is not counted). No drift: nothing."""
+        if self.drift is not None and self.drift.held_minutes is None:
+            self.drift.hold(self.drift.minutes(self.samples / self.rate_hz), self.drift.moves)
+            self.drift_to_now()
+
+    def knocked_design(self):
+        """The paths' design with every receiver at its knocked position (its scene from the cache, else
+        computed and cached: a full BEM run for a BEM body)."""
+        if self._knocked_design is None:
+            at = np.asarray(self._spec.receivers, float) + self.drift.offsets_m
+            spec = replace(self._spec, receivers=tuple(map(tuple, at)))
+            tr = scenes.load_or_compute(spec, self.frequencies, self._cache_dir, self.rig.name)
+            self._knocked_design = PathDesign(spec, tr, self.rig.scene, self.internal_rate_hz, self._rest_s,
+                                              self.loudspeaker_gain)
+        return self._knocked_design
 
     def set_temperature(self, temperature_c):
         """Change the air temperature: every path's speed of sound drifts, c = 331.3 + 0.606 T."""
@@ -217,6 +275,7 @@ class Simulator:
     def _redesign(self, offset, temperature_c):
         from ..rig import speed_of_sound
 
+        design = self._paths_design  # the receivers' own, or their knocked positions'
         ratio = self._spec.speed_of_sound / speed_of_sound(temperature_c)
         if np.any(offset != 0):
             tr = self.moved_transfer(offset)
@@ -224,19 +283,19 @@ class Simulator:
             if ratio != 1.0:
                 raise SceneError("a moved body and a temperature change cannot be simulated together yet")
         elif ratio != 1.0:
-            present, removed = self._paths_design.warped(ratio)
+            present, removed = design.warped(ratio)
         else:
-            present, removed = self._transfer.present, self._transfer.removed
-        self._present, self._removed = self._paths_design.design(present, removed, ratio)
+            present, removed = design.transfer.present, design.transfer.removed
+        self._present, self._removed = design.design(present, removed, ratio)
         self.body_offset_m = offset
         self.temperature_c = temperature_c
 
     def moved_transfer(self, offset):
         """The scene's transfer matrices with the body moved by `offset` (m): from the cache, else computed
         and cached (a full BEM run for a box: call it before a stream starts)."""
-        body = self._spec.body
-        moved = replace(body, center=tuple(np.asarray(body.center) + np.asarray(offset, float)))
-        return scenes.load_or_compute(replace(self._spec, body=moved), self.frequencies, self._cache_dir,
+        spec = self._paths_design.spec
+        moved = replace(spec.body, center=tuple(np.asarray(spec.body.center) + np.asarray(offset, float)))
+        return scenes.load_or_compute(replace(spec, body=moved), self.frequencies, self._cache_dir,
                                       self.rig.name)
 
     def set_primary(self, kind="tone", frequency_hz=None, level=PRIMARY_DRIVE, over_s=0.0):
@@ -339,6 +398,10 @@ class Simulator:
             self._stuck[mics] = STUCK_AT
         else:
             self._overdrive[mics] = 10 ** (gain_db / 20)
+        self._rescale()
+
+    def _rescale(self):
+        """Each receiver's full scale per pascal: its gain (drifting, with a lab's drift), its faults."""
         R = self.receivers
         self._scale = self._receiver_scale * self._overdrive[:R] * ~self._dead[:R]
 
@@ -360,7 +423,7 @@ class Simulator:
         self._overdrive[:] = 1.0
         self._stuck[:] = 0.0
         self._hiss[:] = 0.0
-        self._scale = self._receiver_scale.copy()
+        self._rescale()
         self._xruns_pending = 0
 
     def take_xrun(self):
@@ -420,7 +483,7 @@ class Simulator:
     @property
     def _receiver_scale(self):
         """Full scale per pascal of each receiver: the mics, then a reference mic."""
-        return self._receiver_gain / self.rig.scene.mic_full_scale_pa
+        return self._receiver_gain * self._drift_gain / self.rig.scene.mic_full_scale_pa
 
     def transfer(self, frequencies, present=None):
         """The simulator's own transfer matrices: what an ideal measurement of it would give.

@@ -246,6 +246,8 @@ class Measurement:
             out.measurement_seconds += len(signal) / self.rate
             out.notes.append(f"{out.stage}/{name}: {what}, retaken")
 
+        if self.simulator is not None:
+            self.simulator.drift_to_now()  # a drifting lab's air and gains as this take starts
         recording = clean_take(self.backend, signal, cal.retakes, name, noted)
         out.measurement_seconds += len(signal) / self.rate
         if cal.keep_raw:
@@ -329,6 +331,7 @@ class Measurement:
     def restore(self):
         """Leave the rig as a run expects it: the body in place, the simulator's own primary on."""
         if self.simulator is not None:
+            self.simulator.hold_lab()  # a drifting lab's clock stops at the last take: the run's air
             self.simulator.insert_body()
             self._primary("tone")
 
