@@ -115,6 +115,12 @@ class Reader:
             self.fail(key, f"{value!r} is not one of: {', '.join(choices)}")
         return value
 
+    def choice_list(self, value, key, choices):
+        """A list of `choices` (each may repeat), as a tuple."""
+        if not isinstance(value, (list, tuple)) or not value:
+            self.fail(key, f"expected a list of {', '.join(choices)}, got {_kind(value)}")
+        return tuple(self.choice(v, f"{key}[{i}]", choices) for i, v in enumerate(value))
+
     def number(self, value, key, unit, low=None, high=None, open_low=False):
         """A real number in [low, high] (or (low, high] with `open_low`), `unit` quoted in messages."""
         u = f" {unit}" if unit else ""

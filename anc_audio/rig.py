@@ -105,6 +105,8 @@ class CalibrationSettings:
     snr_min_db: float = 10.0
     keep_raw: bool = True  # store every take's recording in the calibration folder
     temperature_c: float = None  # the air's temperature while measuring (a simulated rig: its scene's)
+    stages: tuple = ("present", "removed")  # or A-B-A: ("present", "removed", "present"), the first measured again
+
 
 
 @dataclass(frozen=True)
@@ -202,6 +204,8 @@ class Rig:
         for key in ("floor", "loudspeaker", "between_stages"):
             if d["scene"] is not None and d["scene"][key] is None:
                 del d["scene"][key]
+        if tuple(d["calibration"]["stages"]) == CalibrationSettings.stages:
+            del d["calibration"]["stages"]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
@@ -502,7 +506,7 @@ def _safety(r, data):
 
 def _calibration(r, data, scene, control, device):
     keys = ("band_hz", "level_dbfs", "sweep_s", "tail_s", "window_s", "frequency_step_hz", "method", "lambda",
-            "retakes", "snr_min_db", "keep_raw", "temperature_c")
+            "retakes", "snr_min_db", "keep_raw", "temperature_c", "stages")
     d = r.mapping(data or {}, "calibration", optional=keys)
     get = _defaults(d, CalibrationSettings)  # a key's value, else the dataclass's own default
     default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
@@ -540,7 +544,24 @@ def _calibration(r, data, scene, control, device):
         snr_min_db=r.number(get("snr_min_db"), "calibration.snr_min_db", "dB", low=-20.0, high=100.0),
         keep_raw=r.boolean(get("keep_raw"), "calibration.keep_raw"),
         temperature_c=None if d.get("temperature_c") is None else r.number(
-            d["temperature_c"], "calibration.temperature_c", "degC", low=-50.0, high=60.0))
+            d["temperature_c"], "calibration.temperature_c", "degC", low=-50.0, high=60.0),
+        stages=_stages(r, get("stages")))
+
+
+def _stages(r, value):
+    """calibration.stages: [present, removed], or A-B-A [present, removed, present]."""
+    key = "calibration.stages"
+    stages = r.choice_list(value, key, ("present", "removed"))
+    shown = "[" + ", ".join(stages) + "]"
+    if stages[:1] != ("present",):
+        r.fail(key, f"{shown} does not start with present: a calibration starts with the body in place "
+                    "([present, removed], or [present, removed, present] to measure its drift)")
+    if stages not in (("present", "removed"), ("present", "removed", "present")):
+        twice = [v for i, v in enumerate(stages) if v in stages[:i]]
+        what = f"names {twice[0]} twice" if twice else "has no removed stage"
+        r.fail(key, f"{shown} {what}: give [present, removed], or [present, removed, present] (the first stage "
+                    "measured again at the end: its drift)")
+    return stages
 
 
 def _scene(r, data, channels):

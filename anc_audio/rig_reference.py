@@ -77,6 +77,9 @@ MEANINGS = {
     "calibration.tail_s": "silence after each sweep (decay, round trip)",
     "calibration.window_s": "impulse-response window per source (interleaved sweeps)",
     "calibration.frequency_step_hz": "identification grid",
+    "calibration.stages": "the stages in the order measured: `[present, removed]`, or A-B-A `[present, removed, "
+                          "present]`: the first stage measured again at the end, its drift reported and the "
+                          "scattered field formed against it",
     "calibration.method": "one loudspeaker after the other, or interleaved sweeps",
     "calibration.lambda": "Tikhonov's lambda: `auto` (the larger of `discrepancy` and `loo`), `discrepancy`, "
                           "`loo`, `gcv`, `none`, or a number relative to the largest singular value",
@@ -221,6 +224,10 @@ class _Recorder(Reader):
         self._note(key, "choice", value, choices=tuple(choices))
         return super().choice(value, key, choices)
 
+    def choice_list(self, value, key, choices):
+        self._note(key, "list", value, choices=tuple(choices))
+        return super().choice_list(value, key, choices)
+
     def number(self, value, key, unit, low=None, high=None, open_low=False):
         self._note(key, "number", value, unit=unit, low=low, high=high, open_low=open_low)
         return super().number(value, key, unit, low, high, open_low)
@@ -273,7 +280,8 @@ def _examples():
     sphere["device"] = {"name": "sim", "latency": 0.01, "full_scale_v": 2.0,
                         "mic_sensitivity": {1: "-30 dBFS", 2: "10 mV/Pa", 3: -26}}
     sphere["control"] = {"path_taps": 8, "band_hz": [50, 400]}
-    sphere["calibration"] = {"band_hz": [60, 500], "temperature_c": 20, "lambda": 1e-3}
+    sphere["calibration"] = {"band_hz": [60, 500], "temperature_c": 20, "lambda": 1e-3,
+                             "stages": ["present", "removed", "present"]}
     box = _minimal("sim")
     box["scene"].update(body={"shape": "box", "size": [0.4, 0.3, 0.2], "rotation_deg": [10, 0, 0]},
                         inner={"contour": {"offset": 0.1, "count": 2, "z": 0, "start_deg": -10, "stop_deg": 10}},

@@ -14,7 +14,8 @@ from ..errors import CalibrationError
 from ..files import MB, check_destination, describe
 from . import matching, paths, store
 from .checks import check_calibration
-from .measure import STAGES, Measurement
+from .drift import REPEAT
+from .measure import Measurement, stage_names
 
 
 def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=None, figures=True, say=None,
@@ -54,8 +55,9 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     key = matching.rig_key(rig)
     out = Path(out)
     say = say or print
-    if stage is not None and stage not in STAGES:
-        raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(STAGES)}")
+    names = stage_names(rig)
+    if stage is not None and stage not in names:
+        raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(names)}")
     store.check_out(out)
     have = {}
     if stage is not None and (out / "calibration.yaml").exists():
@@ -66,7 +68,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
                                    "both stages through the same backend")
         have = store.load_stages(out, [n for n in meta.get("stages", []) if n != stage])
     m = Measurement(rig, backend, prompt or (lambda msg: input(msg + " ")), progress)
-    names = STAGES if stage is None else (stage,)
+    names = names if stage is None else (stage,)
     for line in store.clean_leftovers(out):
         say(line)
     need = len(names) * m.planned_bytes() + store.planned_bytes(have) + store.carried_bytes(out)
@@ -78,9 +80,11 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     m.finish()
     stages = {**have, **measured}
     cal = None
-    if all(n in stages for n in STAGES):
+    if all(n in stages for n in stage_names(rig)):
         cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
-                                temperature_c=measured_at(rig, backend, temperature_c))
+                                temperature_c=measured_at(rig, backend, temperature_c), again=stages.get(REPEAT))
+        if cal.drift is not None and cal.drift.warning:
+            say(f"warning: {cal.drift.warning}")
     through = store.measured_with(backend)
     if cal is not None:
         try:
@@ -134,7 +138,7 @@ def identify_folder(folder, lam=None, figures=True, say=None):
     meta = store.read_meta(folder)
     stages = store.load_stages(folder)
     cal = paths.from_stages(meta["rig"], stages["present"], stages["removed"], lam,
-                            temperature_c=meta.get("temperature_c"))
+                            temperature_c=meta.get("temperature_c"), again=stages.get(REPEAT))
     try:
         said = store.write(folder, meta["rig"], {}, cal, figures=figures)
     except OSError as exc:

@@ -27,7 +27,7 @@ from ..errors import CalibrationError
 CLIP_DBFS = -1.0
 LEVEL_STEP_DB = 6.0
 PRE_S = 0.03  # IR window start before the sweep's time zero (the band limit rings both ways)
-STAGES = ("present", "removed")
+STAGES = ("present", "removed")  # what every calibration has; A-B-A measures the first again (drift.REPEAT)
 
 
 @dataclass
@@ -85,6 +85,14 @@ class Stage:
         with np.errstate(divide="ignore", invalid="ignore"):
             snr = 20 * np.log10(np.abs(self.frf) / self.noise)
         return np.where(np.isnan(snr) & ~np.isnan(self.noise), -np.inf, snr)
+
+
+def stage_names(rig):
+    """The stored names of a rig's stages in the order measured: present, removed, and for A-B-A
+    present_again."""
+    from .drift import REPEAT
+
+    return STAGES + ((REPEAT,) if len(rig.calibration.stages) == 3 else ())
 
 
 def sources(rig):
@@ -320,13 +328,13 @@ class Measurement:
     # ------------------------------------------------------ the rig around
     def _set_body(self, stage):
         if self.simulator is not None:
-            if stage == "present":
+            if stage != "removed":  # present, or present again (A-B-A)
                 self.simulator.insert_body()
             else:
                 self.simulator.remove_body()
         else:
-            self.prompt("Put the body in place, then press Enter" if stage == "present" else
-                        "Remove the body, then press Enter")
+            self.prompt("Remove the body, then press Enter" if stage == "removed" else
+                        "Put the body in place, then press Enter")
 
     def restore(self):
         """Leave the rig as a run expects it: the body in place, the simulator's own primary on."""

@@ -36,8 +36,10 @@ def tones(key):
     return list(ctl.get("tones") or []) or [ctl["frequency_hz"]]
 
 
-def from_stages(key, present, removed, lam=None, temperature_c=None):
-    """Identify G, H_i, H_p from the two stages (docs/design.md section 5).
+def from_stages(key, present, removed, lam=None, temperature_c=None, again=None):
+    """Identify G, H_i, H_p from the two stages (docs/design.md section 5), or from the stages formed against
+    the drift that `again`, the present stage measured again at the end, shows (A-B-A:
+    :func:`~anc_audio.calibration.drift.combine`).
 
     Parameters
     ----------
@@ -48,7 +50,15 @@ def from_stages(key, present, removed, lam=None, temperature_c=None):
         Default: the rig's ``calibration.lambda``.
     temperature_c : float, optional
         The air's temperature while the stages were measured (kept with the calibration).
+    again : Stage, optional
+        The present stage measured again after the removed one.
     """
+    measured = report = None
+    if again is not None:
+        from .drift import REPEAT, combine
+
+        measured = {"present": present, "removed": removed, REPEAT: again}
+        present, removed, report = combine(key, present, removed, again, temperature_c)
     ch, ctl = key["channels"], key["control"]
     lam = key["calibration"]["lam"] if lam is None else lam
     n_i, A = len(ch["inner"]), len(ch["actuators"])
@@ -86,7 +96,8 @@ def from_stages(key, present, removed, lam=None, temperature_c=None):
                        frequencies=f, G=G, H_i=H_i, H_p=H_p, H=H, lam=lam_abs, lam_relative=lam_rel,
                        condition=cond, firs=firs, estimation_error=err, estimation_error_unregularized=err0,
                        lambda_curve=curve, snr_db_min=snr_min, notes=present.notes + removed.notes,
-                       temperature_c=None if temperature_c is None else float(temperature_c))
+                       temperature_c=None if temperature_c is None else float(temperature_c), measured=measured,
+                       drift=report)
 
 
 def without(calibration, inner=(), lam=None):
@@ -149,6 +160,8 @@ def at_temperature(calibration, celsius):
                                "--temperature (or calibration.temperature_c in the rig)")
     ratio = speed_of_sound(calibration.temperature_c) / speed_of_sound(celsius)
     f0 = calibration.rig["control"]["frequency_hz"]
-    stages = {n: warp(s, ratio, f0) for n, s in calibration.stages.items()}
+    stages = {n: warp(s, ratio, f0) for n, s in calibration.measured_stages.items()}
+    from .drift import REPEAT
+
     return from_stages(calibration.rig, stages["present"], stages["removed"], calibration.lam_method,
-                       temperature_c=celsius)
+                       temperature_c=celsius, again=stages.get(REPEAT))

@@ -43,6 +43,13 @@ class Calibration:
     temperature_c: float = None  # the air's while the stages were measured (None: not known)
     measured_with: dict = None  # the backend and device it was measured through (store.measured_with)
     folder: Path = None  # where it is stored (None: not read from a folder)
+    measured: dict = None  # A-B-A: the stages as measured (``stages`` are then those formed against the drift)
+    drift: object = None  # A-B-A: what the repeated stage says (calibration.drift.Drift), else None
+
+    @property
+    def measured_stages(self):
+        """The stages as measured: A-B-A's three, else ``stages``."""
+        return self.measured or self.stages
 
     @property
     def f0_index(self):
@@ -50,11 +57,11 @@ class Calibration:
 
     @property
     def measurement_seconds(self):
-        return float(sum(s.measurement_seconds for s in self.stages.values()))
+        return float(sum(s.measurement_seconds for s in self.measured_stages.values()))
 
     @property
     def wall_seconds(self):
-        return float(sum(s.wall_seconds for s in self.stages.values()))
+        return float(sum(s.wall_seconds for s in self.measured_stages.values()))
 
     def scattered_primary(self):
         """Measured and estimated scattered field of the primary at the outer mics at f0: (s, G p)."""
@@ -120,4 +127,5 @@ class Calibration:
                 "fir_error_at_f0": self.fir_errors(),
                 **({} if self.fitted_band() is None else
                    {"fir_error_band_median": self.fir_errors(self.fitted_band())}),
-                "temperature_c": self.temperature_c, "notes": list(self.notes)}
+                "temperature_c": self.temperature_c, "stages": list(self.measured_stages),
+                "drift": None if self.drift is None else self.drift.summary(), "notes": list(self.notes)}

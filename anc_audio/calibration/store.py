@@ -30,7 +30,10 @@ from .checks import check_calibration, check_paths, check_stage
 from ..files import MB, pid_alive, plain, short
 from ..signals import Held
 from .matching import check_rig, key_hash
+from .drift import REPEAT
 from .measure import STAGES, Stage
+
+ALL_STAGES = STAGES + (REPEAT,)  # A-B-A's repeat is stored beside the two
 from .result import Calibration
 
 VERSION = 1
@@ -40,7 +43,7 @@ VERSION = 1
 WRITTEN_BY = "anc-audio"  # calibration.yaml's first key: the folder is a calibration that anc-audio wrote
 PARTIAL = ".anc-audio-partial"  # marker file of a folder still being written
 OUR_FILES = {"calibration.yaml", "paths.npz", "lambda.png", "scattered.png", PARTIAL} | {
-    f"stage-{n}.npz" for n in STAGES}
+    f"stage-{n}.npz" for n in ALL_STAGES}
 STAGE_HINT = "anc-audio calibrate --stage {name} measures it again"
 PATHS_HINT = "anc-audio identify {folder} rebuilds it from the stages"
 
@@ -286,7 +289,7 @@ def _write(out, key, stages, calibration, figures, through, raw):
     os.mkdir(tmp)  # not mkdtemp: that makes it 0700, whatever the user's umask
     try:
         (tmp / PARTIAL).write_text(f"being written by anc-audio, process {os.getpid()}\n")
-        for name in STAGES:
+        for name in ALL_STAGES:
             target = tmp / f"stage-{name}.npz"
             if name in stages:
                 _write_npz(target, save_stage(stages[name], raw), compress=False)  # recordings hardly compress
@@ -294,7 +297,7 @@ def _write(out, key, stages, calibration, figures, through, raw):
                 shutil.copy2(out / target.name, target)
         meta = {"written_by": WRITTEN_BY, "version": VERSION, "rig_hash": key_hash(key),
                 "rig": plain(key),
-                "stages": sorted(n for n in STAGES if (tmp / f"stage-{n}.npz").exists())}
+                "stages": sorted(n for n in ALL_STAGES if (tmp / f"stage-{n}.npz").exists())}
         if through is None and (out / "calibration.yaml").exists():
             through = read_meta(out).get("measured_with")
         meta["measured_with"] = through
@@ -379,10 +382,13 @@ def read_meta(folder):
     return meta
 
 
-def load_stages(folder, names=STAGES):
-    """The stored stages of a calibration folder, checked."""
+def load_stages(folder, names=None):
+    """The stored stages of a calibration folder, checked (default: present, removed, and A-B-A's repeat where
+    the rig measures it)."""
     folder = Path(folder)
     key = read_meta(folder)["rig"]
+    if names is None:
+        names = STAGES + ((REPEAT,) if len(key["calibration"].get("stages", STAGES)) == 3 else ())
     out = {}
     for n in names:
         p = folder / f"stage-{n}.npz"
@@ -415,6 +421,14 @@ def load(folder, rig, backend=None):
                 PATHS_HINT.format(folder=folder))
     firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
             for k in kinds}
+    measured = drift = None
+    if REPEAT in stages:  # A-B-A: the paths were identified from the stages formed against the drift
+        from .drift import combine
+
+        measured = stages
+        present, removed, drift = combine(meta["rig"], stages["present"], stages["removed"], stages[REPEAT],
+                                          meta.get("temperature_c"))
+        stages = {"present": present, "removed": removed}
     cal = Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
                       frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
                       lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,
@@ -422,7 +436,7 @@ def load(folder, rig, backend=None):
                       estimation_error_unregularized=meta["estimation_error_unregularized"],
                       lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
                       notes=meta.get("notes", []), temperature_c=meta.get("temperature_c"),
-                      measured_with=meta.get("measured_with"), folder=Path(folder))
+                      measured_with=meta.get("measured_with"), folder=Path(folder), measured=measured, drift=drift)
     if backend is not None:
         check_backend(cal, backend)
     return cal
