@@ -13,7 +13,7 @@ from anc_audio import rig as rigs
 from anc_audio.backends import open_backend
 from anc_audio.calibration import calibrate, identify_folder, matching, paths, store
 from anc_audio.calibration.drift import REPEAT, combine
-from anc_audio.errors import RigError
+from anc_audio.errors import CalibrationError, RigError
 from anc_audio.rig import speed_of_sound
 from conftest import SPHERE_RIG
 
@@ -58,6 +58,29 @@ def test_an_aba_calibration_is_stored_read_and_identified_again(still):
     assert again.drift.summary() == cal.drift.summary()
     warm = paths.at_temperature(back, 25.0)  # run --temperature warps all three
     assert warm.drift is not None and abs(warm.drift.temperature_fitted_c) < 0.02
+
+
+def test_an_aba_calibration_goes_out_and_in_with_its_three_stages(still, tmp_path):
+    """export writes the repeat as a third measurement (SOFA's M, a WAV folder of its own), and identify --from
+    reads it back: the same drift, and the same paths to the files' precision."""
+    from anc_audio.calibration import identify_from
+    from anc_audio.calibration.exchange import export
+
+    rig, cal, tmp = still
+    tf, _ = export(tmp / "cal", sofa=tmp_path / "aba.sofa")
+    (wav,) = export(tmp / "cal", wav=tmp_path / "wav")
+    assert (wav / REPEAT / "primary.wav").is_file()
+    assert list(yaml.safe_load((wav / "map.yaml").read_text())["stages"]) == ["present", "removed", REPEAT]
+    for source, rtol in ((tf, 1e-9), (wav, 1e-4)):
+        back = identify_from(source, rig, tmp_path / f"from-{source.name}", figures=False, say=lambda line: None)
+        assert list(back.measured_stages) == ["present", "removed", REPEAT]
+        assert back.drift.repeat_error == pytest.approx(cal.drift.repeat_error, rel=rtol, abs=1e-6)
+        assert back.drift.moved_mics == cal.drift.moved_mics
+    two = _rig(tmp_path, ["present", "removed"], name="sphere-aba")  # the same rig measuring two stages
+    with pytest.raises(CalibrationError) as exc:
+        identify_from(tf, two, tmp_path / "from-two", figures=False, say=lambda line: None)
+    assert str(exc.value) == (f"{tf}: GLOBAL_ANCAudioMeasurements 'present, removed, present_again': expected the 2 "
+                              "stages present, removed in some order")
 
 
 def test_the_fit_finds_the_air_each_gain_and_the_moved_mic(still):

@@ -14,8 +14,7 @@ from ..errors import CalibrationError
 from ..files import MB, check_destination, describe
 from . import matching, paths, store
 from .checks import check_calibration
-from .drift import REPEAT
-from .measure import Measurement, stage_names
+from .measure import REPEAT, Measurement, stage_names
 
 
 def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=None, figures=True, say=None,
@@ -55,7 +54,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     key = matching.rig_key(rig)
     out = Path(out)
     say = say or print
-    names = stage_names(rig)
+    names = stage_names(rig.calibration.stages)
     if stage is not None and stage not in names:
         raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(names)}")
     store.check_out(out)
@@ -80,7 +79,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     m.finish()
     stages = {**have, **measured}
     cal = None
-    if all(n in stages for n in stage_names(rig)):
+    if all(n in stages for n in names):
         cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
                                 temperature_c=measured_at(rig, backend, temperature_c), again=stages.get(REPEAT))
         if cal.drift is not None and cal.drift.warning:
@@ -164,7 +163,7 @@ def identify_from(path, rig, out, lam=None, figures=True, say=None, replace_meas
                                f"--out names it (--out {out}), else give another --out")
     stages = exchange.read_stages(path, rig)
     cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
-                            temperature_c=rig.calibration.temperature_c)
+                            temperature_c=rig.calibration.temperature_c, again=stages.get(REPEAT))
     cal.notes.append(f"imported from {path}: no noise floors unless the file carries them (lambda auto then "
                      "falls back to GCV)")
     try:

@@ -27,8 +27,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..rig import speed_of_sound
+from .measure import REPEAT  # noqa: F401 - the stored name of the repeated first stage, read from here too
 
-REPEAT = "present_again"  # the stored name of the repeated first stage
 MOVED_FRACTION = 0.01  # a mic whose repeat differs by more than this of its field, past the air and its gain
 WARN_FRACTION = 0.25  # warn when the repeat differs by this fraction of the scattered field or more
 RATIO_SPAN = 0.03  # the speed-of-sound ratios searched: 1 +- this (about +- 17 degC)

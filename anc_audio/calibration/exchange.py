@@ -27,7 +27,7 @@ import yaml
 from ..errors import AncError, CalibrationError
 from ..files import MB, check_destination, describe, plain
 from .checks import MAX_GAIN, check_stage, labels
-from .measure import STAGES, Stage, frequency_grid, sources
+from .measure import STAGES, Stage, frequency_grid, sources, stage_names
 
 MAP = "map.yaml"
 WRITTEN_BY = "anc-audio"
@@ -124,7 +124,8 @@ def export(folder, sofa=None, wav=None):
     from . import store
 
     meta = store.read_meta(folder)
-    stages = store.load_stages(folder)
+    stages = store.load_stages(folder)  # present, removed, and A-B-A's repeat where the rig measures it
+    names = list(stages)
     key = meta["rig"]
     rate = key["device"]["samplerate_hz"]
     if sofa is not None:
@@ -139,13 +140,13 @@ def export(folder, sofa=None, wav=None):
     if sofa is not None:
         tf = _sofa_object(key, meta, "GeneralTF-E")
         tf.N = stages["present"].frequencies
-        frf = np.stack([stages[s].with_reference().transpose(1, 0, 2) for s in STAGES])  # M R N E
+        frf = np.stack([stages[s].with_reference().transpose(1, 0, 2) for s in names])  # M R N E
         tf.Data_Real, tf.Data_Imag = frf.real, frf.imag
-        noise = np.stack([stages[s].with_reference("noise").transpose(1, 0, 2) for s in STAGES])
+        noise = np.stack([stages[s].with_reference("noise").transpose(1, 0, 2) for s in names])
         tf.add_variable("NoiseFloor", np.nan_to_num(noise, nan=-1.0), "double", "MRNE")
         fir = _sofa_object(key, meta, "GeneralFIR-E")
         ir = np.stack([impulse_responses(stages[s].frequencies, stages[s].with_reference(), rate).transpose(1, 0, 2)
-                       for s in STAGES])  # M R N E
+                       for s in names])  # M R N E
         fir.Data_IR = ir
         fir.Data_SamplingRate = float(rate)
         fir.Data_Delay = np.zeros((1, len(ir[0]), ir.shape[3]))
@@ -188,10 +189,12 @@ def _sofa_object(key, meta, convention):
     s.ReceiverPosition, s.EmitterPosition = rec, emi
     s.SourcePosition, s.SourcePosition_Type, s.SourcePosition_Units = [0.0, 0.0, 0.0], "cartesian", "metre"
     s.GLOBAL_Title = f"anc-audio calibration of {key['name']}"
-    s.GLOBAL_Comment = ("measurements: body present, body removed; receivers: " + ", ".join(receivers)
+    what = {"present": "body present", "removed": "body removed", "present_again": "body present again"}
+    s.GLOBAL_Comment = ("measurements: " + ", ".join(what[n] for n in _names(key)) + "; receivers: "
+                        + ", ".join(receivers)
                         + "; emitters: " + ", ".join(emitters) + "; recorded full scale per full scale of drive")
     s.GLOBAL_ApplicationName = "anc-audio"
-    s.add_attribute("GLOBAL_ANCAudioMeasurements", ", ".join(STAGES))
+    s.add_attribute("GLOBAL_ANCAudioMeasurements", ", ".join(_names(key)))
     s.add_attribute("GLOBAL_ANCAudioRig", key["name"])
     s.add_attribute("GLOBAL_ANCAudioRigHash", meta["rig_hash"])
     return s
@@ -265,7 +268,7 @@ def _wav_files(key, stages, out, rate):
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         files = {}
-        for s in STAGES:
+        for s in _names(key):
             (tmp / s).mkdir(parents=True)
             ir = impulse_responses(stages[s].frequencies, stages[s].with_reference(), rate)
             files[s] = {}
@@ -349,24 +352,25 @@ def _read_sofa(path, rig):
     from .matching import rig_key
 
     conv = s.GLOBAL_SOFAConventions
-    order = _stage_order(getattr(s, "GLOBAL_ANCAudioMeasurements", None), path)
+    order = _stage_order(getattr(s, "GLOBAL_ANCAudioMeasurements", None), path, stage_names(rig.calibration.stages))
+    M = len(order)
     R, E = _expect(rig)
     grid = frequency_grid(rig)
     if conv == "GeneralTF-E":
         data = np.asarray(s.Data_Real) + 1j * np.asarray(s.Data_Imag)  # M R N E
-        _check_shape(path, data.shape, R, E, rig)
+        _check_shape(path, data.shape, R, E, rig, order)
         f = np.atleast_1d(np.asarray(s.N, float))
         rank = _rising(path, f)
         f, data = f[rank], data[:, :, rank]
         _check_band(path, f, grid)
-        frf = [_on_grid(f, data[m].transpose(1, 0, 2), grid) for m in range(2)]
-        noise = [np.full(frf[0].shape, np.nan)] * 2
+        frf = [_on_grid(f, data[m].transpose(1, 0, 2), grid) for m in range(M)]
+        noise = [np.full(frf[0].shape, np.nan)] * M
         if hasattr(s, "NoiseFloor") and np.shape(s.NoiseFloor) == data.shape and np.array_equal(f, grid):
             nf = np.asarray(s.NoiseFloor, float)[:, :, rank]
-            noise = [np.where(nf[m] < 0, np.nan, nf[m]).transpose(1, 0, 2) for m in range(2)]
+            noise = [np.where(nf[m] < 0, np.nan, nf[m]).transpose(1, 0, 2) for m in range(M)]
     elif conv == "GeneralFIR-E":
         ir = np.asarray(s.Data_IR, float)  # M R N E
-        _check_shape(path, ir.shape, R, E, rig)
+        _check_shape(path, ir.shape, R, E, rig, order)
         rate = float(np.atleast_1d(s.Data_SamplingRate)[0])
         if not (np.isfinite(rate) and rate > 0):
             raise CalibrationError(f"{path}: Data.SamplingRate {rate:g} Hz is not a sampling rate")
@@ -379,8 +383,8 @@ def _read_sofa(path, rig):
                                    f"{ir[m, r, n, e]}: not a measurement")
         delay = _delays(path, s, ir.shape)
         frf = [frequency_responses(ir[m].transpose(1, 0, 2), rate, grid)
-               * np.exp(-2j * np.pi * grid[:, None, None] * delay[m][None] / rate) for m in range(2)]
-        noise = [np.full(frf[0].shape, np.nan)] * 2
+               * np.exp(-2j * np.pi * grid[:, None, None] * delay[m][None] / rate) for m in range(M)]
+        noise = [np.full(frf[0].shape, np.nan)] * M
     else:
         raise CalibrationError(f"{path}: SOFA convention {conv}: anc-audio reads GeneralTF-E and GeneralFIR-E")
     acoustic = rig.control.source == "acoustic"
@@ -424,20 +428,26 @@ def _check_length(where, frames, rate, grid):
                                f"grid's {step:g} Hz steps need at least {need} ({need / rate:.3g} s)")
 
 
-def _stage_order(attribute, path):
+def _names(key):
+    """The stored stage names of a rig key: present, removed, and A-B-A's repeat."""
+    return stage_names(key["calibration"].get("stages", STAGES))
+
+
+def _stage_order(attribute, path, names):
     if attribute is None:
-        return STAGES  # another tool's file: the measurements in anc-audio's order, as docs/commands/identify.md says
+        return names  # another tool's file: the measurements in anc-audio's order, as docs/commands/identify.md says
     order = tuple(x.strip() for x in str(attribute).split(","))
-    if sorted(order) != sorted(STAGES):
-        raise CalibrationError(f"{path}: GLOBAL_ANCAudioMeasurements {attribute!r}: expected the two stages "
-                               f"{', '.join(STAGES)} in some order")
+    if sorted(order) != sorted(names):
+        raise CalibrationError(f"{path}: GLOBAL_ANCAudioMeasurements {attribute!r}: expected the {len(names)} stages "
+                               f"{', '.join(names)} in some order")
     return order
 
 
-def _check_shape(path, shape, R, E, rig):
+def _check_shape(path, shape, R, E, rig, names):
     M, r, _, e = shape
-    if M != 2:
-        raise CalibrationError(f"{path}: {M} measurements: anc-audio needs 2, the body present and removed")
+    if M != len(names):
+        raise CalibrationError(f"{path}: {M} measurements: rig {rig.name} needs {len(names)}, "
+                               f"{', '.join(names)} (calibration.stages)")
     if r != R:
         raise CalibrationError(f"{path}: {r} receivers, rig {rig.name} has {R} mics (inner and outer"
                                + (", then the reference mic)" if rig.control.source == "acoustic" else ")"))
@@ -500,11 +510,13 @@ def _read_wav(folder, rig):
     cols = [order.index(c) for c in mics]
     names = [e.name.split(" (")[0] for e in sources(rig)]
     grid = frequency_grid(rig)
-    extra = [str(k) for k in mapping["stages"] if k not in STAGES]
+    wanted = stage_names(rig.calibration.stages)
+    extra = [str(k) for k in mapping["stages"] if k not in wanted]
     if extra:
-        raise CalibrationError(f"{map_path}: stages.{extra[0]}: not a stage (stages: {', '.join(STAGES)})")
+        raise CalibrationError(f"{map_path}: stages.{extra[0]}: not a stage of rig {rig.name} (stages: "
+                               f"{', '.join(wanted)})")
     out, frames = {}, None
-    for s in STAGES:
+    for s in wanted:
         files = mapping["stages"].get(s)
         if not isinstance(files, dict):
             raise CalibrationError(f"{map_path}: stages.{s}: missing: a mapping of each source to its WAV file")

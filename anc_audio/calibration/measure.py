@@ -27,7 +27,8 @@ from ..errors import CalibrationError
 CLIP_DBFS = -1.0
 LEVEL_STEP_DB = 6.0
 PRE_S = 0.03  # IR window start before the sweep's time zero (the band limit rings both ways)
-STAGES = ("present", "removed")  # what every calibration has; A-B-A measures the first again (drift.REPEAT)
+STAGES = ("present", "removed")  # what every calibration has
+REPEAT = "present_again"  # A-B-A's repeat of the first stage, measured last (calibration.drift)
 
 
 @dataclass
@@ -87,12 +88,10 @@ class Stage:
         return np.where(np.isnan(snr) & ~np.isnan(self.noise), -np.inf, snr)
 
 
-def stage_names(rig):
-    """The stored names of a rig's stages in the order measured: present, removed, and for A-B-A
-    present_again."""
-    from .drift import REPEAT
-
-    return STAGES + ((REPEAT,) if len(rig.calibration.stages) == 3 else ())
+def stage_names(stages):
+    """The stored names of the stages that ``calibration.stages`` `stages` measures, in their order: present,
+    removed, and for A-B-A present_again."""
+    return STAGES + ((REPEAT,) if len(stages) == 3 else ())
 
 
 def sources(rig):

@@ -161,7 +161,7 @@ def at_temperature(calibration, celsius):
     ratio = speed_of_sound(calibration.temperature_c) / speed_of_sound(celsius)
     f0 = calibration.rig["control"]["frequency_hz"]
     stages = {n: warp(s, ratio, f0) for n, s in calibration.measured_stages.items()}
-    from .drift import REPEAT
+    from .measure import REPEAT
 
     return from_stages(calibration.rig, stages["present"], stages["removed"], calibration.lam_method,
                        temperature_c=celsius, again=stages.get(REPEAT))

@@ -30,8 +30,7 @@ from .checks import check_calibration, check_paths, check_stage
 from ..files import MB, pid_alive, plain, short
 from ..signals import Held
 from .matching import check_rig, key_hash
-from .drift import REPEAT
-from .measure import STAGES, Stage
+from .measure import REPEAT, STAGES, Stage, stage_names
 
 ALL_STAGES = STAGES + (REPEAT,)  # A-B-A's repeat is stored beside the two
 from .result import Calibration
@@ -388,7 +387,7 @@ def load_stages(folder, names=None):
     folder = Path(folder)
     key = read_meta(folder)["rig"]
     if names is None:
-        names = STAGES + ((REPEAT,) if len(key["calibration"].get("stages", STAGES)) == 3 else ())
+        names = stage_names(key["calibration"].get("stages", STAGES))
     out = {}
     for n in names:
         p = folder / f"stage-{n}.npz"
