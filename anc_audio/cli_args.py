@@ -284,7 +284,7 @@ def build_parser(commands):
                        description="measure FRFs with and without the body; identify G, H_i and H_p")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
     p.add_argument("--out", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
-    p.add_argument("--stage", choices=("present", "removed"), help="measure one stage only (the other is kept "
+    p.add_argument("--stage", choices=("present", "removed", "present_again"), help="measure one stage only (the other is kept "
                    "from the folder, or measured later)")
     p.add_argument("--yes", action="store_true", help="answer the prompts (body in place, body removed) for scripts")
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
