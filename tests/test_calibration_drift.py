@@ -123,6 +123,10 @@ def test_the_scattered_field_is_formed_against_a_linear_drift(tmp_path):
         errors[len(stages)] = np.linalg.norm(formed - truth) / np.linalg.norm(truth)
         if len(stages) == 3:
             assert cal.drift.temperature_fitted_c == pytest.approx(4.0, abs=0.15)  # two moves, and the takes
+            running = open_backend(rig, cache_dir=tmp_path).simulator
+            running.after_calibration(cal)  # a run's simulator: in the air of the last take, not the middle one
+            assert running.temperature_c == pytest.approx(sim.temperature_c, abs=0.01)
+            assert running.temperature_c > 24.0
     assert errors[3] < 0.03 and errors[2] > 3 * errors[3], errors
 
 

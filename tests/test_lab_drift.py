@@ -92,7 +92,7 @@ def test_knocked_mics_hear_what_mics_placed_there_hear(tmp_path, scene_cache):
 
 def test_a_run_starts_in_the_lab_the_calibration_left(tmp_path, scene_cache):
     rig = _rig(tmp_path, {"minutes": 8.0, "temperature_c": 2.0})
-    cal = SimpleNamespace(stages={"present": None, "removed": None}, measurement_seconds=48.0)
+    cal = SimpleNamespace(measured_stages={"present": None, "removed": None}, measurement_seconds=48.0)
     assert end_of_calibration(cal, rig.scene.between_stages) == (8.8, 1)
     sim = open_backend(rig, cache_dir=scene_cache).simulator
     sim.after_calibration(cal)

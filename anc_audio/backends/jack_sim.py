@@ -220,6 +220,8 @@ def serve(sim, name="anc-sim", duration_s=0.0, lines=None, say=None):
     if say is None:
         def say(line):
             print(line, flush=True)
+    if sim.drift is not None and sim.drift.spec.mic_offset_m > 0:
+        sim.knocked_design()  # a drifting lab's knocked mics: their scene before the stream, not at the first move
     with no_stalls(), JackSimulator(sim, name=name) as js:
         say(f"JACK client {js.name!r} ready: {sim.inputs} capture ports (mics), {sim.outputs} playback ports "
             f"(loudspeakers), {sim.rate_hz} Hz, rig {sim.rig.name}")

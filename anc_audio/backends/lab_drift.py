@@ -70,5 +70,5 @@ class LabDrift:
 def end_of_calibration(calibration, spec):
     """(minutes on the lab clock, moves of the body) at the end of `calibration`'s last take: one move between
     consecutive stages, and the audio of every take."""
-    moves = max(len(calibration.stages) - 1, 0)
+    moves = max(len(calibration.measured_stages) - 1, 0)  # A-B-A's three, not the two formed from them
     return moves * spec.minutes + calibration.measurement_seconds / 60.0, moves

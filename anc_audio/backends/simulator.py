@@ -222,10 +222,11 @@ class Simulator:
             self.drift.moves += 1
             self.drift_to_now()
 
-    def drift_to_now(self):
+    def drift_to_now(self, compute=True):
         """Bring the lab's drift (``scene.between_stages``) to the clock's time now: the air's temperature, the
         mics' gains, the knocked mics once the body has moved. Between takes (a redesign of the paths: up to
-        a second; the first knock computes the knocked mics' scene, cached). No drift: nothing."""
+        a second; the first knock computes the knocked mics' scene, cached, unless not `compute`). No drift:
+        nothing."""
         d = self.drift
         if d is None:
             return
@@ -233,7 +234,8 @@ class Simulator:
         self._drift_gain = d.gains(minutes)
         self._rescale()
         temperature = round(d.temperature_c(minutes), 4)
-        knock = d.knocked and self._paths_design is not self.knocked_design()
+        ready = compute or self._knocked_design is not None
+        knock = d.knocked and ready and self._paths_design is not self.knocked_design()
         if knock or temperature != self.temperature_c:
             with self._lock:
                 if knock:
@@ -253,7 +255,7 @@ class Simulator:
         for the run is not counted). No drift: nothing."""
         if self.drift is not None and self.drift.held_minutes is None:
             self.drift.hold(self.drift.minutes(self.samples / self.rate_hz), self.drift.moves)
-            self.drift_to_now()
+            self.drift_to_now(compute=False)  # (after a failed take too: no scene computed on the way out)
 
     def knocked_design(self):
         """The paths' design with every receiver at its knocked position (its scene from the cache, else
