@@ -284,8 +284,9 @@ def build_parser(commands):
                        description="measure FRFs with and without the body; identify G, H_i and H_p")
     p.add_argument("rig", help="rig file, or the name of a bundled rig")
     p.add_argument("--out", metavar="DIR", help="calibration folder (default: calibrate/NAME)")
-    p.add_argument("--stage", choices=("present", "removed", "present_again"), help="measure one stage only (the other is kept "
-                   "from the folder, or measured later)")
+    p.add_argument("--stage", choices=("present", "removed", "present_again"),
+                   help="measure one stage only (the others are kept from the folder, or measured later; "
+                        "present_again: the repeat of calibration.stages [present, removed, present])")
     p.add_argument("--yes", action="store_true", help="answer the prompts (body in place, body removed) for scripts")
     p.add_argument("--lambda", dest="lam", type=_lambda_arg, default=None,
                    help="Tikhonov lambda: auto (the larger of the discrepancy principle's and leave-one-source-out "

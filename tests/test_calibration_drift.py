@@ -167,3 +167,17 @@ def test_bad_stages_are_one_line(tmp_path, stages, line):
     with pytest.raises(RigError) as exc:
         rigs.load(path)
     assert str(exc.value) == f"{path}: {line}"
+
+
+def test_an_aba_calibration_stage_by_stage(tmp_path):
+    rig = _rig(tmp_path, ["present", "removed", "present"])
+    backend = open_backend(rig, cache_dir=tmp_path)
+    out = tmp_path / "cal"
+    for stage in ("present", "removed"):
+        assert calibrate(rig, backend, out, stage=stage, figures=False, say=lambda line: None) is None
+    cal = calibrate(rig, backend, out, stage=REPEAT, figures=False, say=lambda line: None)
+    assert cal.drift is not None and list(cal.measured_stages) == ["present", "removed", REPEAT]
+    two = _rig(tmp_path, ["present", "removed"], name="sphere-two")
+    with pytest.raises(CalibrationError) as exc:
+        calibrate(two, open_backend(two, cache_dir=tmp_path), tmp_path / "two", stage=REPEAT, figures=False)
+    assert str(exc.value) == "--stage 'present_again': expected one of present, removed"

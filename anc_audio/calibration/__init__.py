@@ -54,9 +54,9 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     key = matching.rig_key(rig)
     out = Path(out)
     say = say or print
-    names = stage_names(rig.calibration.stages)
-    if stage is not None and stage not in names:
-        raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(names)}")
+    wanted = stage_names(rig.calibration.stages)
+    if stage is not None and stage not in wanted:
+        raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(wanted)}")
     store.check_out(out)
     have = {}
     if stage is not None and (out / "calibration.yaml").exists():
@@ -67,7 +67,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
                                    "both stages through the same backend")
         have = store.load_stages(out, [n for n in meta.get("stages", []) if n != stage])
     m = Measurement(rig, backend, prompt or (lambda msg: input(msg + " ")), progress)
-    names = names if stage is None else (stage,)
+    names = wanted if stage is None else (stage,)
     for line in store.clean_leftovers(out):
         say(line)
     need = len(names) * m.planned_bytes() + store.planned_bytes(have) + store.carried_bytes(out)
@@ -79,7 +79,7 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     m.finish()
     stages = {**have, **measured}
     cal = None
-    if all(n in stages for n in names):
+    if all(n in stages for n in wanted):
         cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
                                 temperature_c=measured_at(rig, backend, temperature_c), again=stages.get(REPEAT))
         if cal.drift is not None and cal.drift.warning:
