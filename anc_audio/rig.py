@@ -108,7 +108,6 @@ class CalibrationSettings:
     stages: tuple = ("present", "removed")  # or A-B-A: ("present", "removed", "present"), the first measured again
 
 
-
 @dataclass(frozen=True)
 class Primary:
     """The primary (noise) source of a simulated rig."""

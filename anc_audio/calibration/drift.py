@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..rig import speed_of_sound
-from .measure import REPEAT  # noqa: F401 - the stored name of the repeated first stage, read from here too
+from .measure import REPEAT  # the stored name of the repeated first stage
 
 MOVED_FRACTION = 0.01  # a mic whose repeat differs by more than this of its field, past the air and its gain
 WARN_FRACTION = 0.25  # warn when the repeat differs by this fraction of the scattered field or more
@@ -81,6 +81,15 @@ class Drift:
                 "scattered_fraction": self.scattered_fraction, "temperature_fitted_c": self.temperature_fitted_c,
                 "per_mic_db": list(self.per_mic_db), "per_mic_deg": list(self.per_mic_deg),
                 "moved_mics": list(self.moved_mics), "warning": self.warning}
+
+
+def formed(key, stages, temperature_c=None):
+    """(the stages G, H_i and H_p are identified from, the stages as measured or None, the Drift or None) of a
+    calibration's measured `stages`: A-B-A's three formed by :func:`combine`, two passed through."""
+    if REPEAT not in stages:
+        return {"present": stages["present"], "removed": stages["removed"]}, None, None
+    present, removed, report = combine(key, stages["present"], stages["removed"], stages[REPEAT], temperature_c)
+    return {"present": present, "removed": removed}, dict(stages), report
 
 
 def combine(key, present, removed, again, temperature_c=None):

@@ -53,12 +53,11 @@ def from_stages(key, present, removed, lam=None, temperature_c=None, again=None)
     again : Stage, optional
         The present stage measured again after the removed one.
     """
-    measured = report = None
-    if again is not None:
-        from .drift import REPEAT, combine
+    from .drift import REPEAT, formed
 
-        measured = {"present": present, "removed": removed, REPEAT: again}
-        present, removed, report = combine(key, present, removed, again, temperature_c)
+    stages, measured, report = formed(key, {"present": present, "removed": removed,
+                                            **({} if again is None else {REPEAT: again})}, temperature_c)
+    present, removed = stages["present"], stages["removed"]
     ch, ctl = key["channels"], key["control"]
     lam = key["calibration"]["lam"] if lam is None else lam
     n_i, A = len(ch["inner"]), len(ch["actuators"])

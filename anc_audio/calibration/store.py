@@ -31,11 +31,10 @@ from ..files import MB, pid_alive, plain, short
 from ..signals import Held
 from .matching import check_rig, key_hash
 from .measure import REPEAT, STAGES, Stage, stage_names
-
-ALL_STAGES = STAGES + (REPEAT,)  # A-B-A's repeat is stored beside the two
 from .result import Calibration
 
 VERSION = 1
+ALL_STAGES = STAGES + (REPEAT,)  # A-B-A's repeat is stored beside the two
 
 
 # ---------------------------------------------------------------- files
@@ -420,14 +419,9 @@ def load(folder, rig, backend=None):
                 PATHS_HINT.format(folder=folder))
     firs = {k: Fir(float(z[f"{k}:rate_hz"]), z[f"{k}:delay"], z[f"{k}:taps"], error=z[f"{k}:error"])
             for k in kinds}
-    measured = drift = None
-    if REPEAT in stages:  # A-B-A: the paths were identified from the stages formed against the drift
-        from .drift import combine
+    from .drift import formed
 
-        measured = stages
-        present, removed, drift = combine(meta["rig"], stages["present"], stages["removed"], stages[REPEAT],
-                                          meta.get("temperature_c"))
-        stages = {"present": present, "removed": removed}
+    stages, measured, drift = formed(meta["rig"], stages, meta.get("temperature_c"))
     cal = Calibration(rig=meta["rig"], stages=stages, lam_method=meta["lambda"]["method"],
                       frequencies=z["frequencies"], G=z["G"], H_i=z["H_i"], H_p=z["H_p"], H=z["H"],
                       lam=z["lam"], lam_relative=z["lam_relative"], condition=z["condition"], firs=firs,
