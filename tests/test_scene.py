@@ -183,6 +183,13 @@ def _first_job_quick_then_held(args):
     return [(np.zeros((1, 1)), np.zeros((1, 1)), 0) for _ in freqs]
 
 
+def _default_signals():
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def test_ctrl_c_in_a_scene_stops_its_pool_at_once(tmp_path, monkeypatch):
     """Ctrl+C while a scene's pool holds jobs: the pool's workers are terminated in their jobs and the queued
     jobs cancelled (an executor's shutdown alone waited for every job handed out: minutes of BEM), and the
@@ -203,7 +210,10 @@ def test_ctrl_c_in_a_scene_stops_its_pool_at_once(tmp_path, monkeypatch):
             workers.extend((self._processes or {}).values())
             super().shutdown(*args, **kwargs)
 
-    monkeypatch.setattr(scene, "process_pool", lambda: Pool(2, mp_context=multiprocessing.get_context("fork")))
+    # forked from this process, the workers would inherit a signal handler another test left in it; a scene's
+    # own come from a fork server, with Python's defaults: so do these
+    monkeypatch.setattr(scene, "process_pool", lambda: Pool(2, mp_context=multiprocessing.get_context("fork"),
+                                                            initializer=_default_signals))
     monkeypatch.setattr(scene, "_transfers_job", _first_job_quick_then_held)
     freqs = np.array([120.0, 200.0, 300.0, 400.0, 600.0])  # five meshes: five jobs, two held in the workers
     assert len(scene.plan(box, freqs)) == 5
@@ -225,6 +235,8 @@ def test_ctrl_c_in_a_scene_stops_its_pool_at_once(tmp_path, monkeypatch):
         t.join(120)  # the held jobs wait an hour: only a stopped pool lets compute end within this
         assert not t.is_alive(), "compute waited for its pool's jobs after Ctrl+C"
         assert len(caught) == 1 and type(caught[0]) is KeyboardInterrupt
+        for w in workers:  # (a worker still starting when the pool was stopped ends a moment later)
+            w.join(10)
         assert len(workers) == 2 and not any(w.is_alive() for w in workers)
     finally:
         (tmp_path / "release").touch()
