@@ -26,13 +26,14 @@ from anc_audio.cli import load_rig
 
 
 def _old_job(args):
-    """Today's method before the fused assembly: one frequency, bempp-cl's weak forms."""
+    """Today's method before the fused assembly: one frequency, bempp-cl's weak forms, over a floor the whole
+    mesh (the body and its image) without its mirror symmetry."""
     spec, f = args
     pts = np.asarray(spec.receivers, float)
     verts, elems, order, fixed = scene.bem_mesh(spec, f, pts)
     k = 2 * np.pi * f / spec.speed_of_sound
     body = scene.Scatterer(spec, f, pts, bem.BemSolver(verts, elems, k, potential_order=order, floor=spec.floor,
-                                                       assembly="bempp", fixed=fixed))
+                                                       assembly="bempp", fixed=fixed, symmetric=False))
     return np.add(*body.fields(pts, spec.sources))
 
 

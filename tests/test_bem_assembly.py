@@ -34,6 +34,39 @@ def test_the_fused_assembly_is_bempps_weak_form(coupling):
             assert err < 1e-12, (name, j, err)
 
 
+def test_the_even_part_over_a_floor_is_assembled_alike_by_both():
+    """Over a floor the fused assembly integrates the upper half's test elements only and folds each column with
+    its mirror's: the same matrices as bempp-cl's whole operators reduced alike, to rounding. A resting body's
+    functions on the floor live on both halves: bempp-cl's row of one is its integral over both, halved, which
+    is the upper half's only to the symmetry of its singular rules (they follow an element's vertex order,
+    which the image reverses)."""
+    floor = Floor(0.0)
+    ks = 2 * np.pi * np.array([190.0, 260.0]) / C
+    resting = bem.with_image(*bem.box_mesh((0.4, 0.3, 0.2), 0.11, center=(0.0, 0.0, 0.1)), floor)
+    clear = bem.with_image(*bem.sphere_mesh(0.2, 0.12, center=(0.1, 0.0, 0.35)), floor)
+    for name, (verts, elems) in {"resting": resting, "clear": clear}.items():
+        _, space = bem.p1_space(verts, elems)
+        mirror = bem.floor_mirror(space, floor)
+        on_floor = int(np.sum(mirror.images == mirror.rows))
+        assert (on_floor > 0) == (name == "resting")
+        assert 2 * len(mirror.rows) - on_floor == space.global_dof_count  # each dof above the floor and its image
+        fused = bem.assemble(space, ks, mirror=mirror)
+        ref = bem.assemble(space, ks, assembly="bempp", mirror=mirror)
+        assert fused.shape == (len(ks), len(mirror.rows), len(mirror.rows))
+        on = mirror.images == mirror.rows
+        assert np.abs(fused - ref)[:, ~on].max() < 1e-12 * np.abs(ref).max(), name
+        if on.any():
+            assert np.abs(fused - ref)[:, on].max() < 1e-4 * np.abs(ref).max()
+
+
+def test_a_mesh_that_is_not_its_own_image_has_no_even_part():
+    verts, elems = bem.box_mesh((0.4, 0.3, 0.2), 0.12, center=(0.0, 0.0, 0.5))
+    _, space = bem.p1_space(*bem.with_image(verts, elems, Floor(0.1)))
+    with pytest.raises(ValueError, match=r"^BemSolver: the mesh is not its own image in the floor \(with_image "
+                                         r"makes one that is\)$"):
+        bem.floor_mirror(space, Floor(0.0))
+
+
 def test_unequally_spaced_wavenumbers_are_assembled_in_runs_of_equal_steps():
     verts, elems = bem.box_mesh((0.4, 0.3, 0.2), 0.12)
     _, space = bem.p1_space(verts, elems)

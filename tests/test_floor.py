@@ -101,6 +101,35 @@ def test_a_box_resting_on_the_floor_scatters_close_to_the_same_box_standing_a_li
     assert 1e-4 < diff < 0.15
 
 
+@pytest.mark.parametrize("lift", [0.0, 0.15])
+def test_the_floors_even_part_solves_the_whole_meshs_system(lift):
+    """The solution over a floor is its own mirror image: the even part's system (half the unknowns, the upper
+    half's test integrals) gives the whole mesh's surface pressures, both stages (a cabinet stays), and fields.
+    Not to rounding: bempp-cl's singular rules follow an element's vertex order, which the image reverses, so
+    the whole mesh's matrix is itself symmetric only to its quadrature (2e-5 here), far below the BEM's own
+    discretisation error (about 1e-2)."""
+    from anc_audio.acoustics import bem
+
+    body = Body("box", (0.4, 0.3, 0.25), (0.1, 0.0, FLOOR.z + 0.125 + lift), (20.0, 0.0, 0.0))
+    cabinet = Body("box", (0.15, 0.2, 0.14), (1.0, 0.3, FLOOR.z + 0.3))
+    (vb, eb), (vc, ec) = bem.body_mesh(body, 0.07), bem.body_mesh(cabinet, 0.07)
+    verts, elems, fixed = bem.with_image(np.concatenate([vb, vc]), np.concatenate([eb, ec + len(vb)]), FLOOR,
+                                         fixed=np.r_[np.zeros(len(eb), bool), np.ones(len(ec), bool)])
+    sources = (Source("point", (0.88, 0.25, FLOOR.z + 0.3)), Source("plane_wave", (-1.0, 0.0, 0.3)))
+    points = np.array([[0.5, 0.1, FLOOR.z + 0.4], [-0.6, 0.4, FLOOR.z + 0.1], [0.0, -0.9, FLOOR.z + 0.6]])
+    k = 2 * np.pi * 210.0 / C
+    whole = bem.BemSolver(verts, elems, k, floor=FLOOR, fixed=fixed, symmetric=False)
+    even = bem.BemSolver(verts, elems, k, floor=FLOOR, fixed=fixed)
+    assert whole.mirror is None  # each dof and its image, the resting body's on the floor their own:
+    assert (2 * len(even.mirror.rows) - even.space.global_dof_count > 0) == (lift == 0.0)
+    for a, b in zip(whole.surface_pressures(sources), even.surface_pressures(sources)):
+        fa, fb = whole.field(points, a), even.field(points, b)
+        assert np.abs(a - b).max() < 3e-4 * np.abs(a).max()  # 1.1e-4 measured (the resting body)
+        assert np.abs(fa - fb).max() < 3e-5 * np.abs(fa).max()  # 8.6e-6
+    mirrored = even.surface_pressure(sources)
+    np.testing.assert_array_equal(mirrored[even.mirror.images], mirrored[even.mirror.rows])
+
+
 def _rig_with(**scene_changes):
     from conftest import SPHERE_RIG
 

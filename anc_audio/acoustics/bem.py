@@ -19,6 +19,7 @@ without it.
 import contextlib
 import functools
 import io
+from collections import namedtuple
 
 import numpy as np
 from scipy.linalg import lu_factor, lu_solve
@@ -226,6 +227,41 @@ def with_image(vertices, elements, floor, tol=1e-3, fixed=None):
 # "bempp" (bempp-cl's operators, one frequency at a time: the reference it is tested and timed against).
 ASSEMBLIES = ("fused", "bempp")
 
+# The mirror symmetry of a mesh that is a body and its image in a floor (with_image), as floor_mirror finds it:
+#   tests (T,) the elements above the floor; rows (R,) the dofs of the functions that live above it (those on
+#   the floor included), ascending: the unknowns of the even part; images (R,) each one's mirror dof (itself
+#   on the floor).
+Mirror = namedtuple("Mirror", "tests rows images")
+
+
+def floor_mirror(space, floor):
+    """The mirror symmetry of a P1 space on a body and its image in `floor` (:func:`with_image`): a
+    :class:`Mirror`; ValueError when the mesh is not its own image."""
+    from scipy.spatial import cKDTree
+
+    grid = space.grid
+    verts, elems = grid.vertices.T, grid.elements.T
+    l2g = np.asarray(space.local2global)
+    where = np.empty((space.global_dof_count, 3))
+    where[l2g.ravel()] = verts[elems].reshape(-1, 3)
+    tol = 1e-9 * max(float(np.ptp(verts, axis=0).max()), 1.0)
+    distance, images = cKDTree(where).query(floor.mirror(where))
+    centroid = verts[elems].mean(axis=1)[:, 2]
+    tests = np.flatnonzero(centroid > floor.z)
+    if distance.max() > tol or 2 * len(tests) != len(elems):
+        raise ValueError("BemSolver: the mesh is not its own image in the floor (with_image makes one that is)")
+    rows = np.flatnonzero(where[:, 2] >= floor.z - tol)
+    return Mirror(tests, rows, images[rows])
+
+
+def fold(matrices, mirror):
+    """The even part's matrices from the rows of the upper half's functions (..., R, N): each column summed
+    with its mirror's, (..., R, R) (a function on the floor is its own mirror)."""
+    out = matrices[..., mirror.rows].copy()
+    off = mirror.images != mirror.rows
+    out[..., off] += matrices[..., mirror.images[off]]
+    return out
+
 
 def p1_space(vertices, elements):
     """bempp-cl's grid of a triangle mesh and its continuous piecewise-linear space: (grid, space)."""
@@ -234,18 +270,30 @@ def p1_space(vertices, elements):
     return grid, bempp.function_space(grid, "P", 1)
 
 
-def assemble(space, wavenumbers, coupling=1.0, assembly="fused"):
+def assemble(space, wavenumbers, coupling=1.0, assembly="fused", mirror=None):
     """The Burton-Miller matrices of `space` at `wavenumbers`, (J, N, N) complex, by either assembly: the fused
-    one in runs of equally spaced wavenumbers, bempp-cl's one wavenumber at a time."""
+    one in runs of equally spaced wavenumbers, bempp-cl's one wavenumber at a time.
+
+    With a `mirror` (:func:`floor_mirror`), the matrices of the even part, (J, R, R): the solution of a scene
+    over a floor is its own mirror image (every source lit with its image), so the rows of the functions above
+    the floor (their test integrals over the upper half only; a function on the floor would count both halves,
+    which are equal) against the columns folded with their mirrors' (:func:`fold`) are the whole system. The
+    fused assembly then integrates the upper half's test elements only: half the work, an eighth of the LU.
+    """
     ks = np.atleast_1d(np.asarray(wavenumbers, float))
     if assembly == "bempp":
         bempp = _bempp()
         from bempp_cl.api.operators.boundary import helmholtz, sparse
 
         ident = sparse.identity(space, space, space)
-        return np.stack([np.asarray(bempp.as_matrix((0.5 * ident - helmholtz.double_layer(space, space, space, k)
-                                          + coupling * 1j / k * helmholtz.hypersingular(space, space, space, k))
-                                         .weak_form())) for k in ks])
+        out = np.stack([np.asarray(bempp.as_matrix((0.5 * ident - helmholtz.double_layer(space, space, space, k)
+                                         + coupling * 1j / k * helmholtz.hypersingular(space, space, space, k))
+                                        .weak_form())) for k in ks])
+        if mirror is None:
+            return out
+        rows = out[:, mirror.rows]
+        rows[:, mirror.images == mirror.rows] /= 2  # a function on the floor: its integral over both halves
+        return fold(rows, mirror)
     if assembly != "fused":
         raise ValueError(f"assembly must be one of {ASSEMBLIES}, not {assembly!r}")
     runs, start = [], 0
@@ -255,12 +303,14 @@ def assemble(space, wavenumbers, coupling=1.0, assembly="fused"):
             end += 1
         runs.append(np.arange(start, end))
         start = end
-    return np.concatenate([burton_miller_matrices(space, ks[run], coupling) for run in runs])
+    out = np.concatenate([burton_miller_matrices(space, ks[run], coupling, mirror) for run in runs])
+    return out if mirror is None else fold(out, mirror)
 
 
-def burton_miller_matrices(space, wavenumbers, coupling=1.0):
+def burton_miller_matrices(space, wavenumbers, coupling=1.0, mirror=None):
     """The Burton-Miller matrices 1/2 M - K + eta W (eta = coupling i / k) of a P1 space at equally spaced
-    `wavenumbers`: complex (J, N, N), bempp-cl's weak forms to rounding.
+    `wavenumbers`: complex (J, N, N), bempp-cl's weak forms to rounding. With a `mirror` (:func:`floor_mirror`)
+    only the rows of its functions, integrated over its test elements: (J, R, N).
 
     Both parts in one pass over the element pairs for every wavenumber (:mod:`.bem_kernels`): the regular part
     by bempp-cl's regular rule, the element pairs that share a vertex by its singular (Duffy) rules; the mass
@@ -286,7 +336,14 @@ def burton_miller_matrices(space, wavenumbers, coupling=1.0):
     dofs = np.asarray(space.local2global, np.int64)
     mult = np.asarray(space.local_multipliers, float)
     n = space.global_dof_count
-    out = np.zeros((len(ks), n, n), complex)
+    tests = np.arange(len(elems)) if mirror is None else np.asarray(mirror.tests, np.int64)
+    row_of = np.arange(n) if mirror is None else np.full(n, -1)  # each dof's row of the output (-1: none)
+    if mirror is not None:
+        row_of[mirror.rows] = np.arange(len(mirror.rows))
+    rows = row_of[dofs]
+    if (rows[tests] < 0).any():
+        raise ValueError("burton_miller_matrices: a test element's function has no row")
+    out = np.zeros((len(ks), n if mirror is None else len(mirror.rows), n), complex)
 
     xi, w = gauss_rule(params.quadrature.regular)  # 2 x Q, weights summing to 1/2
     phi = space.shapeset.evaluate(xi)[0].T  # Q x 3
@@ -301,7 +358,7 @@ def burton_miller_matrices(space, wavenumbers, coupling=1.0):
                     weights=w[None, :] * data.integration_elements[:, None], normals=normals, curls=curls,
                     dofs=dofs, multipliers=mult, origins=v0, jacobians=data.jacobians,
                     integration=data.integration_elements, adjacent_ptr=touching.indptr.astype(np.int64),
-                    adjacent=touching.indices.astype(np.int64), phi=phi)
+                    adjacent=touching.indices.astype(np.int64), phi=phi, tests=tests, rows=rows)
     run = Wavenumbers(float(ks[0]), float(dk), float(coupling))
     burton_miller_regular(mesh, run, out)
 
@@ -312,19 +369,26 @@ def burton_miller_matrices(space, wavenumbers, coupling=1.0):
     values = np.zeros((len(ks), 9 * pairs), complex)
     burton_miller_singular(rule, mesh, run, values)
     # each pair's (a, b) entries at its elements' local functions, as bempp-cl's assemble_singular_part numbers them
-    rows = 3 * np.repeat(singular.test_indices, 9) + np.tile(np.repeat(np.arange(3), 3), pairs)
-    cols = 3 * np.repeat(singular.trial_indices, 9) + np.tile(np.tile(np.arange(3), 3), pairs)
-    values *= mult.ravel()[rows] * mult.ravel()[cols]
+    local_rows = 3 * np.repeat(singular.test_indices, 9) + np.tile(np.repeat(np.arange(3), 3), pairs)
+    local_cols = 3 * np.repeat(singular.trial_indices, 9) + np.tile(np.tile(np.arange(3), 3), pairs)
+    values *= mult.ravel()[local_rows] * mult.ravel()[local_cols]
+    tested = np.isin(np.repeat(singular.test_indices, 9), tests)  # the pairs whose test element is integrated
     for j in range(len(ks)):
-        np.add.at(out[j], (dofs.ravel()[rows], dofs.ravel()[cols]), values[j])
+        np.add.at(out[j], (rows.ravel()[local_rows[tested]], dofs.ravel()[local_cols[tested]]), values[j, tested])
 
     # 1/2 M: on a triangle of area |T|, the integral of phi_a phi_b is |T| (1 + [a = b]) / 12
-    local = data.integration_elements[:, None, None] / 48.0 * (np.ones((3, 3)) + np.eye(3))[None]
-    local = local * mult[:, :, None] * mult[:, None, :]
+    local = data.integration_elements[tests, None, None] / 48.0 * (np.ones((3, 3)) + np.eye(3))[None]
+    local = local * mult[tests, :, None] * mult[tests, None, :]
     for a in range(3):
         for b in range(3):
-            np.add.at(out, (slice(None), dofs[:, a], dofs[:, b]), local[:, a, b])
+            np.add.at(out, (slice(None), rows[tests, a], dofs[tests, b]), local[:, a, b])
     return out
+
+
+def _space(vertices, elements, floor, symmetric):
+    """A solver's grid, space and mirror symmetry (None: without a floor, or not `symmetric`)."""
+    grid, space = p1_space(vertices, elements)
+    return grid, space, floor_mirror(space, floor) if floor is not None and symmetric else None
 
 
 def _level(elements):
@@ -375,26 +439,27 @@ class BemSolver:
     """
 
     def __init__(self, vertices, elements, k, potential_order=4, coupling=1.0, floor=None, assembly="fused",
-                 fixed=None):
-        grid, space = p1_space(vertices, elements)
-        self._setup(grid, space, k, assemble(space, [k], coupling, assembly)[0], potential_order, coupling, floor,
-                    fixed)
+                 fixed=None, symmetric=True):
+        grid, space, mirror = _space(vertices, elements, floor, symmetric)
+        self._setup(grid, space, k, assemble(space, [k], coupling, assembly, mirror)[0], potential_order, coupling,
+                    floor, fixed, mirror)
 
     @classmethod
     def at_wavenumbers(cls, vertices, elements, wavenumbers, potential_order=4, coupling=1.0, floor=None,
-                       assembly="fused", fixed=None):
+                       assembly="fused", fixed=None, symmetric=True):
         """Solvers of one mesh at several wavenumbers (a list, in their order), assembled together: the
         geometry of the mesh's element pairs computed once for all of them (:func:`burton_miller_matrices`)."""
-        grid, space = p1_space(vertices, elements)
+        grid, space, mirror = _space(vertices, elements, floor, symmetric)
         solvers = []
-        for k, matrix in zip(wavenumbers, assemble(space, wavenumbers, coupling, assembly)):
+        for k, matrix in zip(wavenumbers, assemble(space, wavenumbers, coupling, assembly, mirror)):
             solver = cls.__new__(cls)
-            solver._setup(grid, space, k, matrix, potential_order, coupling, floor, fixed)
+            solver._setup(grid, space, k, matrix, potential_order, coupling, floor, fixed, mirror)
             solvers.append(solver)
         return solvers
 
-    def _setup(self, grid, space, k, matrix, potential_order, coupling, floor, fixed):
+    def _setup(self, grid, space, k, matrix, potential_order, coupling, floor, fixed, mirror):
         self.floor = floor  # the mesh is then a body and its image (with_image), lit by each source and its image
+        self.mirror = mirror  # the floor's symmetry, when the system is the even part's (assemble)
         self.k = float(k)
         self.grid, self.space = grid, space
         self.eta = coupling * 1j / self.k
@@ -406,7 +471,8 @@ class BemSolver:
             self.kept = np.unique(l2g[~moving])
             if np.intersect1d(self.kept, l2g[moving]).size:
                 raise ValueError("BemSolver: a fixed element shares a vertex with the body's")
-            self._removed_lu = lu_factor(matrix[np.ix_(self.kept, self.kept)], check_finite=True)
+            self._kept_rows = self.kept if mirror is None else np.flatnonzero(np.isin(mirror.rows, self.kept))
+            self._removed_lu = lu_factor(matrix[np.ix_(self._kept_rows, self._kept_rows)], check_finite=True)
         self.body = bool(moving.any())  # False: the mesh is all fixed (cabinets without a body)
         self._lu = lu_factor(matrix, overwrite_a=True, check_finite=True) if self.body else None
 
@@ -427,20 +493,32 @@ class BemSolver:
         rhs = self._rhs(sources)
         removed = np.zeros_like(rhs)
         if self.kept is not None:
-            removed[self.kept] = lu_solve(self._removed_lu, rhs[self.kept])
-        return (lu_solve(self._lu, rhs) if self.body else removed), removed
+            removed[self._kept_rows] = lu_solve(self._removed_lu, rhs[self._kept_rows])
+        present = lu_solve(self._lu, rhs) if self.body else removed
+        return self._unfold(present), self._unfold(removed)
+
+    def _unfold(self, even):
+        """Every dof's coefficients from the system's unknowns (the even part's: each dof and its mirror)."""
+        if self.mirror is None:
+            return even
+        out = np.zeros((self.space.global_dof_count, even.shape[1]), complex)
+        out[self.mirror.rows] = even
+        out[self.mirror.images] = even
+        return out
 
     def _rhs(self, sources):
-        """The right-hand side u_inc + eta du_inc/dn against each P1 function, dofs x S.
+        """The right-hand side u_inc + eta du_inc/dn against each P1 function of the system (all, or the even
+        part's over the upper half), unknowns x S.
 
         By the 6-point rule, except on elements near a point source (or its image), where the incident field
         varies within the element (a driver just in front of its cabinet's face): there each element is cut in
         4^L triangles, L from the element's size over its distance, the same rule on each.
         """
         g = self.grid
-        verts, elems = g.vertices.T, g.elements.T
+        tests = slice(None) if self.mirror is None else self.mirror.tests
+        verts, elems, normals, area = g.vertices.T, g.elements.T[tests], g.normals[tests], g.volumes[tests]
         v0, v1, v2 = verts[elems[:, 0]], verts[elems[:, 1]], verts[elems[:, 2]]
-        local = self._local_rhs(v0, v1, v2, g.normals, g.volumes, sources, _QUAD_XI, _QUAD_W)
+        local = self._local_rhs(v0, v1, v2, normals, area, sources, _QUAD_XI, _QUAD_W)
         points = np.array([s.position for s in sources if s.kind == "point"], float).reshape(-1, 3)
         if self.floor is not None:
             points = np.concatenate([points, self.floor.mirror(points)])
@@ -453,10 +531,16 @@ class BemSolver:
             for level in np.unique(depth[depth > 0]):
                 near = np.flatnonzero(depth == level)
                 xi, w = _subdivided_rule(int(level))
-                local[near] = self._local_rhs(v0[near], v1[near], v2[near], g.normals[near], g.volumes[near],
-                                              sources, xi, w)
-        rhs = np.zeros((self.space.global_dof_count, len(sources)), complex)
-        np.add.at(rhs, np.asarray(self.space.local2global).ravel(), local.reshape(-1, len(sources)))
+                local[near] = self._local_rhs(v0[near], v1[near], v2[near], normals[near], area[near], sources,
+                                              xi, w)
+        l2g = np.asarray(self.space.local2global)[tests]
+        n = self.space.global_dof_count
+        if self.mirror is not None:
+            row_of = np.full(n, -1)
+            row_of[self.mirror.rows] = np.arange(len(self.mirror.rows))
+            l2g, n = row_of[l2g], len(self.mirror.rows)
+        rhs = np.zeros((n, len(sources)), complex)
+        np.add.at(rhs, l2g.ravel(), local.reshape(-1, len(sources)))
         return rhs
 
     def _local_rhs(self, v0, v1, v2, normals, area, sources, xi, w):

@@ -31,9 +31,11 @@ import numpy as np
 #   curls (E, 3, 3) the surface curl (row) of each basis function, dofs (E, 3) int, multipliers (E, 3)
 #   bempp-cl's local multipliers, origins (E, 3) the first vertex, jacobians (E, 3, 2) the edges from it,
 #   integration (E,) the integration element, adjacent_ptr / adjacent (int, CSR) the elements that share
-#   a vertex with element e, sorted, phi (Q, 3) the basis functions at the regular points;
+#   a vertex with element e, sorted, phi (Q, 3) the basis functions at the regular points, tests (T,) int the
+#   test elements whose integrals are summed (all, or the upper half of a body and its image in a floor), rows
+#   (E, 3) int the output's row of each element's functions (its dofs, or their rows among the even part's);
 Elements = namedtuple("Elements", "points weights normals curls dofs multipliers origins jacobians integration "
-                                  "adjacent_ptr adjacent phi")
+                                  "adjacent_ptr adjacent phi tests rows")
 # the wavenumbers k0 + j dk (j < the output's first dimension) and the coupling (eta = coupling i / k);
 Wavenumbers = namedtuple("Wavenumbers", "k0 dk coupling")
 # bempp-cl's singular rule, as _SingularQuadratureRuleInterfaceGalerkin.get_arrays() gives it.
@@ -62,10 +64,11 @@ def _cis(x):
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
 def burton_miller_regular(mesh, run, out):
-    """Add the regular part of -K + eta W at the wavenumbers of `run` to `out` (J, N, N) complex: every pair
-    of elements that share no vertex, by the regular rule on both (:class:`Elements`, :class:`Wavenumbers`)."""
+    """Add the regular part of -K + eta W at the wavenumbers of `run` to `out` (J, R, N) complex: every pair
+    of a test element and an element that share no vertex, by the regular rule on both (:class:`Elements`,
+    :class:`Wavenumbers`)."""
     points, weights, normals, curls = mesh.points, mesh.weights, mesh.normals, mesh.curls
-    dofs, multipliers, phi = mesh.dofs, mesh.multipliers, mesh.phi
+    dofs, multipliers, phi, tests, rows = mesh.dofs, mesh.multipliers, mesh.phi, mesh.tests, mesh.rows
     adjacent_ptr, adjacent = mesh.adjacent_ptr, mesh.adjacent
     k0, dk, coupling = run.k0, run.dk, run.coupling
     n_k = out.shape[0]
@@ -91,7 +94,8 @@ def burton_miller_regular(mesh, run, out):
     ks = np.empty(n_k)
     for j in range(n_k):
         ks[j] = k0 + j * dk
-    for e in range(n_e):
+    for i_e in range(len(tests)):
+        e = tests[i_e]
         a_lo, a_hi = adjacent_ptr[e], adjacent_ptr[e + 1]
         nxt = a_lo
         for t in range(n_e):
@@ -142,7 +146,7 @@ def burton_miller_regular(mesh, run, out):
                             lr += val_r[m] * basis[ab, m]
                             li += val_i[m] * basis[ab, m]
                         f = multipliers[e, a] * multipliers[t, b]
-                        out[j, dofs[e, a], dofs[t, b]] += f * (lr + 1j * li)
+                        out[j, rows[e, a], dofs[t, b]] += f * (lr + 1j * li)
 
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
