@@ -43,14 +43,16 @@ def test_incident_gradient_matches_finite_differences():
         assert np.allclose(g[:, :, axis], fd, rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.parametrize("center", [(0.0, 0.0, 0.0), (0.7, -0.3, 0.2)])
 @pytest.mark.parametrize("ka", [0.3, 1.0, 3.0, 8.0])
-def test_sphere_total_field_has_zero_normal_derivative_on_the_surface(ka):
+def test_sphere_total_field_has_zero_normal_derivative_on_the_surface(ka, center):
+    """Rigid: on the surface of a sphere anywhere (a plane wave's phase at its centre included)."""
     a, h = 0.5, 1e-5
     k = ka / a
     d = _unit(6)
-    p = [sphere.total((a + i * h) * d, SOURCES, k, a) for i in range(3)]
+    p = [sphere.total((a + i * h) * d + center, SOURCES, k, a, center) for i in range(3)]
     dpdr = (-3 * p[0] + 4 * p[1] - p[2]) / (2 * h)
-    q = [incident((a + i * h) * d, SOURCES, k) for i in range(3)]
+    q = [incident((a + i * h) * d + center, SOURCES, k) for i in range(3)]
     dqdr = (-3 * q[0] + 4 * q[1] - q[2]) / (2 * h)
     assert np.max(np.abs(dpdr)) < 1e-5 * np.max(np.abs(dqdr))
 

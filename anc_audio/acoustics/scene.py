@@ -67,6 +67,8 @@ class SceneSpec:
                 d[points] = np.round(np.asarray(getattr(self, points)), 9).tolist()
         d["frequencies"] = np.round(np.asarray(frequencies, float), 9).tolist()
         d["version"] = SCENE_VERSION
+        if self.solver == "series" and any(self.body.center) and any(s.kind != "point" for s in self.sources):
+            d["plane_wave_phase"] = 1  # the series missed a plane wave's phase at a sphere off the origin: stale
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=float).encode()).hexdigest()
 
 

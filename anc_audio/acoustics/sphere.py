@@ -60,6 +60,8 @@ def scattered(points, sources, k, radius, center=(0.0, 0.0, 0.0), tol=1e-12, n_m
             if n > ka + 5 and np.all(np.abs(term) <= tol * np.maximum(np.abs(total), 1e-300)):
                 break
         out[:, s] = np.conj(pref * total) * src.scale
+        if src.kind != "point":  # the series is the wave's of unit amplitude at the centre: its phase there
+            out[:, s] *= incident(c[None], [src], k)[0, 0] / src.scale
     return out
 
 
