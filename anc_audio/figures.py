@@ -217,10 +217,10 @@ def draw_rig(rig):
         extent.append(pts.reshape(-1, 3))
     elif body.shape == "box":
         extent.append(_box_edges(ax, body, "0.4"))
-    elif body.shape != "none":  # a cylinder: its BEM mesh, coarse
+    elif body.shape != "none":  # a cylinder: its BEM mesh, coarse; a mesh: its own elements
         from .acoustics.bem import body_mesh
 
-        v, e = body_mesh(body, body.radius_yz / 2)
+        v, e = body_mesh(body, np.inf if body.shape == "mesh" else body.radius_yz / 2)
         ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=e, color="0.6", alpha=0.25, edgecolor="0.45",
                         linewidth=0.3)
         extent.append(v)

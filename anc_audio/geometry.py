@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BODY_SHAPES = ("none", "sphere", "box", "cylinder")  # a rig's scene.body.shape
+BODY_SHAPES = ("none", "sphere", "box", "cylinder", "mesh")  # a rig's scene.body.shape
 ROUND_CYLINDER = "capsule"  # the Body of a cylinder with round caps (caps: round)
 
 
@@ -19,22 +19,25 @@ class Body:
 
     Parameters
     ----------
-    shape : {'none', 'sphere', 'box', 'cylinder', 'capsule'}
+    shape : {'none', 'sphere', 'box', 'cylinder', 'capsule', 'mesh'}
         A cylinder has flat caps, a capsule round ones (hemispheres); their axis is the body frame's x.
     size : tuple of float
         Box edge lengths (x, y, z) in metres in the body frame; for a sphere
         its diameter three times; for a cylinder or a capsule its length (end to end) and its diameter
-        twice.
+        twice; for a mesh its bounding box's edges.
     center : tuple of float
         Position of the centre in metres.
     rotation_deg : tuple of float
         Yaw, pitch and roll in degrees.
+    mesh : surface_mesh.SurfaceMesh, optional
+        A mesh body's surface in its body frame (its origin at `center`).
     """
 
     shape: str = "none"
     size: tuple = (0.0, 0.0, 0.0)
     center: tuple = (0.0, 0.0, 0.0)
     rotation_deg: tuple = (0.0, 0.0, 0.0)
+    mesh: object = None
 
     @property
     def radius(self):
@@ -56,6 +59,8 @@ class Body:
             return np.full(len(local), np.inf)
         if self.shape == "sphere":
             return np.linalg.norm(local, axis=1) - self.radius
+        if self.shape == "mesh":
+            return self.mesh.distance(local)
         if self.shape == ROUND_CYLINDER:  # the distance to its axis segment, less the radius
             half = 0.5 * self.size[0] - self.radius_yz
             nearest = np.column_stack([np.clip(local[:, 0], -half, half), np.zeros((len(local), 2))])
@@ -78,6 +83,8 @@ class Body:
         """Surface area in m^2."""
         if self.shape == "sphere":
             return 4 * np.pi * self.radius ** 2
+        if self.shape == "mesh":
+            return self.mesh.area()
         if self.shape in ("cylinder", ROUND_CYLINDER):
             r, length = self.radius_yz, self.size[0]
             return 2 * np.pi * r * length + 2 * np.pi * r ** 2 if self.shape == "cylinder" else \
@@ -85,13 +92,14 @@ class Body:
         a, b, c = self.size
         return 2 * (a * b + b * c + a * c)
 
-
     def lowest_z(self):
         """Height of the body's lowest point in metres (+inf without a body)."""
         if self.shape == "none":
             return np.inf
         if self.shape == "sphere":
             return self.center[2] - self.radius
+        if self.shape == "mesh":
+            return float(self.mesh.placed(self.center, self.rotation())[:, 2].min())
         up = self.rotation()[2]  # the body frame's axes' heights
         if self.shape == "cylinder":
             return self.center[2] - 0.5 * self.size[0] * abs(up[0]) - self.radius_yz * float(np.hypot(up[1], up[2]))

@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 
+from . import mesh_files
 from ._schema import ranges
 from .acoustics import cabinets
 from .acoustics.scene import spec_from_rig
@@ -39,6 +40,9 @@ def check_summary(rig):
     out["speed_of_sound"] = sc.speed_of_sound
     out["body"] = {"shape": b.shape, "size": list(b.size), "center": list(b.center),
                    "rotation_deg": list(b.rotation_deg)}
+    if b.shape == "mesh":
+        out["body"]["mesh"] = {"file": b.mesh.name, "elements": len(b.mesh.faces), "digest": b.mesh.digest,
+                               "notes": mesh_notes(sc)}
     out["positions"] = {
         "inner": sc.inner.tolist(), "outer": sc.outer.tolist(), "actuators": sc.actuators.tolist(),
         "primary": {"point": list(pr.position)} if pr.kind == "point" else {"plane_wave_from": list(pr.direction)},
@@ -48,6 +52,16 @@ def check_summary(rig):
     out["min_distance_to_body_m"] = {g: float(np.min(b.distance(getattr(sc, g)))) if b.shape != "none" else None
                                      for g in ("inner", "outer", "actuators")}
     return out
+
+
+def mesh_notes(scene):
+    """What reading a mesh body's file did, and what the scene's band does to its elements: lines naming the
+    file ([] for another body)."""
+    body = scene.body
+    if body.shape != "mesh":
+        return []
+    cut = mesh_files.refinement(body.mesh, scene.band_hz[1], scene.speed_of_sound, scene.elements_per_wavelength)
+    return list(body.mesh.notes) + ([cut] if cut else [])
 
 
 def _to_decide(rig):
@@ -90,8 +104,11 @@ def print_check(rig, summary):
     console.print(f"reference: {source}")
     if rig.scene is not None:
         sc = rig.scene
-        console.print(f"body {sc.body.shape} {tuple(sc.body.size)} m, c = {sc.speed_of_sound:.1f} m/s, "
+        size = " x ".join(f"{v:.4g}" for v in sc.body.size)
+        console.print(f"body {sc.body.shape} {size} m, c = {sc.speed_of_sound:.1f} m/s, "
                       f"primary {sc.primary.kind}, solver {summary['solver']}")
+        for line in mesh_notes(sc):
+            console.print(line, markup=False, highlight=False)
         held = [(name, tuple(float(v) for v in c.size)) for name, c in (("loudspeakers", sc.cabinets),
                                                                          ("the primary", sc.primary_cabinet)) if c]
         if held:

@@ -13,14 +13,17 @@ import hashlib
 import json
 import re
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from . import geometry
+from . import geometry, mesh_files
 from .acoustics import cabinets
 from ._schema import Reader, read_yaml
 from .dsp import PASS_FRACTION
+from .errors import RigError
 from .geometry import Body
+from .surface_mesh import SurfaceMesh
 
 BACKENDS = ("sim", "soundcard")
 NAME_PATTERN = re.compile(r"[A-Za-z0-9._-]+")  # a rig's name is a folder name: calibrate/NAME, runs/NAME-...
@@ -206,9 +209,21 @@ class Rig:
         for key in ("floor", "loudspeaker", "between_stages", "cabinets", "primary_cabinet"):
             if d["scene"] is not None and d["scene"][key] is None:
                 del d["scene"][key]
+        if d["scene"] is not None:
+            d["scene"]["body"] = body_key(d["scene"]["body"])
         if tuple(d["calibration"]["stages"]) == CalibrationSettings.stages:
             del d["calibration"]["stages"]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
+def body_key(body):
+    """A body's plain data (:func:`to_dict`'s) as a hash takes it: a mesh body by its content (the digest), not
+    its file; another body without the key (so that it keeps the hash it had before meshes)."""
+    out = dict(body)
+    mesh = out.pop("mesh", None)
+    if mesh is not None:
+        out["mesh"] = mesh["digest"]
+    return out
 
 
 def speed_of_sound(temperature_c):
@@ -224,6 +239,8 @@ def to_dict(rig, path=True):
             return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
         if isinstance(v, np.ndarray):
             return v.tolist()
+        if isinstance(v, SurfaceMesh):
+            return {"file": v.name, "digest": v.digest, "elements": len(v.faces), "notes": list(v.notes)}
         if isinstance(v, tuple):
             return [plain(x) for x in v]
         return v
@@ -641,6 +658,11 @@ def _scene(r, data, channels):
         loudspeaker=driver, between_stages=drift, **boxes, **positions)
     if boxes["cabinets"] is not None or boxes["primary_cabinet"] is not None:
         _check_cabinets(r, scene)
+    if body.shape == "mesh":
+        try:
+            mesh_files.refinement(body.mesh, band[1], scene.speed_of_sound, scene.elements_per_wavelength)
+        except RigError as exc:
+            r.fail("scene.body.file", str(exc))
     return scene
 
 
@@ -736,14 +758,15 @@ def _check_above(r, floor, body, positions, primary, reference_mic):
             r.fail(key, f"position {_fmt(p)} m is below the floor (scene.floor.z = {floor.z:g} m)")
 
 
-BODY_KEYS = {"none": (), "sphere": ("radius",), "box": ("size",), "cylinder": ("radius", "length", "caps")}
+BODY_KEYS = {"none": (), "sphere": ("radius",), "box": ("size",), "cylinder": ("radius", "length", "caps"),
+             "mesh": ("file", "units")}
 
 
 def _body(r, data):
     d = r.mapping(data or {"shape": "none"}, "scene.body", required=("shape",),
-                  optional=("size", "radius", "length", "caps", "center", "rotation_deg"))
+                  optional=("size", "radius", "length", "caps", "file", "units", "center", "rotation_deg"))
     shape = r.choice(d["shape"], "scene.body.shape", geometry.BODY_SHAPES)
-    for key in ("size", "radius", "length", "caps"):
+    for key in ("size", "radius", "length", "caps", "file", "units"):
         if key in d and key not in BODY_KEYS[shape]:
             takes = ", ".join(BODY_KEYS[shape]) or "no size"
             r.fail(f"scene.body.{key}", f"a {shape} takes {takes}, not {key}")
@@ -753,6 +776,19 @@ def _body(r, data):
         tuple(r.vector(rot, "scene.body.rotation_deg", "deg", length=3))
     if shape == "none":
         return Body("none", (0.0, 0.0, 0.0), center, rot)
+    if shape == "mesh":  # its file's origin at the centre
+        if not d.get("file"):
+            r.fail("scene.body.file", "a mesh body needs its file (STL, OBJ, PLY or gmsh .msh), relative to the rig "
+                                      "file")
+        path = Path(r.string(d["file"], "scene.body.file")).expanduser()
+        units = r.choice(d.get("units", "m"), "scene.body.units", tuple(mesh_files.UNITS))
+        if not path.is_absolute() and Path(r.source).parent.is_dir():
+            path = Path(r.source).parent / path
+        try:
+            mesh = mesh_files.read(path, units)
+        except RigError as exc:
+            r.fail("scene.body.file", str(exc))
+        return Body("mesh", tuple(float(v) for v in mesh.extents()), center, rot, mesh)
     if shape in ("sphere", "cylinder"):
         radius = r.number(d.get("radius"), "scene.body.radius", "m", low=0.0, open_low=True)
     if shape == "sphere":

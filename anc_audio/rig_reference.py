@@ -90,13 +90,17 @@ MEANINGS = {
                                   "the simulator's air; else unknown"),
     "scene": "the physics of a simulated rig: required for `sim`; optional on hardware, for `study`",
     "scene.body": ("the rigid body", "none"),
-    "scene.body.shape": "`none`, `sphere`, `box` or `cylinder`",
+    "scene.body.shape": "`none`, `sphere`, `box`, `cylinder` or `mesh` (a closed surface read from a file)",
     "scene.body.size": ("edge lengths [x, y, z] in the body frame (a box)", "required for a box"),
     "scene.body.radius": ("radius (a sphere, a cylinder)", "required for a sphere or a cylinder"),
     "scene.body.length": ("a cylinder's length, end to end (its round caps included); its axis is x before the "
                           "rotation", "required for a cylinder"),
     "scene.body.caps": "a cylinder's ends: `flat`, or `round` (hemispheres)",
-    "scene.body.center": "centre",
+    "scene.body.file": ("a mesh body's file: STL (ASCII or binary), OBJ, PLY or gmsh .msh, relative to the rig "
+                        "file; checked before any solve (closed, a 2-manifold, consistent winding; what is mended "
+                        "is said by `check`); the extra `mesh`", "required for a mesh"),
+    "scene.body.units": ("a mesh file's units: `m`, `cm`, `mm` or `in`", "m"),
+    "scene.body.center": "centre (a mesh: where its file's origin goes)",
     "scene.body.rotation_deg": "yaw, or [yaw, pitch, roll] (intrinsic z-y'-x'')",
     "scene.inner": "positions of the inner mics, one per channel: a list of points [x, y, z] and generators, "
                    "or one generator",
@@ -306,6 +310,11 @@ def _examples():
     cylinder["scene"].update(cabinets={"size": [0.1, 0.15, 0.12]}, primary_cabinet={"size": [0.2, 0.3, 0.25]})
     flat = _minimal("sim")
     flat["scene"]["body"] = {"shape": "cylinder", "radius": 0.1, "length": 0.5}
+    from .bundled import rigs_dir
+
+    mesh = _minimal("sim")  # the hull-model rig's hull (1.07 m along x, 0.13 m across)
+    mesh["scene"]["body"] = {"shape": "mesh", "file": str(rigs_dir() / "meshes" / "suboff-1to4.stl"), "units": "mm"}
+    mesh["scene"]["inner"] = [[0, 0.5, 0], [0.2, 0.5, 0]]
     defaults = _minimal("sim")  # generators and a plane wave with their optional keys left out
     defaults["scene"].update(body={"shape": "box", "size": [0.4, 0.3, 0.2]},
                              inner={"contour": {"offset": 0.1, "count": 2}},
@@ -313,7 +322,7 @@ def _examples():
                              outer={"arc": {"radius": 2.0, "count": 1}}, primary={"plane_wave": {}})
     defaults["channels"].update(actuators=["1-8"], primary=9)
     defaults["control"] = {"frequency_hz": [140, 280], "step": 0.1, "leakage": 0.0}
-    return [_minimal("sim"), _minimal("soundcard"), sphere, box, cylinder, flat, defaults]
+    return [_minimal("sim"), _minimal("soundcard"), sphere, box, cylinder, flat, mesh, defaults]
 
 
 def schema():

@@ -25,7 +25,8 @@ def test_the_package_list_names_every_package_and_the_rigs():
                                   if p.parent != ROOT / "anc_audio" else "")
                    for p in (ROOT / "anc_audio").rglob("__init__.py"))
     assert sorted(listed) == sorted(found + ["anc_audio.rigs"])
-    assert '"anc_audio.rigs" = "rigs"' in text and '"anc_audio.rigs" = ["*.yaml", "cache/*.npz"]' in text
+    assert '"anc_audio.rigs" = "rigs"' in text
+    assert '"anc_audio.rigs" = ["*.yaml", "cache/*.npz", "meshes/*.stl"]' in text
 
 
 def test_a_plain_install_finds_its_rigs_and_the_shipped_scene_from_another_folder(tmp_path):
@@ -44,6 +45,9 @@ def test_a_plain_install_finds_its_rigs_and_the_shipped_scene_from_another_folde
     assert check.returncode == 0, check.stdout + check.stderr
     assert check.stdout.splitlines()[0].startswith(str(site / "anc_audio"))  # the installed copy, not this one
     assert "paper-config3" in check.stdout
+    hull = subprocess.run([sys.executable, "-c", code, "check", "hull-model"], cwd=elsewhere, env=env,
+                          capture_output=True, text=True)  # its mesh file is package data too
+    assert hull.returncode == 0 and "rig OK" in hull.stdout, hull.stdout + hull.stderr
     sc = subprocess.run([sys.executable, "-c", code, "scene", "paper-config3"], cwd=elsewhere, env=env,
                         capture_output=True, text=True)
     assert sc.returncode == 0, sc.stdout + sc.stderr
@@ -75,3 +79,11 @@ def test_a_missing_extra_is_named_in_one_line(monkeypatch):
                                          r"install 'anc-audio\[bem\]' \(bempp-cl; "):
         bem._bempp()
     assert "pip install 'anc-audio[jack]'" in jack_sim.INSTALL_JACK
+    from anc_audio import mesh_files
+    from anc_audio.errors import RigError
+
+    stl = bundled.rigs_dir() / "meshes" / "suboff-1to4.stl"
+    monkeypatch.setitem(sys.modules, "trimesh", None)
+    with pytest.raises(RigError, match=r"^" + re.escape(f"{stl}: reading a mesh needs the extra 'mesh': pip install "
+                                                        f"'anc-audio[mesh]' (")):
+        mesh_files.read(stl, "mm")

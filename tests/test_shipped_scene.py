@@ -1,4 +1,4 @@
-"""The scene cache shipped for paper-config3 is what the code computes today."""
+"""The scene caches shipped with the bundled rigs are what the code computes today."""
 
 from pathlib import Path
 
@@ -60,3 +60,19 @@ def test_paper_labs_scene_and_its_knocked_mics_are_shipped_and_are_what_the_code
     assert np.allclose(removed, shipped.removed[i], rtol=1e-7, atol=1e-12)
     assert not np.allclose(knocked.present[i], shipped.present[i], rtol=1e-4, atol=0)  # a knock of up to 1 mm
     assert np.allclose(knocked.present[i], shipped.present[i], rtol=0.05, atol=0)
+
+
+def test_the_hull_models_scene_is_shipped_and_is_what_the_code_computes_from_its_mesh_file():
+    """hull-model's body is a binary STL in millimetres (rigs/meshes/suboff-1to4.stl, 2112 triangles): its
+    shipped scene matches a recomputation at the control tone, the BEM on the file's own elements."""
+    r = rig.load(RIG.with_name("hull-model.yaml"))
+    assert r.scene.body.shape == "mesh" and len(r.scene.body.mesh.faces) == 2112
+    spec = scene.spec_from_rig(r)
+    freqs = scene.frequency_grid(r.scene.band_hz, r.scene.frequency_step_hz)
+    shipped = scene.cached(spec, freqs, scene.default_cache_dir(r), r.name)
+    assert shipped is not None, "run `anc-audio scene hull-model` and commit rigs/cache"
+    i = int(np.argmin(np.abs(freqs - r.control.frequency_hz)))
+    present, removed, elements = scene.transfer_at(spec, freqs[i])
+    assert elements == shipped.elements[i] == 2112
+    assert np.allclose(present, shipped.present[i], rtol=1e-7, atol=1e-12)
+    assert np.allclose(removed, shipped.removed[i], rtol=1e-12, atol=0)

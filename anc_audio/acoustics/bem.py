@@ -26,6 +26,7 @@ from scipy.linalg import lu_factor, lu_solve
 
 from ..errors import SceneError
 from ..geometry import ROUND_CYLINDER
+from ..surface_mesh import subdivided
 from .sources import incident, incident_gradient
 
 # Symmetric 6-point Gauss rule on the reference triangle (degree 4), weights summing to 1.
@@ -183,8 +184,8 @@ def sphere_mesh(radius, h, center=(0.0, 0.0, 0.0)):
 
 
 def body_mesh(body, h):
-    """The outward triangle mesh of a :class:`~anc_audio.geometry.Body` (box, sphere, cylinder, capsule) with
-    elements of about `h` metres, placed and rotated: (vertices, elements)."""
+    """The outward triangle mesh of a :class:`~anc_audio.geometry.Body` (box, sphere, cylinder, capsule, mesh)
+    with elements of about `h` metres (a mesh's own, or smaller), placed and rotated: (vertices, elements)."""
     if body.shape == "box":
         return box_mesh(body.size, h, body.center, body.rotation())
     if body.shape in ("cylinder", ROUND_CYLINDER):
@@ -192,6 +193,8 @@ def body_mesh(body, h):
                              body.rotation())
     if body.shape == "sphere":
         return sphere_mesh(body.radius, h, body.center)
+    if body.shape == "mesh":  # its own elements, each cut in m^2 where they are longer than h
+        return subdivided(body.mesh.placed(body.center, body.rotation()), body.mesh.faces, body.mesh.cuts(h))
     raise ValueError(f"no mesh for a body of shape {body.shape!r}")
 
 

@@ -81,11 +81,35 @@ def apart_from_body(box, body, clearance=CLEARANCE_M):
         return boxes_apart(body, box, clearance)
     if body.shape == "sphere":
         return float(box.distance(np.asarray(body.center, float)[None])[0]) > body.radius + clearance
+    if body.shape == "mesh":
+        return mesh_apart(box, body, clearance)
     from .bem import body_mesh
 
     surface = body_mesh(body, SAMPLING_M)[0]
     own = body_mesh(box, SAMPLING_M)[0]
     return bool(box.distance(surface).min() > clearance and body.distance(own).min() > clearance)
+
+
+def mesh_apart(box, body, clearance=CLEARANCE_M):
+    """Whether a box is more than `clearance` from a mesh body: no triangle of it meets the box grown by
+    `clearance` (the separating axis test of a triangle and a box: the box's 3 face normals, the triangle's, and
+    the 9 cross products of their edges), and the box is not inside it."""
+    rotation = box.rotation()
+    half = 0.5 * np.asarray(box.size) + clearance
+    tri = (body.mesh.placed(body.center, body.rotation())[body.mesh.faces] - np.asarray(box.center)) @ rotation
+    edges = tri[:, [1, 2, 0]] - tri  # F x 3 edges x 3 in the box's frame
+    axes = [np.broadcast_to(np.eye(3)[i], (len(tri), 3)) for i in range(3)]
+    axes.append(np.cross(edges[:, 0], edges[:, 1]))
+    axes += [np.cross(np.eye(3)[i], edges[:, j]) for i in range(3) for j in range(3)]
+    touching = np.ones(len(tri), bool)
+    for axis in axes:
+        reach = np.abs(axis) @ half  # the box's half extent along each triangle's axis
+        along = np.einsum("fvi,fi->fv", tri, axis)
+        degenerate = np.einsum("fi,fi->f", axis, axis) < 1e-24  # a parallel edge: the face normals cover it
+        touching &= degenerate | ((along.min(axis=1) <= reach) & (along.max(axis=1) >= -reach))
+    if touching.any():
+        return False
+    return bool(body.mesh.winding_number(body.to_body_frame(np.asarray(box.center, float)[None]))[0] < 0.5)
 
 
 def collisions(scene, points):

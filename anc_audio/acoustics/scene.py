@@ -65,6 +65,11 @@ class SceneSpec:
         for points in ("receivers", "mesh_receivers"):
             if points in d:
                 d[points] = np.round(np.asarray(getattr(self, points)), 9).tolist()
+        for body, plain in zip((self.body, *self.cabinets), (d["body"], *d.get("cabinets", ()))):
+            if body.mesh is None:  # a body without a mesh keeps its key
+                del plain["mesh"]
+            else:  # a mesh body by its content
+                plain["mesh"] = body.mesh.digest
         d["frequencies"] = np.round(np.asarray(frequencies, float), 9).tolist()
         d["version"] = SCENE_VERSION
         if self.solver == "series" and any(self.body.center) and any(s.kind != "point" for s in self.sources):

@@ -3,7 +3,7 @@ that refuses a rig that differs from them, naming the first key that does."""
 
 from ..errors import CalibrationError
 from ..files import plain, short
-from ..rig import to_dict
+from ..rig import body_key, to_dict
 
 
 # Keys added after calibrations were written, and their defaults: at its default such a key is left out of the
@@ -24,7 +24,7 @@ def rig_key(rig):
                                                        "tones", "track_hz")},
            "calibration": {k: v for k, v in d["calibration"].items() if k != "temperature_c"}}
     if d["scene"] is not None:
-        key["scene"] = d["scene"]
+        key["scene"] = dict(d["scene"], body=body_key(d["scene"]["body"]))
     for (section, name), default in ADDED_KEYS.items():
         if section in key and key[section].get(name) == default:
             key[section] = {k: v for k, v in key[section].items() if k != name}
