@@ -47,6 +47,10 @@ def read(path, units="m"):
     def where(points):
         return "(" + ", ".join(f"{v / scale:.4g}" for v in points) + f") {units}"
 
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        fail(f"{int(bad.sum())} vertices with coordinates that are not numbers (NaN or infinite), the first "
+             f"vertex {int(np.flatnonzero(bad)[0])}")
     extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
     if not len(faces) or extent == 0.0:
         fail("no triangles with any extent: a body's closed surface is needed")
@@ -90,6 +94,10 @@ def read(path, units="m"):
              f"from {where(vertices[undirected[same[0]]][0])} to {where(vertices[undirected[same[0]]][1])}: "
              f"re-export it with consistent normals")
 
+    bow_ties = _bow_ties(faces, index)
+    if bow_ties.size:
+        fail(f"not a 2-manifold: {bow_ties.size} vertices where surfaces touch only at a point, the first at "
+             f"{where(vertices[bow_ties[0]])}")
     bodies = _components(faces, len(vertices))
     if bodies.max() > 0:
         notes.append(f"{name}: {bodies.max() + 1} separate bodies (they scatter together)")
@@ -155,6 +163,31 @@ def _raw(path):
     except Exception as exc:  # the readers raise what their parsers do
         raise RigError(f"{path}: not a readable {suffix[1:].upper()} file ({type(exc).__name__}: "
                        f"{str(exc).splitlines()[0] if str(exc) else 'no detail'})") from None
+
+
+def _wedges(faces, index):
+    """Each corner of each face (a wedge, numbered 3 face + corner) joined to the corner of the same vertex in
+    the face across each of its two edges (a consistently wound closed mesh: each edge once each way): the
+    connected components' labels, one per wedge. A vertex whose wedges fall in more than one component is where
+    separate sheets of surface touch."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(faces)
+    order = np.argsort(index, kind="stable")  # the two directed edges of each undirected one, side by side
+    first, second = order[0::2], order[1::2]
+    f1, k1, f2, k2 = first % n, first // n, second % n, second // n  # face, and the block = the start corner
+    # first runs a -> b from corner k1 of f1; second runs b -> a from corner k2 of f2
+    rows = np.concatenate([3 * f1 + k1, 3 * f1 + (k1 + 1) % 3])
+    cols = np.concatenate([3 * f2 + (k2 + 1) % 3, 3 * f2 + k2])
+    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(3 * n, 3 * n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _bow_ties(faces, index):
+    """The vertices with more than one fan of faces (one each on a 2-manifold)."""
+    pairs = np.unique(np.stack([faces.ravel(), _wedges(faces, index)], axis=1), axis=0)
+    return np.flatnonzero(np.bincount(pairs[:, 0]) > 1)
 
 
 def _components(faces, n_vertices):

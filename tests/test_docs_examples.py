@@ -46,6 +46,7 @@ RUN_BY = {  # the command as a page shows it -> the test that runs it (on the si
 MEASURED = {  # a validation figure's provenance: run for the page that reports it (BEM, minutes to hours)
     "anc-audio study paper-config1 --inner-subset 28": "docs/validation.md",
     "anc-audio study paper-config2 paper-config3": "docs/validation.md",
+    "anc-audio scene paper-lab": "docs/design.md",  # the floor's even part's time
     "anc-audio scene hull-model": "docs/rig-files.md",  # the bundled mesh body's figures
     "anc-audio study hull-model": "docs/rig-files.md",
     "anc-audio calibrate hull-model": "docs/rig-files.md",

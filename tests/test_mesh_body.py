@@ -36,6 +36,11 @@ def _touching_boxes():
     return np.concatenate([v, v + [0.4, 0.3, 0.0]]), np.concatenate([f, f + len(v)])  # one edge shared
 
 
+def _corner_to_corner():
+    v, f = _box()
+    return np.concatenate([v, v + SIZE]), np.concatenate([f, f + len(v)])  # they touch at (0.2, 0.15, 0.1) only
+
+
 def _pillow():
     return np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.3, 0.0]]), np.array([[0, 1, 2], [0, 2, 1]])
 
@@ -50,6 +55,11 @@ REFUSED = {
     "winding": (lambda: (_box()[0], np.concatenate([_box()[1][:1, ::-1], _box()[1][1:]])), "box.ply", "m",
                 "inconsistent winding: 3 edges traversed the same way by both their faces, the first from "
                 "(-0.2, -0.15, -0.1) m to (-0.2, -0.05, -0.1) m: re-export it with consistent normals"),
+    "bow tie": (_corner_to_corner, "boxes.stl", "m",
+                "not a 2-manifold: 1 vertices where surfaces touch only at a point, the first at (0.2, 0.15, 0.1) m"),
+    "not numbers": (lambda: (np.where(np.arange(len(_box()[0]))[:, None] == 7, np.nan, _box()[0]), _box()[1]),
+                    "box.obj", "m", "1 vertices with coordinates that are not numbers (NaN or infinite), the first "
+                                    "vertex 7"),
     "flat": (_pillow, "pillow.obj", "m", "a body of it encloses no volume"),
     "units": (lambda: (1000 * _box()[0], _box()[1]), "box.stl", "m",
               "a body 400 m across in units: m is implausible for a rig (between 5 mm and 50 m): did you mean "
