@@ -36,13 +36,21 @@ def read(path, units="m"):
     line naming the file for what a BEM cannot take."""
     path = Path(path)
     name = str(path)
-    vertices, faces = _raw(path)
-    scale = UNITS[units]
-    vertices = vertices * scale
-    notes = []
 
     def fail(message):
         raise RigError(f"{name}: {message}")
+
+    if units not in UNITS:
+        fail(f"units {units!r} is not one of: {', '.join(UNITS)}")
+    vertices, faces = _raw(path)
+    if len(faces) > MAX_MESH_ELEMENTS:  # before any work on it: a CAD export of millions takes long to merge
+        fail(f"{len(faces)} elements: a dense BEM takes at most {MAX_MESH_ELEMENTS} (decimate it)")
+    if len(faces) == 0 and path.stat().st_size > 0:
+        fail(f"not a readable {path.suffix[1:].upper()} file (no triangles in it: truncated, or not that format)")
+    used, faces = np.unique(faces, return_inverse=True)  # the vertices no face uses are not the body's
+    scale = UNITS[units]
+    vertices, faces = vertices[used] * scale, faces.reshape(-1, 3)
+    notes = []
 
     def where(points):
         return "(" + ", ".join(f"{v / scale:.4g}" for v in points) + f") {units}"
@@ -99,12 +107,13 @@ def read(path, units="m"):
         fail(f"not a 2-manifold: {bow_ties.size} vertices where surfaces touch only at a point, the first at "
              f"{where(vertices[bow_ties[0]])}")
     bodies = _components(faces, len(vertices))
-    if bodies.max() > 0:
-        notes.append(f"{name}: {bodies.max() + 1} separate bodies (they scatter together)")
     a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
     volume = np.bincount(bodies, weights=np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0)
     if np.any(np.abs(volume) <= 1e-9 * extent ** 3):
         fail("a body of it encloses no volume")
+    if bodies.max() > 0:
+        _check_apart(vertices, faces, bodies, fail, where)
+        notes.append(f"{name}: {bodies.max() + 1} separate bodies (they scatter together)")
     inward = volume[bodies] < 0
     if inward.any():
         faces = np.where(inward[:, None], faces[:, ::-1], faces)
@@ -113,6 +122,10 @@ def read(path, units="m"):
                                                                else "") + ": flipped")
     if len(faces) > MAX_MESH_ELEMENTS:
         fail(f"{len(faces)} elements: a dense BEM takes at most {MAX_MESH_ELEMENTS} (decimate it)")
+    middle = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+    if np.linalg.norm(middle) > extent:  # a CAD export in its assembly's coordinates
+        notes.append(f"{name}: its origin, which the rig's center places, is {np.linalg.norm(middle):.3g} m from "
+                     f"the body's middle {where(middle)}: a body {extent:.3g} m across")
     return SurfaceMesh(vertices, faces, name, notes)
 
 
@@ -139,14 +152,21 @@ def _raw(path):
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
         raise RigError(f"{path}: a mesh file is one of {', '.join(FORMATS)}, not {suffix or 'a name without one'!r}")
+    if path.is_dir():
+        raise RigError(f"{path}: a folder, not a mesh file")
     if not path.is_file():
-        raise RigError(f"{path}: no such mesh file")
+        raise RigError(f"{path}: no such mesh file" + (" (a link to nothing)" if path.is_symlink() else ""))
     try:
         if suffix == ".msh":
             import meshio
 
-            m = meshio.read(path)
-            faces = [block.data for block in m.cells if block.type == "triangle"]
+            try:
+                m = meshio.read(path, file_format="gmsh")
+            except SystemExit:  # meshio exits when no reader takes the file
+                raise RigError(f"{path}: not a readable MSH file (not gmsh's format)") from None
+            quads = [block.data for block in m.cells if block.type == "quad"]  # each cut along a diagonal
+            faces = [block.data for block in m.cells if block.type == "triangle"] + \
+                [q[:, [0, 1, 2]] for q in quads] + [q[:, [0, 2, 3]] for q in quads]
             if not faces:
                 raise RigError(f"{path}: no triangles in it (a surface mesh is needed, not "
                                f"{', '.join(sorted({b.type for b in m.cells})) or 'nothing'})")
@@ -188,6 +208,21 @@ def _bow_ties(faces, index):
     """The vertices with more than one fan of faces (one each on a 2-manifold)."""
     pairs = np.unique(np.stack([faces.ravel(), _wedges(faces, index)], axis=1), axis=0)
     return np.flatnonzero(np.bincount(pairs[:, 0]) > 1)
+
+
+def _check_apart(vertices, faces, bodies, fail, where):
+    """Refuse separate bodies of which one is inside another (a shell in a shell: a cavity, or a solid in a
+    solid) or that cross: a vertex of one inside another (by its winding number)."""
+    from .surface_mesh import SurfaceMesh
+
+    for i in range(bodies.max() + 1):
+        own = np.unique(faces[bodies == i])
+        others = SurfaceMesh(vertices, faces[bodies != i])
+        inside = np.flatnonzero(np.abs(others.winding_number(vertices[own])) > 0.5)
+        if inside.size:
+            fail(f"its separate bodies overlap: {inside.size} vertices of one are inside another (a cavity, a "
+                 f"solid in a solid, or bodies that cross), the first at {where(vertices[own[inside[0]]])}: a BEM "
+                 f"body is one closed surface each, apart")
 
 
 def _components(faces, n_vertices):

@@ -41,6 +41,11 @@ def _corner_to_corner():
     return np.concatenate([v, v + SIZE]), np.concatenate([f, f + len(v)])  # they touch at (0.2, 0.15, 0.1) only
 
 
+def _nested():
+    v, f = _box()
+    return np.concatenate([v, 0.5 * v]), np.concatenate([f, f[:, ::-1] + len(v)])  # a cavity, as CAD exports it
+
+
 def _pillow():
     return np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.3, 0.0]]), np.array([[0, 1, 2], [0, 2, 1]])
 
@@ -60,6 +65,10 @@ REFUSED = {
     "not numbers": (lambda: (np.where(np.arange(len(_box()[0]))[:, None] == 7, np.nan, _box()[0]), _box()[1]),
                     "box.obj", "m", "1 vertices with coordinates that are not numbers (NaN or infinite), the first "
                                     "vertex 7"),
+    "nested": (_nested, "hollow.ply", "m",
+               "its separate bodies overlap: 54 vertices of one are inside another (a cavity, a solid in a solid, or "
+               "bodies that cross), the first at (-0.1, -0.075, -0.05) m: a BEM body is one closed surface each, "
+               "apart"),
     "flat": (_pillow, "pillow.obj", "m", "a body of it encloses no volume"),
     "units": (lambda: (1000 * _box()[0], _box()[1]), "box.stl", "m",
               "a body 400 m across in units: m is implausible for a rig (between 5 mm and 50 m): did you mean "
@@ -92,6 +101,21 @@ def test_a_file_that_is_no_mesh_is_refused_in_one_line(tmp_path):
     garbage.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 9\nend_header\n\x00\x01")
     with pytest.raises(RigError, match=r"^" + str(garbage).replace(".", r"\.") + r": not a readable PLY file \("):
         mesh_files.read(garbage)
+    (tmp_path / "folder.stl").mkdir()
+    not_gmsh = tmp_path / "not-gmsh.msh"
+    not_gmsh.write_text("hello\n")
+    truncated = tmp_path / "truncated.stl"
+    truncated.write_bytes(b"solid".ljust(80, b" ") + np.uint32(1000).tobytes() + bytes(50 * 12))
+    for path, message in {tmp_path / "folder.stl": "a folder, not a mesh file",
+                          not_gmsh: "not a readable MSH file (not gmsh's format)",
+                          truncated: "not a readable STL file (no triangles in it: truncated, or not that format)"
+                          }.items():
+        with pytest.raises(RigError) as err:
+            mesh_files.read(path)
+        assert str(err.value) == f"{path}: {message}"
+    with pytest.raises(RigError) as err:
+        mesh_files.read(tmp_path / "folder.stl", "MM")
+    assert str(err.value) == f"{tmp_path / 'folder.stl'}: units 'MM' is not one of: m, cm, mm, in"
     meshio = pytest.importorskip("meshio")
     lines = tmp_path / "lines.msh"
     meshio.write(lines, meshio.Mesh(np.eye(3), [("line", np.array([[0, 1], [1, 2]]))]), file_format="gmsh22")
@@ -121,6 +145,27 @@ def test_what_is_mended_is_said_in_one_line_each(tmp_path):
     assert m.notes == (f"{two}: 2 separate bodies (they scatter together)",
                        f"{two}: its normals pointed inwards on 1 of its bodies: flipped")
     assert m.volume() == pytest.approx(np.prod(SIZE) + 1e-3)
+
+
+def test_a_gmsh_file_of_quads_and_triangles_and_a_stray_vertex_is_its_surface(tmp_path):
+    """Quads are cut along a diagonal; a vertex no face uses (far away) is not the body's; a body far from its
+    file's origin is said."""
+    meshio = pytest.importorskip("meshio")
+    v, f = bem.box_mesh(SIZE, 0.1)
+    t = trimesh.Trimesh(v, f, process=False)
+    path = tmp_path / "box.msh"
+    meshio.write(path, meshio.Mesh(np.concatenate([v, [[500.0, 0.0, 0.0]]]) + [10.0, 0.0, 0.0],
+                                   [("triangle", f)]), file_format="gmsh22")
+    m = mesh_files.read(path)
+    assert m.volume() == pytest.approx(t.volume) and len(m.vertices) == len(v)
+    assert m.notes == (f"{path}: its origin, which the rig's center places, is 10 m from the body's middle (10, 0, "
+                       f"0) m: a body 0.4 m across",)
+    sq = tmp_path / "square.msh"  # a cube of six quads
+    cube = np.array([[x, y, z] for x in (0, 0.2) for y in (0, 0.2) for z in (0, 0.2)])
+    quads = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]])
+    meshio.write(sq, meshio.Mesh(cube, [("quad", quads)]), file_format="gmsh22")
+    m = mesh_files.read(sq)
+    assert len(m.faces) == 12 and m.volume() == pytest.approx(0.008)
 
 
 def test_mm_and_m_files_of_one_body_are_one_body(tmp_path):
