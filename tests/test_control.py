@@ -314,3 +314,11 @@ def test_the_live_line_names_the_loudest_loudspeaker_and_says_when_the_limit_cli
     assert monitor.output_peak_line(np.array([0.1, 0.5]), [1, 2], 0.5).endswith(
         "loudest loudspeaker 2 (output 2): peak -6.0 dBFS of the limit -6.0 dBFS - AT THE LIMIT")
     assert monitor.output_peak_line(np.zeros(3), [1, 2, 3], 1.0) == "loudspeakers silent (the limit 0.0 dBFS)"
+
+
+def test_a_run_whose_evaluation_window_reaches_past_the_last_recorded_sample_is_evaluated(calibrated):
+    """15 s with control from 5 s: the last 10 s were asked of a recording 3 control samples shorter (the
+    stream's latency), and the lock-in took the asked length against the samples there were (a ValueError)."""
+    rig, backend, cal = calibrated
+    res = monitor.run(rig, backend, cal, duration_s=15.0, display=False)
+    assert res.exit_code == monitor.EXIT_OK and res.summary["reduction_db"]["truth_mean"] > 10

@@ -132,6 +132,7 @@ class Levels:
         """(E, S, Sxx) over control samples ``start:stop``; Sxx is the reference's spectrum (broadband)."""
         ctl = self.ctl
         outer, e, x = ctl.recorded(start, stop)
+        stop = start + len(e)  # a window past the last sample recorded: what was
         fc = ctl.rate_hz
         if not ctl.broadband:
             f0 = self.frequencies[0]
