@@ -217,6 +217,8 @@ def draw_rig(rig):
         extent.append(pts.reshape(-1, 3))
     elif body.shape == "box":
         extent.append(_box_edges(ax, body, "0.4"))
+    elif body.shape == "wall":  # its plane, as far as the transducers reach along it
+        extent.append(_wall_patch(ax, body.wall, np.concatenate([sc.inner, sc.outer, sc.actuators])))
     elif body.shape != "none":  # a cylinder: its BEM mesh, coarse; a mesh: its own elements
         from .acoustics.bem import body_mesh
 
@@ -266,6 +268,23 @@ def draw_rig(rig):
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig, ax
+
+
+def _wall_patch(ax, wall, points, margin=0.3):
+    """Draw the part of a wall's plane that faces `points` (its rectangle along two axes of the plane, `margin`
+    beyond them); the patch's corners."""
+    n = np.asarray(wall.normal)
+    u = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    rel = np.asarray(points, float) - np.asarray(wall.point)
+    a, b = rel @ u, rel @ v
+    lo_a, hi_a, lo_b, hi_b = a.min() - margin, a.max() + margin, b.min() - margin, b.max() + margin
+    corners = np.array([np.asarray(wall.point) + x * u + y * v for x, y in ((lo_a, lo_b), (hi_a, lo_b),
+                                                                              (hi_a, hi_b), (lo_a, hi_b))])
+    ax.plot_trisurf(corners[:, 0], corners[:, 1], corners[:, 2], triangles=[[0, 1, 2], [0, 2, 3]], color="0.6",
+                    alpha=0.3, edgecolor="0.45", linewidth=0.3)
+    return corners
 
 
 def _box_edges(ax, box, color, linewidth=1.0):

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BODY_SHAPES = ("none", "sphere", "box", "cylinder", "mesh")  # a rig's scene.body.shape
+BODY_SHAPES = ("none", "sphere", "box", "cylinder", "mesh", "wall")  # a rig's scene.body.shape
 ROUND_CYLINDER = "capsule"  # the Body of a cylinder with round caps (caps: round)
 
 
@@ -19,7 +19,7 @@ class Body:
 
     Parameters
     ----------
-    shape : {'none', 'sphere', 'box', 'cylinder', 'capsule', 'mesh'}
+    shape : {'none', 'sphere', 'box', 'cylinder', 'capsule', 'mesh', 'wall'}
         A cylinder has flat caps, a capsule round ones (hemispheres); their axis is the body frame's x.
     size : tuple of float
         Box edge lengths (x, y, z) in metres in the body frame; for a sphere
@@ -31,6 +31,8 @@ class Body:
         Yaw, pitch and roll in degrees.
     mesh : surface_mesh.SurfaceMesh, optional
         A mesh body's surface in its body frame (its origin at `center`).
+    wall : acoustics.wall.Wall, optional
+        A wall's plane (through `center`), its normal and its absorber.
     """
 
     shape: str = "none"
@@ -38,6 +40,7 @@ class Body:
     center: tuple = (0.0, 0.0, 0.0)
     rotation_deg: tuple = (0.0, 0.0, 0.0)
     mesh: object = None
+    wall: object = None
 
     @property
     def radius(self):
@@ -61,6 +64,8 @@ class Body:
             return np.linalg.norm(local, axis=1) - self.radius
         if self.shape == "mesh":
             return self.mesh.distance(local)
+        if self.shape == "wall":  # behind it is "inside"
+            return self.wall.height(points)
         if self.shape == ROUND_CYLINDER:  # the distance to its axis segment, less the radius
             half = 0.5 * self.size[0] - self.radius_yz
             nearest = np.column_stack([np.clip(local[:, 0], -half, half), np.zeros((len(local), 2))])
@@ -100,6 +105,8 @@ class Body:
             return self.center[2] - self.radius
         if self.shape == "mesh":
             return float(self.mesh.placed(self.center, self.rotation())[:, 2].min())
+        if self.shape == "wall":
+            return -np.inf
         up = self.rotation()[2]  # the body frame's axes' heights
         if self.shape == "cylinder":
             return self.center[2] - 0.5 * self.size[0] * abs(up[0]) - self.radius_yz * float(np.hypot(up[1], up[2]))

@@ -40,6 +40,9 @@ def check_summary(rig):
     out["speed_of_sound"] = sc.speed_of_sound
     out["body"] = {"shape": b.shape, "size": list(b.size), "center": list(b.center),
                    "rotation_deg": list(b.rotation_deg)}
+    if b.shape == "wall":
+        out["body"]["wall"] = {"point": list(b.wall.point), "normal": list(b.wall.normal),
+                               "absorber": None if b.wall.absorber is None else dataclasses.asdict(b.wall.absorber)}
     if b.shape == "mesh":
         out["body"]["mesh"] = {"file": b.mesh.name, "elements": len(b.mesh.faces), "digest": b.mesh.digest,
                                "notes": mesh_notes(sc)}
@@ -104,8 +107,14 @@ def print_check(rig, summary):
     console.print(f"reference: {source}")
     if rig.scene is not None:
         sc = rig.scene
-        size = " x ".join(f"{v:.4g}" for v in sc.body.size)
-        console.print(f"body {sc.body.shape} {size} m, c = {sc.speed_of_sound:.1f} m/s, "
+        size = " x ".join(f"{v:.4g}" for v in sc.body.size) + " m"
+        if sc.body.shape == "wall":
+            w = sc.body.wall
+            point, normal = (", ".join(f"{v:.4g}" for v in vec) for vec in (w.point, w.normal))
+            size = (f"through ({point}) m facing ({normal}), "
+                    + ("rigid" if w.absorber is None else f"lined: {w.absorber.thickness_m:g} m of "
+                       f"{w.absorber.flow_resistivity_pa_s_m2:g} Pa s/m^2"))
+        console.print(f"body {sc.body.shape} {size}, c = {sc.speed_of_sound:.1f} m/s, "
                       f"primary {sc.primary.kind}, solver {summary['solver']}")
         for line in mesh_notes(sc):
             console.print(line, markup=False, highlight=False)

@@ -218,11 +218,13 @@ class Rig:
 
 def body_key(body):
     """A body's plain data (:func:`to_dict`'s) as a hash takes it: a mesh body by its content (the digest), not
-    its file; another body without the key (so that it keeps the hash it had before meshes)."""
+    its file; another body without the keys of meshes and walls (so that it keeps the hash it had before them)."""
     out = dict(body)
     mesh = out.pop("mesh", None)
     if mesh is not None:
         out["mesh"] = mesh["digest"]
+    if out.get("wall", 0) is None:
+        del out["wall"]
     return out
 
 
@@ -610,6 +612,9 @@ def _scene(r, data, channels):
     _check_apart(r, positions, primary, reference_mic)
     floor = None
     if d.get("floor") is not None:
+        if body.shape == "wall":
+            r.fail("scene.floor", "a wall and a floor together are not modelled (the room is anechoic but for the "
+                                  "wall)")
         f = r.mapping(d["floor"], "scene.floor", required=("z",))
         floor = geometry.Floor(r.number(f["z"], "scene.floor.z", "m"))
         _check_above(r, floor, body, positions, primary, reference_mic)
@@ -636,6 +641,9 @@ def _scene(r, data, channels):
                                                                           positions, primary, reference_mic)
     boxes = {key: None if d.get(key) is None else _cabinet(r, d[key], f"scene.{key}")
              for key in ("cabinets", "primary_cabinet")}
+    if body.shape == "wall" and any(box is not None for box in boxes.values()):
+        r.fail("scene.cabinets" if boxes["cabinets"] is not None else "scene.primary_cabinet",
+               "cabinets need the BEM, and a wall is solved by its image: leave them out")
     if boxes["primary_cabinet"] is not None and primary.kind != "point":
         r.fail("scene.primary_cabinet", "a plane wave has no loudspeaker to put in a cabinet: give "
                                         "scene.primary.point, or leave the primary's cabinet out")
@@ -730,6 +738,8 @@ def _between_stages(r, data, body, floor, positions, primary, reference_mic):
 
 def _scene_solver(r, value, body, floor):
     solver = r.choice(value, "scene.solver", ("auto", "series", "bem"))
+    if body.shape == "wall" and solver != "auto":
+        r.fail("scene.solver", f"a wall is exact by its image, not by the {solver}: give auto")
     if solver == "series" and floor is not None and body.shape != "none":
         r.fail("scene.solver", "a body above a floor has no series solution: give bem, or auto (the BEM with the "
                                "body's image)")
@@ -759,14 +769,23 @@ def _check_above(r, floor, body, positions, primary, reference_mic):
 
 
 BODY_KEYS = {"none": (), "sphere": ("radius",), "box": ("size",), "cylinder": ("radius", "length", "caps"),
-             "mesh": ("file", "units")}
+             "mesh": ("file", "units"), "wall": ("point", "normal", "absorber")}
+# A porous absorber's flow resistivity (Pa s/m^2) and thickness (m) that a rig may give: from the lightest
+# fibrous lining to a dense felt (about 1 to 1000 kPa s/m^2), up to a metre (an anechoic chamber's wedges).
+ABSORBER_RESISTIVITY = (1e3, 1e6)
+ABSORBER_THICKNESS_M = 1.0
 
 
 def _body(r, data):
     d = r.mapping(data or {"shape": "none"}, "scene.body", required=("shape",),
-                  optional=("size", "radius", "length", "caps", "file", "units", "center", "rotation_deg"))
+                  optional=("size", "radius", "length", "caps", "file", "units", "point", "normal", "absorber",
+                            "center", "rotation_deg"))
     shape = r.choice(d["shape"], "scene.body.shape", geometry.BODY_SHAPES)
-    for key in ("size", "radius", "length", "caps", "file", "units"):
+    if shape == "wall":
+        for key in ("center", "rotation_deg"):
+            if key in d:
+                r.fail(f"scene.body.{key}", "a wall is placed by its point and its normal")
+    for key in ("size", "radius", "length", "caps", "file", "units", "point", "normal", "absorber"):
         if key in d and key not in BODY_KEYS[shape]:
             takes = ", ".join(BODY_KEYS[shape]) or "no size"
             r.fail(f"scene.body.{key}", f"a {shape} takes {takes}, not {key}")
@@ -776,6 +795,8 @@ def _body(r, data):
         tuple(r.vector(rot, "scene.body.rotation_deg", "deg", length=3))
     if shape == "none":
         return Body("none", (0.0, 0.0, 0.0), center, rot)
+    if shape == "wall":
+        return _wall(r, d)
     if shape == "mesh":  # its file's origin at the centre
         if not d.get("file"):
             r.fail("scene.body.file", "a mesh body needs its file (STL, OBJ, PLY or gmsh .msh), relative to the rig "
@@ -807,6 +828,29 @@ def _body(r, data):
     return Body("box", tuple(size), center, rot)
 
 
+def _wall(r, d):
+    """scene.body: {shape: wall, point, normal, absorber: {flow_resistivity_pa_s_m2, thickness_m}}."""
+    from .acoustics.wall import Absorber, Wall
+
+    point = tuple(r.vector(d.get("point"), "scene.body.point", "m", length=3)) if d.get("point") is not None else \
+        r.fail("scene.body.point", "a wall needs a point of its plane")
+    normal = np.asarray(r.vector(d.get("normal"), "scene.body.normal", "", length=3)) \
+        if d.get("normal") is not None else r.fail("scene.body.normal", "a wall needs its normal, towards the room")
+    if np.linalg.norm(normal) < 1e-9:
+        r.fail("scene.body.normal", f"{_fmt(normal)} has no direction: give the wall's normal, towards the room")
+    absorber = None
+    if d.get("absorber") is not None:
+        a = r.mapping(d["absorber"], "scene.body.absorber", required=("flow_resistivity_pa_s_m2", "thickness_m"))
+        low, high = ABSORBER_RESISTIVITY
+        absorber = Absorber(
+            r.number(a["flow_resistivity_pa_s_m2"], "scene.body.absorber.flow_resistivity_pa_s_m2", "Pa s/m^2",
+                     low=low, high=high),
+            r.number(a["thickness_m"], "scene.body.absorber.thickness_m", "m", low=0.0, high=ABSORBER_THICKNESS_M,
+                     open_low=True))
+    wall = Wall(point, tuple(float(v) for v in normal / np.linalg.norm(normal)), absorber)
+    return Body("wall", (0.0, 0.0, 0.0), point, (0.0, 0.0, 0.0), wall=wall)
+
+
 def _primary(r, data, body):
     d = r.mapping(data, "scene.primary", optional=("point", "plane_wave", "level_pa"))
     get = _defaults(d, Primary)  # a key's value, else the dataclass's own default
@@ -821,7 +865,11 @@ def _primary(r, data, body):
     az = r.number(pw.get("from_azimuth_deg", 0.0), "scene.primary.plane_wave.from_azimuth_deg", "deg")
     el = r.number(pw.get("from_elevation_deg", 0.0), "scene.primary.plane_wave.from_elevation_deg", "deg",
                   low=-90.0, high=90.0)
-    return Primary("plane_wave", direction=tuple(geometry.direction(az, el)), level_pa=level)
+    direction = tuple(geometry.direction(az, el))
+    if body.shape == "wall" and np.dot(direction, body.wall.normal) <= 0:
+        r.fail("scene.primary.plane_wave", "the wave would come from behind the wall: it comes from the room's "
+                                           f"side (scene.body.normal {_fmt(body.wall.normal)})")
+    return Primary("plane_wave", direction=direction, level_pa=level)
 
 
 MIN_SOURCE_DISTANCE_M = 0.01  # a mic at least this far from every source: a point source's field diverges at r = 0
@@ -845,8 +893,10 @@ def _check_apart(r, positions, primary, reference_mic):
 
 def _check_outside(r, pts, key, body, index=True):
     dist = body.distance(pts)
+    where = "behind the wall (or on it): everything is on the room's side" if body.shape == "wall" else \
+        "inside the body"
     for i in np.flatnonzero(dist <= 0):
-        r.fail(f"{key}[{i}]" if index else key, f"position {_fmt(pts[i])} m lies inside the body")
+        r.fail(f"{key}[{i}]" if index else key, f"position {_fmt(pts[i])} m lies {where}")
 
 
 def _fmt(v):

@@ -90,7 +90,14 @@ MEANINGS = {
                                   "the simulator's air; else unknown"),
     "scene": "the physics of a simulated rig: required for `sim`; optional on hardware, for `study`",
     "scene.body": ("the rigid body", "none"),
-    "scene.body.shape": "`none`, `sphere`, `box`, `cylinder` or `mesh` (a closed surface read from a file)",
+    "scene.body.shape": "`none`, `sphere`, `box`, `cylinder`, `mesh` (a closed surface read from a file) or "
+                        "`wall` (an infinite plane, rigid or lined)",
+    "scene.body.point": ("a point of a wall's plane", "required for a wall"),
+    "scene.body.normal": ("a wall's normal, towards the room (everything is on that side)", "required for a wall"),
+    "scene.body.absorber": ("a porous lining of the wall on its rigid backing (Miki's model; its reflection by "
+                            "the plane-wave coefficient at each ray's angle)", "none: a rigid wall"),
+    "scene.body.absorber.flow_resistivity_pa_s_m2": "the lining's flow resistivity",
+    "scene.body.absorber.thickness_m": "the lining's thickness",
     "scene.body.size": ("edge lengths [x, y, z] in the body frame (a box)", "required for a box"),
     "scene.body.radius": ("radius (a sphere, a cylinder)", "required for a sphere or a cylinder"),
     "scene.body.length": ("a cylinder's length, end to end (its round caps included); its axis is x before the "
@@ -322,7 +329,10 @@ def _examples():
                              outer={"arc": {"radius": 2.0, "count": 1}}, primary={"plane_wave": {}})
     defaults["channels"].update(actuators=["1-8"], primary=9)
     defaults["control"] = {"frequency_hz": [140, 280], "step": 0.1, "leakage": 0.0}
-    return [_minimal("sim"), _minimal("soundcard"), sphere, box, cylinder, flat, mesh, defaults]
+    wall = _minimal("sim")  # the room on the +x side of the plane x = -1
+    wall["scene"]["body"] = {"shape": "wall", "point": [-1, 0, 0], "normal": [1, 0, 0],
+                             "absorber": {"flow_resistivity_pa_s_m2": 10000, "thickness_m": 0.1}}
+    return [_minimal("sim"), _minimal("soundcard"), sphere, box, cylinder, flat, mesh, wall, defaults]
 
 
 def schema():

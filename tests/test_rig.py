@@ -186,7 +186,7 @@ def test_generator_errors(tmp_path, base):
 def test_body_errors(tmp_path, base):
     base["scene"]["body"] = {"shape": "torus"}
     assert _error(tmp_path, base) == ("x.yaml: scene.body.shape: 'torus' is not one of: none, sphere, box, cylinder, "
-                                      "mesh")
+                                      "mesh, wall")
     base["scene"]["body"] = {"shape": "box", "size": [1.56, -0.94, 0.5]}
     assert _error(tmp_path, base) == "x.yaml: scene.body.size: (1.56, -0.94, 0.5) m: every edge must be positive"
     base["scene"]["body"] = {"shape": "sphere", "size": [1, 1, 1]}

@@ -28,6 +28,7 @@ import numpy as np
 from ..errors import SceneError
 from ..geometry import Body
 from . import cabinets, sphere
+from . import wall
 from .sources import Source, incident
 
 # Bump when the physics or the numerics change: every cached scene becomes stale.
@@ -70,6 +71,8 @@ class SceneSpec:
                 del plain["mesh"]
             else:  # a mesh body by its content
                 plain["mesh"] = body.mesh.digest
+            if body.wall is None:
+                del plain["wall"]
         d["frequencies"] = np.round(np.asarray(frequencies, float), 9).tolist()
         d["version"] = SCENE_VERSION
         if self.solver == "series" and any(self.body.center) and any(s.kind != "point" for s in self.sources):
@@ -136,6 +139,8 @@ def spec_from_rig(rig):
 
 
 def _solver(body, choice, floor=None, boxes=()):
+    if body.shape == "wall":  # exact by its image (the rig refuses a floor, cabinets or another solver with it)
+        return "wall"
     if boxes:
         if choice == "series":
             raise SceneError("loudspeaker cabinets have no series solution: use the BEM (scene.solver: bem or auto)")
@@ -240,6 +245,9 @@ class Scatterer:
             removed = removed @ weights
         if self.spec.solver == "free":
             return np.zeros_like(removed), removed
+        if self.spec.solver == "wall":
+            out = wall.reflected(pts, sources, self.k, self.spec.body.wall, self.spec.speed_of_sound)
+            return (out if weights is None else out @ weights), removed
         if self.spec.solver == "series":
             body = self.spec.body
             out = sphere.scattered(pts, sources, self.k, body.radius, body.center)
