@@ -181,14 +181,22 @@ def run_case(case):
         sc_w, removed_w = body.fields(pts, src, weights)
         return sc_w[:, 0], sc_w[:, 0] + sc_w[:, 1] + removed_w[:, 1]
 
+    def in_room(pts):
+        """Which of the points the sound reaches: over a floor, those above it; before a wall, its room's side."""
+        keep = np.ones(len(pts), bool)
+        if spec.floor is not None:
+            keep &= pts[:, 2] >= spec.floor.z
+        if spec.body.shape == "wall":
+            keep &= spec.body.wall.height(pts) >= 0
+        return keep
+
     def above(pts):
-        """The points the sound reaches: over a floor, those above it."""
-        return pts if spec.floor is None else pts[pts[:, 2] >= spec.floor.z]
+        return pts[in_room(pts)]
 
     # far field, planes, near field
     A, E, dirs = far_field_directions(GRID_STEP_DEG)
     R = FAR_FIELD_WAVELENGTHS * lam_m
-    sphere_up = dirs * R if spec.floor is None else dirs[dirs[:, 2] * R >= spec.floor.z] * R
+    sphere_up = above(dirs * R)
     groups = {"sphere": sphere_up, "plane_z0": above(plane_points("z0", R)), "plane_y0": above(plane_points("y0", R)),
               "near_z0": above(plane_points("z0", NEAR_FIELD_RADIUS_M))}
     before, after = controlled(np.concatenate(list(groups.values())))
@@ -201,8 +209,8 @@ def run_case(case):
         per, mean = reduction_db(b, a)
         reds[name] = (mean, float(per.min()), per)
     # the minimum between the grid's directions: around its worst ones
-    per_dir = np.full(len(dirs), np.inf)  # a direction under the floor is never among the worst
-    per_dir[dirs[:, 2] * R >= (-np.inf if spec.floor is None else spec.floor.z)] = reds["sphere"][2]
+    per_dir = np.full(len(dirs), np.inf)  # a direction under the floor (behind a wall) is never among the worst
+    per_dir[in_room(dirs * R)] = reds["sphere"][2]
     fine_pts = above(refined_directions(A, E, dirs, per_dir, GRID_STEP_DEG) * R)
     fine = float(reduction_db(*controlled(fine_pts))[0].min()) if len(fine_pts) else np.inf
     out = {

@@ -147,3 +147,21 @@ def test_a_wall_rig_is_refused_in_one_line(make_rig, tmp_path):
         with pytest.raises(RigError) as err:
             make_rig(**changes)
         assert str(err.value) == f"{rig_file}: {message}", changes
+
+
+def test_the_study_of_a_wall_looks_only_into_its_room(make_rig):
+    """Its far field, planes and refined directions keep to the wall's room side (behind the plane the reflected
+    field means nothing), as they keep above a floor."""
+    from anc_audio import study
+
+    r = make_rig(scene__body={"shape": "wall", "point": [-0.5, 0, 0], "normal": [1, 0, 0]},
+                 scene__inner={"lattice": {"size": [0, 0.9, 0.6], "counts": [1, 3, 2], "center": [-0.4, 0, 0]}},
+                 channels__inner=["1-6"], scene__actuators={"lattice": {"size": [0, 1.2, 0.6], "counts": [1, 4, 2],
+                                                                       "center": [0.0, 0, 0]}},
+                 channels__actuators=["1-8"], channels__primary=9, channels__outer=["7-9"], channels__reference=10)
+    res = study.run_case(study.Case(r, 280.0))
+    _, _, dirs = study.far_field_directions(study.GRID_STEP_DEG)
+    R = res["farfield_radius_m"]
+    in_room = (dirs * R - [-0.5, 0, 0]) @ [1, 0, 0] >= 0
+    assert len(res["field"]["sphere"]["before_pa"]) == in_room.sum() < len(dirs)
+    assert np.isfinite(res["reduction_db"]["farfield_min"]) and res["reduction_db"]["error_sensors_mean"] > 3
