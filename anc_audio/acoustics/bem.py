@@ -257,6 +257,16 @@ def floor_mirror(space, floor):
     return Mirror(tests, rows, images[rows])
 
 
+def row_of(mirror, n):
+    """Each of `n` dofs' row in the system: itself without a `mirror`, else its place among the even part's
+    unknowns (-1 for a dof below the floor)."""
+    if mirror is None:
+        return np.arange(n)
+    out = np.full(n, -1)
+    out[mirror.rows] = np.arange(len(mirror.rows))
+    return out
+
+
 def fold(matrices, mirror):
     """The even part's matrices from the rows of the upper half's functions (..., R, N): each column summed
     with its mirror's, (..., R, R) (a function on the floor is its own mirror)."""
@@ -340,10 +350,7 @@ def burton_miller_matrices(space, wavenumbers, coupling=1.0, mirror=None):
     mult = np.asarray(space.local_multipliers, float)
     n = space.global_dof_count
     tests = np.arange(len(elems)) if mirror is None else np.asarray(mirror.tests, np.int64)
-    row_of = np.arange(n) if mirror is None else np.full(n, -1)  # each dof's row of the output (-1: none)
-    if mirror is not None:
-        row_of[mirror.rows] = np.arange(len(mirror.rows))
-    rows = row_of[dofs]
+    rows = row_of(mirror, n)[dofs]
     if (rows[tests] < 0).any():
         raise ValueError("burton_miller_matrices: a test element's function has no row")
     out = np.zeros((len(ks), n if mirror is None else len(mirror.rows), n), complex)
@@ -539,9 +546,7 @@ class BemSolver:
         l2g = np.asarray(self.space.local2global)[tests]
         n = self.space.global_dof_count
         if self.mirror is not None:
-            row_of = np.full(n, -1)
-            row_of[self.mirror.rows] = np.arange(len(self.mirror.rows))
-            l2g, n = row_of[l2g], len(self.mirror.rows)
+            l2g, n = row_of(self.mirror, n)[l2g], len(self.mirror.rows)
         rhs = np.zeros((n, len(sources)), complex)
         np.add.at(rhs, l2g.ravel(), local.reshape(-1, len(sources)))
         return rhs
