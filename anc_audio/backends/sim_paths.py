@@ -22,8 +22,14 @@ from ..errors import SceneError
 PRIMARY_DRIVE = 0.5
 # The internal rate is at least this many times the top of the scene's frequency grid.
 INTERNAL_OVERSAMPLING = 4.0
-# Length of every simulated path after its bulk delay, and how much of it precedes the direct sound.
+# Length of every simulated path after its bulk delay, and how much of it precedes the direct sound. A scene whose
+# paths this does not hold to PATH_ERROR (their largest error over the band, relative to each path's largest
+# response) gets paths twice as long, until they do or reach 1 / the frequency step (what its grid resolves): a
+# wall's reflection arrives long after the direct sound, a porous lining's rings (its reflection's phase is
+# about constant, as a half-order integrator's), a closed box's resonance decays; the bundled rigs of before
+# walls fit within 2 % in 30 ms.
 PATH_S = 0.03
+PATH_ERROR = 0.03
 LEAD_S = 0.002
 # Extra delay that makes the temperature interpolation causal (seconds); it is taken out again.
 _INTERP_LEAD_S = 0.02
@@ -151,10 +157,16 @@ class PathDesign:
         chain = chain * np.exp(-2j * np.pi * f[:, None] * (self.rest_s + self.plane_wave_delay_s()[None, :]))
         arrival = self.arrival_s(ratio) + self.rest_s
 
+        longest = int(round(self.internal_rate_hz / (f[1] - f[0])))
+
         def design(response, cols):
-            return fit_fir(f, response * chain[:, None, cols], self.internal_rate_hz, arrival_s=arrival[:, cols],
-                           band_hz=sc.band_hz[1], taps=int(np.ceil(PATH_S * self.internal_rate_hz)), lead_s=LEAD_S,
-                           relative=True)
+            taps = int(np.ceil(PATH_S * self.internal_rate_hz))
+            while True:
+                fir = fit_fir(f, response * chain[:, None, cols], self.internal_rate_hz, arrival_s=arrival[:, cols],
+                              band_hz=sc.band_hz[1], taps=taps, lead_s=LEAD_S, relative=True)
+                if fir.error.max() <= PATH_ERROR or taps >= longest:
+                    return fir
+                taps = min(2 * taps, longest)
 
         # every source's field as incident + scattered, each fitted on its own: the scattered part,
         # often much weaker, is then as accurate relative to itself as the incident one
