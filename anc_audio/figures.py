@@ -66,8 +66,9 @@ def study_figure(result, path):
 
     grid = result["grid_deg"]
     az, el = np.radians(grid["azimuth"]), np.radians(grid["elevation"])
-    before = result["field"]["sphere"]["before_pa"].reshape(az.shape)
-    after = result["field"]["sphere"]["after_pa"].reshape(az.shape)
+    room = np.asarray(grid.get("in_room", np.ones(az.shape, bool)), bool)  # under a floor, behind a wall: none
+    before, after = (np.zeros(az.shape) for _ in range(2))
+    before[room], after[room] = result["field"]["sphere"]["before_pa"], result["field"]["sphere"]["after_pa"]
     scale = before.max()
     for pos, data, title in ((5, before, "3D, no control"), (6, after, "3D, control (own scale)")):
         ax = fig.add_subplot(2, 3, pos, projection="3d")

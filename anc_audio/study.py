@@ -241,7 +241,7 @@ def run_case(case):
         "per_mic": {"scattered_pa": np.abs(s_prim), "estimated_pa": np.abs(e_prim),
                     "controlled_pa": np.abs(true_out), "reduction_db": red_mic},
         "field": {name: {"before_pa": np.abs(b), "after_pa": np.abs(a)} for name, (b, a) in fields.items()},
-        "grid_deg": {"azimuth": A, "elevation": E},
+        "grid_deg": {"azimuth": A, "elevation": E, "in_room": in_room(dirs * R).reshape(A.shape)},
         "farfield_radius_m": R,
         "warnings": arrangement_warnings(rig, spec, f, ident.condition, est),
     }
