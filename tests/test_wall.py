@@ -149,7 +149,7 @@ def test_a_wall_rig_is_refused_in_one_line(make_rig, tmp_path):
         assert str(err.value) == f"{rig_file}: {message}", changes
 
 
-def test_the_study_of_a_wall_looks_only_into_its_room(make_rig):
+def test_the_study_of_a_wall_looks_only_into_its_room(make_rig, tmp_path):
     """Its far field, planes and refined directions keep to the wall's room side (behind the plane the reflected
     field means nothing), as they keep above a floor."""
     from anc_audio import study
@@ -164,4 +164,34 @@ def test_the_study_of_a_wall_looks_only_into_its_room(make_rig):
     R = res["farfield_radius_m"]
     in_room = (dirs * R - [-0.5, 0, 0]) @ [1, 0, 0] >= 0
     assert len(res["field"]["sphere"]["before_pa"]) == in_room.sum() < len(dirs)
+    assert np.array_equal(res["grid_deg"]["in_room"].ravel(), in_room)
     assert np.isfinite(res["reduction_db"]["farfield_min"]) and res["reduction_db"]["error_sensors_mean"] > 3
+    from anc_audio.figures import study_figure
+
+    assert study_figure(res, tmp_path / "study.png").stat().st_size > 0  # its sphere drawn on the room's side
+
+
+def test_a_lined_walls_long_reflection_is_simulated_whole(make_rig, scene_cache):
+    """A lining's reflection rings (its phase is about constant over the band, as a half-order integrator's) and
+    a far primary's image arrives long after its direct sound: the simulator's paths grow until they hold them.
+    Its transfers against the scene's, loudspeakers, gains and latency aside: within 1.5 % (30 ms paths: 8 %)."""
+    from anc_audio.backends import open_backend
+    from anc_audio.backends.sim_paths import PATH_S, loudspeaker_response
+
+    r = make_rig(scene__body={"shape": "wall", "point": [-0.5, 0, 0], "normal": [1, 0, 0],
+                              "absorber": {"flow_resistivity_pa_s_m2": 3000, "thickness_m": 0.9}},
+                 scene__primary={"point": [5.0, 0.5, 0.0], "level_pa": 1.0}, scene__band_hz=[30, 300],
+                 scene__frequency_step_hz=5, scene__latency_s=0.006, control__frequency_hz=80,
+                 calibration={"band_hz": [40, 250]})
+    sim = open_backend(r, cache_dir=scene_cache).simulator
+    assert sim.paths.actuator_length > 1.5 * PATH_S * sim.internal_rate_hz
+    tr, sc, A = sim.scene_transfer, r.scene, 3
+    qdot = sc.loudspeaker_pa_at_1m * 4 * np.pi / sc.density
+    scale = np.r_[qdot * sim.loudspeaker_gain[:A], sim.loudspeaker_gain[A] / 0.5]  # (the primary: PRIMARY_DRIVE)
+    for f0 in (60.0, 80.0, 120.0):
+        j = int(np.argmin(np.abs(tr.frequencies - f0)))
+        chain = (scale * sim.mic_scale[:, None] * loudspeaker_response([f0], sc.loudspeaker_band_hz)[0]
+                 * np.exp(-2j * np.pi * f0 * sim.latency_samples / r.device.samplerate_hz))
+        got = sim.transfer([f0], present=True)[0] - sim.transfer([f0], present=False)[0]
+        want = (tr.present[j] - tr.removed[j]) * chain
+        assert np.linalg.norm(got - want) < 0.015 * np.linalg.norm(want), f0
