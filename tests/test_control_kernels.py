@@ -98,6 +98,26 @@ def test_equalised_felms_kernel_equals_numpy_for_any_split(case, update, rows, t
     assert np.abs(W - plain).max() > 1e-3  # the equaliser changed the path it took
 
 
+@pytest.mark.parametrize("update, rows", [(1, 64), (16, 64), (16, 8), (32, 4)])
+def test_tonewise_felms_kernel_equals_numpy_for_any_split(case, update, rows):
+    """Several tones preconditioned at each update: the summed gradient's component at each tone, times its target,
+    as the least-norm taps of that response (a NumPy least-squares form, not the kernel's matrices), carried
+    across calls and layouts; and it moves W's response at one tone without touching the other's."""
+    from anc_audio.control.felms import Tonewise
+
+    rng = np.random.default_rng(11)
+    w = 2 * np.pi * np.array([0.07, 0.13])
+    targets = rng.standard_normal((2, A, A)) + 1j * rng.standard_normal((2, A, A))
+    u_ref, e_ref, W_ref = felms_reference(*case, alpha=1e-4, gamma=0.9999, update=update, tonewise=(targets, w))
+    u, e, W = run_kernel(case, [37] * 270 + [10], update, rows=rows, alpha=1e-4, precondition=Tonewise(targets, w))
+    assert np.abs(u - u_ref).max() < 1e-9 and np.abs(e - e_ref).max() < 1e-9 and np.abs(W - W_ref).max() < 1e-9
+    # one tone's target zero: W's response at that tone never moves from W0's
+    only = Tonewise(targets * np.array([1.0, 0.0])[:, None, None], w)
+    W1 = run_kernel(case, [37] * 270 + [10], update, rows=rows, alpha=1e-4, gamma=1.0, precondition=only)[2]
+    resp = [np.einsum("k,kar->ar", np.exp(-1j * w[1] * np.arange(K)), M) for M in (W1, case[5])]
+    assert np.abs(resp[0] - resp[1]).max() < 1e-12 and np.abs(W1 - case[5]).max() > 1e-3
+
+
 def test_the_reference_equaliser_gives_every_mode_of_band_limited_noise_nearly_one_gain():
     """Band-limited noise (a 40-480 Hz band-pass at 1.2 kHz) has eigenmodes over 32 taps from its full power
     down to nothing (its band's edges and beyond): equalised, every mode with a tenth of the strongest's power or

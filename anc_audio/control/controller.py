@@ -19,7 +19,7 @@ from ..dsp.multirate import Decimator, Interpolator, control_lowpass
 from ..errors import ControlError
 from ..xrun import is_xrun
 from . import kernels
-from .felms import Felms, band_preconditioner, reference_equaliser, tonal_preconditioner
+from .felms import Felms, Tonewise, band_preconditioner, reference_equaliser, tonal_preconditioner, tone_targets
 from .kernels import (ADAPTING, ALPHA, BASELINE, BLOCKS, DIVERGED, FROZEN, GAIN, GAMMA, HOLD, HOLD_CAUSE, HOLD_INPUT,
                       INPUT_SLOTS, LEVEL, LOG_FIELDS, LOG_PEAK, MODE, OFF, RAMPING, REASON, STATE_SLOTS, STOPPED)
 
@@ -161,6 +161,7 @@ class Controller:
         self.broadband = ctl.reference == "broadband"
         self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else "preconditioned"
         self.delta_scale = 1.0  # of the preconditioner's delta: raised by retry()
+        self.tone_shares = None  # several tones: each one's share of the reference's power (None: equal shares)
         self.retries = []  # (block, the delta scale after it) of each retry
         self.suspended = None  # why control is held, the loudspeakers faded (suspend), or None
         self._kept = {}  # (start, stop) -> control-rate signals kept out of the ring (retain)
@@ -339,8 +340,12 @@ class Controller:
             return band_preconditioner(H, self.band_hz, self.rate_hz, self.delta_scale * BAND_DELTA * s_max**2)
         H_t = np.stack([response(H, f, self.rate_hz) for f in self.rig.control.frequencies])
         s_max = max(np.linalg.svd(h, compute_uv=False)[0] for h in H_t)
-        return tonal_preconditioner(H_t, 2 * np.pi * np.asarray(self.rig.control.frequencies) / self.rate_hz,
-                                    self.delta_scale * PRECONDITION_DELTA * s_max**2)
+        w = 2 * np.pi * np.asarray(self.rig.control.frequencies) / self.rate_hz
+        if len(w) > 1:  # several tones: at each update, tone by tone (no filter, no delay), each at its own power
+            shares = np.full(len(w), 1.0 / len(w)) if self.tone_shares is None else self.tone_shares
+            targets = tone_targets(H_t, self.delta_scale * PRECONDITION_DELTA * s_max**2) / shares[:, None, None]
+            return Tonewise(targets, w)
+        return tonal_preconditioner(H_t, w, self.delta_scale * PRECONDITION_DELTA * s_max**2)
 
     def auto_step(self, x_power=None):
         """A stable, fast step from the calibrated H, normalised by the reference's power.
@@ -447,8 +452,22 @@ class Controller:
             if self.auto and power > 0:
                 self._x_power = power
                 self.set_step(self.auto_step(power))
+            if self.felms.ist[kernels.TONEWISE] and power > 0:
+                self._share_tones(x)
         self.started = True
         self.fs[MODE] = STOPPED if self.suspended else RAMPING
+
+    def _share_tones(self, x):
+        """Each tone's share of the reference input `x`'s power (a lock-in at each tone; at least a tenth of an
+        equal share), and the tone-wise preconditioner scaled by its inverse, so that every tone converges as one
+        tone alone does at the auto step (normalised by the whole reference's power). Written in place: nothing
+        adapts yet."""
+        w = 2 * np.pi * np.asarray(self.rig.control.frequencies) / self.rate_hz
+        n = np.arange(len(x))
+        power = np.abs(np.exp(-1j * np.outer(w, n)) @ x) ** 2
+        T = len(w)
+        self.tone_shares = np.maximum(power / max(power.sum(), 1e-300), 0.1 / T)
+        self.felms.arrays.Pt[...] = self.felms.tonewise_layout(self.preconditioner())[0]
 
     def can_retry(self):
         """True when the preconditioned FELMS with the auto step diverged because the error rose or W grew

@@ -29,13 +29,15 @@ run through BLAS.
 (:class:`~anc_audio.control.kernels.FelmsArrays`, :attr:`Felms.arrays`).
 """
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import kernels
 from ..dsp import gemm
 from ..dsp.fir import response
-from .kernels import (ACROSS, EQUALISE, FELMS_SLOTS, FILLED, PACKED, PRE_DELAY, PRECONDITION, TAPS_W, UPDATE, WIN_E,
-                      WIN_Z)
+from .kernels import (ACROSS, EQUALISE, FELMS_SLOTS, FILLED, PACKED, PRE_DELAY, PRECONDITION, TAPS_W, TONEWISE,
+                      UPDATE, WIN_E, WIN_Z)
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
 ACROSS_ROWS = 16  # samples per product from which the windows are columns
@@ -97,6 +99,7 @@ class Felms:
         self.GamT = np.zeros_like(self.WmT)
         self.GtT = np.zeros_like(self.WmT)
         P, D = self.preconditioner_layout(precondition)
+        Pt, Qt = self.tonewise_layout(precondition)
         self.delay = D
         depth = max(L - 1, J + K - 2 + D, 1)
         self.zh = np.zeros((C, depth + rows), dt)
@@ -109,7 +112,8 @@ class Felms:
         self.ist[ACROSS] = int(self.across)
         self.ist[FILLED] = depth
         self.ist[WIN_Z], self.ist[WIN_E], self.ist[TAPS_W], self.ist[UPDATE] = L, J, K, max(int(update), 1)
-        self.ist[PRECONDITION] = int(precondition is not None)
+        self.ist[PRECONDITION] = int(precondition is not None and not isinstance(precondition, Tonewise))
+        self.ist[TONEWISE] = len(precondition.w) if isinstance(precondition, Tonewise) else 0
         self.ist[PRE_DELAY] = D
         self.ist[PACKED] = int(self.packed)
         pw = gemm.scratch_size(max(Mo, A), rows, dt) if self.packed else 0
@@ -117,7 +121,8 @@ class Felms:
         self.Q = np.eye(R * K, dtype=dt)  # the reference's equaliser, in the layout of WmT's columns (off: unused)
         self.arrays = kernels.FelmsArrays(GH, Hm, self.WmT, self.GamT, self.zh, self.eh, self.xh, self.work,
                                           self.uo, self.eo, self.fo, self.GtT, self.ist, P, self.fh, self.fw, self.Q,
-                                          *self.packed_copies(GH, Hm), np.zeros(pw, dt))
+                                          *self.packed_copies(GH, Hm), np.zeros(pw, dt), Pt, Qt,
+                                          np.zeros((2, A, R * K), dt))
 
     @property
     def GH(self):
@@ -134,11 +139,13 @@ class Felms:
         made aside, then :attr:`arrays`; a caller hands the returned tuple to the kernel from its next call."""
         GH, Hm = self.layout(G, H_i, H)
         P, D = self.preconditioner_layout(precondition)
-        if P.shape[0] - 1 != self.fh.shape[0] or D != self.delay:
-            raise ValueError(f"a preconditioner of {P.shape[0]} taps and {D} samples of delay in a FELMS built for "
-                             f"{self.fh.shape[0] + 1} and {self.delay}")
+        Pt, Qt = self.tonewise_layout(precondition)
+        if P.shape[0] - 1 != self.fh.shape[0] or D != self.delay or Pt.shape != self.arrays.Pt.shape:
+            raise ValueError(f"a preconditioner of {P.shape[0]} taps, {D} samples of delay and {Pt.shape[0] // 2} "
+                             f"tones in a FELMS built for {self.fh.shape[0] + 1}, {self.delay} and "
+                             f"{self.arrays.Pt.shape[0] // 2}")
         GHp, Hmp = self.packed_copies(GH, Hm)
-        self.arrays = self.arrays._replace(GH=GH, Hm=Hm, P=P, GHp=GHp, Hmp=Hmp)
+        self.arrays = self.arrays._replace(GH=GH, Hm=Hm, P=P, GHp=GHp, Hmp=Hmp, Pt=Pt, Qt=Qt)
         return self.arrays
 
     def packed_copies(self, GH, Hm):
@@ -168,14 +175,49 @@ class Felms:
 
     def preconditioner_layout(self, precondition):
         """(P, D): the taps in this FELMS's layout and precision (each transposed when the samples are rows)
-        and the delay; one zero tap and no delay for None."""
+        and the delay; one zero tap and no delay for None (or a :class:`Tonewise`: no filter)."""
         A = self.shape["actuators"]
-        if precondition is None:
+        if precondition is None or isinstance(precondition, Tonewise):
             return np.zeros((1, A, A), self.dtype), 0
         P, D = np.asarray(precondition[0], float), int(precondition[1])
         if P.ndim != 3 or P.shape[1:] != (A, A) or D < 0:
             raise ValueError(f"preconditioner of shape {P.shape}, delay {D}: expected taps x {A} x {A}, delay >= 0")
         return np.ascontiguousarray(P if self.across else P.transpose(0, 2, 1), self.dtype), D
+
+    def tonewise_layout(self, precondition):
+        """(Pt, Qt) of a :class:`Tonewise` preconditioner for the kernel (``_tonewise``): Re(T_t) then Im(T_t), T_t
+        tone t's target, and R_t then S_t over the taps, in WmT's column layout; a zero matrix of each for anything
+        else.
+
+        The summed gradient over an update block, Gam (A x K, lag k), is exactly sum_t Re(z_t e^{-j w_t k}) for a
+        reference of those tones: z_t = Gam (u_t + j v_t), [u v] the pseudo-inverse of the transposed K x 2T basis
+        E = [cos(w_t k) | sin(w_t k)]. The plain update moves each W(w_t) = sum_k W_k e^{-j w_t k} by about
+        -alpha K/2 conj(z_t), and the other tones' too (a few taps cannot tell close tones apart: the reference's
+        autocorrelation is ill-conditioned). Here W(w_t) moves by exactly -alpha K/2 y_t, y_t = T_t conj(z_t), and
+        no other tone's: the taps' change is the least-norm one, [Re y | Im y] times the pseudo-inverse of the
+        K x 2T map M = [cos(w_t k) | -sin(w_t k)] from taps to responses (transposed; rows rho_t, iota_t). So
+        Gam' = sum_t Re(T_t) Gam R_t + Im(T_t) Gam S_t, R_t = K/2 (u_t rho_t^T - v_t iota_t^T),
+        S_t = K/2 (v_t rho_t^T + u_t iota_t^T)."""
+        A, K, R = self.shape["actuators"], self.shape["taps"], self.shape["references"]
+        if not isinstance(precondition, Tonewise):
+            return np.zeros((1, A, A), self.dtype), np.zeros((1, R * K, R * K), self.dtype)
+        w = np.asarray(precondition.w, float)
+        T = len(w)
+        if R != 1 or K < 2 * T:
+            raise ValueError(f"a tone-wise preconditioner of {T} tones needs one reference and 2 x {T} taps at "
+                             f"least, not {R} and {K}")
+        k = np.arange(K)
+        c, sn = np.cos(np.outer(k, w)), np.sin(np.outer(k, w))
+        uv = np.linalg.pinv(np.concatenate([c, sn], axis=1).T)  # K x 2T: z_t = Gam (u_t + j v_t)
+        dual = np.linalg.pinv(np.concatenate([c, -sn], axis=1))  # 2T x K: taps from the responses wanted
+        u, v, rho, iota = uv[:, :T], uv[:, T:], dual[:T], dual[T:]
+        order = np.arange(K)[::-1]  # WmT's column k' is lag K-1-k'
+        Rt = [K / 2 * (np.outer(u[:, t], rho[t]) - np.outer(v[:, t], iota[t])) for t in range(T)]
+        St = [K / 2 * (np.outer(v[:, t], rho[t]) + np.outer(u[:, t], iota[t])) for t in range(T)]
+        targets = np.asarray(precondition.targets)
+        Pt = np.concatenate([targets.real, targets.imag])
+        Qt = np.stack([m[np.ix_(order, order)] for m in Rt + St])
+        return np.ascontiguousarray(Pt, self.dtype), np.ascontiguousarray(Qt, self.dtype)
 
     def equalise(self, Q):
         """Multiply each update block's summed gradient over the taps by `Q` (R K x R K, lag-first: row r K + k
@@ -245,7 +287,34 @@ def reference_equaliser(autocorrelation, taps, eps):
     return (1.0 + eps) * np.linalg.inv(Rxx + eps * lam * np.eye(taps))
 
 
-TONE_TAPS = 4  # taps of the preconditioner per tone, for several tones
+TONE_TAPS = 4  # taps of the preconditioner per tone, for several tones, as a filter (tonal_preconditioner)
+
+
+@dataclass(frozen=True)
+class Tonewise:
+    """Several tones preconditioned at each update, not by a filter on f (:meth:`Felms.tonewise_layout`): tone t's
+    target (H_t^H H_t)^-1 on the modes kept (:func:`tone_targets`), complex (T, A, A), at w[t] rad per sample.
+    A filter whose response meets every tone's target has a phase that runs fast between them: its delay at the
+    tones (11 samples for 12 least-norm taps) halved the stability margin of paper-config3-harmonics and made
+    active-wall's three tones diverge at a fifth of the auto step."""
+
+    targets: np.ndarray
+    w: np.ndarray
+
+
+def tone_targets(H_f0, delta):
+    """(H^H H)^-1 on the modes of H whose gain s^2 is at least `delta` (absolute), zero on the others, for each
+    H of the stack `H_f0` (T, M_o, A) or the one H (M_o, A): complex (T, A, A)."""
+    H_f0 = np.asarray(H_f0)
+    stack = H_f0[None] if H_f0.ndim == 2 else H_f0
+    targets = []
+    for H in stack:
+        _, sv, Vh = np.linalg.svd(H, full_matrices=True)
+        s2 = np.zeros(Vh.shape[0])
+        s2[:len(sv)] = sv**2
+        inv = np.where(s2 >= delta, 1.0 / np.maximum(s2, 1e-300), 0.0)  # modes weaker than delta: left alone
+        targets.append((Vh.conj().T * inv) @ Vh)
+    return np.stack(targets)
 
 
 def tonal_preconditioner(H_f0, w0, delta):
@@ -255,17 +324,9 @@ def tonal_preconditioner(H_f0, w0, delta):
     on the others: the filtered error through it makes every mode kept converge at one rate, and leaves the
     weaker ones alone (they would cost much drive for little, and are the least well known). At the tones the
     phase is matched: no delay (between them the reference has no power)."""
-    H_f0 = np.asarray(H_f0)
     ws = np.atleast_1d(np.asarray(w0, float))
-    stack = H_f0[None] if H_f0.ndim == 2 else H_f0
-    T, A = len(ws), stack.shape[2]
-    targets = []
-    for H in stack:
-        _, sv, Vh = np.linalg.svd(H, full_matrices=True)
-        s2 = np.zeros(Vh.shape[0])
-        s2[:len(sv)] = sv**2
-        inv = np.where(s2 >= delta, 1.0 / np.maximum(s2, 1e-300), 0.0)  # modes weaker than delta: left alone
-        targets.append((Vh.conj().T * inv) @ Vh)
+    targets = tone_targets(H_f0, delta)
+    T, A = len(ws), targets.shape[2]
     # sum_l P_l exp(-j w_t l) = target_t for every tone: 2T real equations for the L taps of each entry. One
     # tone: L = 2, exact. Several: L = TONE_TAPS per tone, the least-norm taps (2T taps solve it too, with
     # gains between the tones so large that the noise through them made paper-config3's harmonics diverge at

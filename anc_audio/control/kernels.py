@@ -32,7 +32,7 @@ from numba import float32, float64, int64, njit, types, uint64
 from ..dsp import gemm, kernels as dsp
 from .slots import (  # noqa: F401 - the named slots, also read through this module
     FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, EQUALISE, PACKED,
-    FELMS_SLOTS,
+    TONEWISE, FELMS_SLOTS,
     MODE, ALPHA, GAMMA,
     GAIN, BASELINE, LEVEL, HOLD, REASON, CONTROL_INDEX, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, BLOCKS, STATE_SLOTS,
     NOT_HELD, HELD_XRUN, HELD_CLIPPING, HELD_FLAT, HELD_LOW, IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST,
@@ -54,7 +54,7 @@ none), `ref_col` the reference's position in `in_cols` or REF_TONE / REF_NOISE; 
 Signals = namedtuple("Signals", "x u e")
 Signals.__doc__ = """A block's control-rate signals: the reference x (k x R), the drives u (k x A + 1: the last
 column is the primary's generated broadband drive) and the estimate e (k x M_o)."""
-FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P fh fw Q GHp Hmp pw")
+FelmsArrays = namedtuple("FelmsArrays", "GH Hm WmT GamT zh eh xh work uo eo fo GtT ist P fh fw Q GHp Hmp pw Pt Qt tw")
 FelmsArrays.__doc__ = "The FELMS's paths, filters, histories and scratch, laid out by :class:`~.felms.Felms`."
 Steering = namedtuple("Steering", "state settings")
 Steering.__doc__ = "The float state (slots MODE .. DEVICE_INDEX), steered by the main thread, and the Settings."
@@ -166,7 +166,27 @@ def felms_arrays_type(t):
     """The numba type of FelmsArrays in precision `t` (float64 or float32)."""
     m, v = t[:, ::1], t[::1]
     return tuple_type(FelmsArrays, GH=m, Hm=m, WmT=m, GamT=m, zh=m, eh=m, xh=m, work=v, uo=v, eo=v, fo=v, GtT=m,
-                      ist=int64[::1], P=t[:, :, ::1], fh=m, fw=v, Q=m, GHp=v, Hmp=v, pw=v)
+                      ist=int64[::1], P=t[:, :, ::1], fh=m, fw=v, Q=m, GHp=v, Hmp=v, pw=v, Pt=t[:, :, ::1],
+                      Qt=t[:, :, ::1], tw=t[:, :, ::1])
+
+
+@njit(**_OPTS)
+def _tonewise(fe, tones):
+    """GtT <- sum_t Re(T_t) GamT R_t + Im(T_t) GamT S_t: the update block's summed gradient preconditioned at each
+    of the `tones` (:meth:`~anc_audio.control.felms.Felms.tonewise_layout`): its component at tone t, a complex
+    gradient per actuator, times that tone's (H^H H)^-1 on the modes kept, moving W's response at that tone only,
+    with no delay. `fe.Pt` holds Re(T_t) then Im(T_t) (A x A), `fe.Qt` R_t then S_t (R K x R K, in WmT's column
+    layout), `fe.tw` two A x R K products."""
+    for q in range(fe.GtT.shape[0]):
+        for c in range(fe.GtT.shape[1]):
+            fe.GtT[q, c] = 0.0
+    for t in range(tones):
+        for part in range(2):
+            np.dot(fe.Pt[part * tones + t], fe.GamT, fe.tw[0])
+            np.dot(fe.tw[0], fe.Qt[part * tones + t], fe.tw[1])
+            for q in range(fe.GtT.shape[0]):
+                for c in range(fe.GtT.shape[1]):
+                    fe.GtT[q, c] += fe.tw[1][q, c]
 
 
 @njit(**_OPTS)
@@ -320,6 +340,9 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
                 step = GamT
                 if ist[EQUALISE] != 0:  # (times Q, over the taps: GtT is free until the next gradient)
                     np.dot(GamT, fe.Q, GtT)
+                    step = GtT
+                elif ist[TONEWISE] != 0:
+                    _tonewise(fe, ist[TONEWISE])
                     step = GtT
                 for a in range(A):
                     for q in range(K * R):

@@ -4,9 +4,11 @@ and the codes in them (constants only: the kernels, the controller and the main 
 # slots of the FELMS's integer state: history samples filled, samples since / adapted in the update block, window
 # lengths of [p u], e and x, samples per update block, windows as columns (1) or rows (0), f preconditioned (1),
 # the preconditioner's delay (samples), the summed gradient times the reference's equaliser Q (1) or not (0), the
-# path matrices' products through their packed copies (1, anc_audio.dsp.gemm) or BLAS (0)
+# path matrices' products through their packed copies (1, anc_audio.dsp.gemm) or BLAS (0), the summed gradient
+# preconditioned tone by tone (the number of tones; 0: not)
 FILLED, SINCE_UPDATE, LEAK, WIN_Z, WIN_E, TAPS_W, UPDATE, ACROSS, PRECONDITION, PRE_DELAY, EQUALISE, PACKED = range(12)
-FELMS_SLOTS = 12
+TONEWISE = 12
+FELMS_SLOTS = 13
 
 # slots of the controller's float state, which the main thread steers (`Steering.state`): the mode, the step
 # alpha and leakage gamma, the output gain of the ramp and fade (0 .. 1), the smoothed |e|^2 before control (the
