@@ -123,6 +123,34 @@ def test_three_tones_on_the_sphere_each_quieter(make_rig, scene_cache, tmp_path)
     assert w and 10.0 <= w[0]["time_s"] <= 11.5, w
 
 
+@pytest.mark.parametrize("tones", [[180.0, 300.0], [100.0, 150.0, 200.0, 250.0, 300.0, 350.0, 400.0, 450.0]])
+def test_several_tones_settle_as_fast_as_one(make_rig, scene_cache, tmp_path, tones):
+    """Preconditioned tone by tone, 2 and 8 tones reach their level within 2.5 s of control at the auto step, as one
+    tone does (1.3 s here: 280 Hz alone), at their optimum, and 3 x the auto step stays stable. (The filter of old:
+    3.3 s and 5.9 s; paper-config3-harmonics 13.9 s.) Six outer mics for three loudspeakers: the estimate has a
+    floor to settle at (with as many as loudspeakers it falls for the whole run)."""
+    from anc_audio import monitor
+    from anc_audio.backends import open_backend
+    from anc_audio.calibration import calibrate
+
+    rig = make_rig(control__frequency_hz=tones, control__taps=2 * len(tones), control__path_taps=2 * len(tones),
+                   calibration={"sweep_s": 1.0, "tail_s": 0.3}, channels__outer=["5-10"], channels__reference=11,
+                   scene__outer={"arc": {"radius": 1.5, "count": 6, "start_deg": -70, "stop_deg": 70}})
+    cal = calibrate(rig, open_backend(rig, cache_dir=scene_cache), tmp_path / "cal", figures=False,
+                    say=lambda line: None)
+    auto = None
+    for times in (1, 3):
+        step = None if auto is None else times * auto
+        res = monitor.run(rig, open_backend(rig, cache_dir=scene_cache), cal, duration_s=16.0, before_s=4.0,
+                          display=False, step=step)
+        s = res.summary
+        assert s["state"] == "adapting" and not s["diverged"] and s["retries"] == [], (times, s["reason"])
+        assert s["converged_after_s"] <= 2.5, (times, s["converged_after_s"])
+        for t in s["tones"]:
+            assert t["truth_mean"] >= t["optimum_mean"] - 0.5, (times, t)
+        auto = s["step"]
+
+
 def test_the_simulators_primary_glides_phase_continuously(make_rig, scene_cache):
     """A primary the simulator plays (no primary output) glides from 280 to 300 Hz over 1 s: its drive's
     instantaneous frequency follows the line, and the phase never jumps."""

@@ -268,8 +268,10 @@ class Felms:
         precondition = taps * s["actuators"] ** 2  # sum_l P_l f(n - l)
         KR = s["taps"] * s["references"]
         equalise = s["actuators"] * KR * KR / self.ist[UPDATE] if self.ist[EQUALISE] else 0.0  # once per update
+        A = s["actuators"]  # tone by tone, once per update: 2 T (A x A) (A x R K) and (A x R K) (R K x R K)
+        tonewise = 2 * self.ist[TONEWISE] * (A * A * KR + A * KR * KR) / self.ist[UPDATE]
         return 2 * (s["L"] * C * s["outer"] + s["J"] * s["outer"] * s["actuators"]
-                    + 2 * KR * s["actuators"] + precondition + equalise)
+                    + 2 * KR * s["actuators"] + precondition + equalise + tonewise)
 
 
 def reference_equaliser(autocorrelation, taps, eps):
