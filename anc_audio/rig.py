@@ -110,6 +110,41 @@ class CalibrationSettings:
     keep_raw: bool = True  # store every take's recording in the calibration folder
     temperature_c: float = None  # the air's temperature while measuring (a simulated rig: its scene's)
     stages: tuple = ("present", "removed")  # or A-B-A: ("present", "removed", "present"), the first measured again
+    separation: str = "removal"  # or 'in_situ': the direct field from a source model, the body never removed
+    source_model: object = None  # a ModelTolerance: how far the source model may be off (in_situ), or None (default)
+
+    @property
+    def model_tolerance(self):
+        """The source model's stated tolerance (``source_model``, else its defaults)."""
+        return self.source_model or ModelTolerance()
+
+
+@dataclass(frozen=True)
+class ModelError:
+    """How far a simulated rig's source model is off (the simulator's truth, seeded; issue 31): each loudspeaker's
+    (and the primary's) gain and phase, and its acoustic centre's position, at most (uniform in +-, and in a ball).
+
+    Defaults, as a lab has them: a loudspeaker's free-field response measured once drifts by a tenth of a dB and
+    a degree or so with its voice coil's temperature and the air's (our assumption of what a careful lab keeps,
+    not a measured figure); the acoustic centre of a closed box at low frequency lies some centimetres in front of
+    its baffle, known to about a centimetre unless measured (J. Vanderkooy, "The acoustic center: a new concept for
+    loudspeakers at low frequencies", AES 121st Convention, 2006)."""
+
+    gain_db: float = 0.1
+    phase_deg: float = 1.0
+    position_m: float = 0.01
+
+
+@dataclass(frozen=True)
+class ModelTolerance:
+    """What an in-situ calibration assumes of its source model (``calibration.source_model``): gain and phase as
+    :class:`ModelError`, and how far a path's length may be off (the loudspeaker's acoustic centre and the mic's
+    place together). It sets the band where the separation holds and the noise the lambda rule sees. The defaults
+    are the simulator's: ModelError's and a mic's 5 mm (``scene.position_error_m``)."""
+
+    gain_db: float = 0.1
+    phase_deg: float = 1.0
+    path_m: float = 0.015
 
 
 @dataclass(frozen=True)
@@ -179,6 +214,9 @@ class Scene:
     between_stages: object = None  # a BetweenStages: the lab's drift between the stages, or None (none)
     cabinets: object = None  # an acoustics.cabinets.Cabinet round every actuator, or None (bare sources)
     primary_cabinet: object = None  # a Cabinet round the primary (a point source), or None
+    source_model_error: ModelError = ModelError()  # how far the source model of an in-situ calibration is off
+    # how far each mic is from where the rig says, at most (in a ball; seeded): set on stands with a tape
+    position_error_m: float = 0.005
 
     @property
     def speed_of_sound(self):
@@ -213,7 +251,16 @@ class Rig:
             d["scene"]["body"] = body_key(d["scene"]["body"])
         if tuple(d["calibration"]["stages"]) == CalibrationSettings.stages:
             del d["calibration"]["stages"]
+        for section, key, default in ADDED_DEFAULTS:
+            if d[section] is not None and d[section].get(key) == default:
+                del d[section][key]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
+# keys added after rigs were hashed, at their defaults as to_dict gives them: left out of the hash there
+ADDED_DEFAULTS = (("calibration", "separation", "removal"), ("calibration", "source_model", None),
+                  ("scene", "source_model_error", dataclasses.asdict(ModelError())),
+                  ("scene", "position_error_m", Scene.position_error_m))
 
 
 def body_key(body):
@@ -527,7 +574,7 @@ def _safety(r, data):
 
 def _calibration(r, data, scene, control, device):
     keys = ("band_hz", "level_dbfs", "sweep_s", "tail_s", "window_s", "frequency_step_hz", "method", "lambda",
-            "retakes", "snr_min_db", "keep_raw", "temperature_c", "stages")
+            "retakes", "snr_min_db", "keep_raw", "temperature_c", "stages", "separation", "source_model")
     d = r.mapping(data or {}, "calibration", optional=keys)
     get = _defaults(d, CalibrationSettings)  # a key's value, else the dataclass's own default
     default_band = list(scene.band_hz) if scene is not None else [40.0, 600.0]
@@ -566,7 +613,32 @@ def _calibration(r, data, scene, control, device):
         keep_raw=r.boolean(get("keep_raw"), "calibration.keep_raw"),
         temperature_c=None if d.get("temperature_c") is None else r.number(
             d["temperature_c"], "calibration.temperature_c", "degC", low=-50.0, high=60.0),
-        stages=_stages(r, get("stages")))
+        stages=_stages(r, get("stages")), separation=_separation(r, get("separation"), d),
+        source_model=None if d.get("source_model") is None else _model(r, d["source_model"],
+                                                                         "calibration.source_model", ModelTolerance))
+
+
+def _separation(r, value, d):
+    """calibration.separation: removal (the body taken out for a second stage) or in_situ (no removed stage)."""
+    method = r.choice(value, "calibration.separation", ("removal", "in_situ"))
+    if method == "in_situ" and "stages" in d and len(d["stages"] or ()) == 3:
+        r.fail("calibration.stages", "A-B-A measures the body removed between two present stages, and "
+                                     "calibration.separation: in_situ removes nothing: leave stages out")
+    return method
+
+
+# the physical ranges of a source model's errors and tolerances (each key: its unit and largest value)
+MODEL_LIMITS = {"gain_db": ("dB", 6.0), "phase_deg": ("deg", 90.0), "position_m": ("m", 0.5), "path_m": ("m", 0.5)}
+
+
+def _model(r, data, key, cls):
+    """scene.source_model_error or calibration.source_model: a mapping of the dataclass `cls`'s fields, each at
+    least 0 (its default where left out)."""
+    names = tuple(cls.__dataclass_fields__)
+    d = r.mapping(data, key, optional=names)
+    get = _defaults(d, cls)
+    return cls(*(r.number(get(n), f"{key}.{n}", MODEL_LIMITS[n][0], low=0.0, high=MODEL_LIMITS[n][1])
+                 for n in names))
 
 
 def _stages(r, value):
@@ -591,7 +663,7 @@ def _scene(r, data, channels):
                             "frequency_step_hz", "elements_per_wavelength", "solver", "loudspeaker_band_hz",
                             "loudspeaker_pa_at_1m", "loudspeaker_thd", "mic_full_scale_pa", "gain_spread_db",
                             "seed", "reference_mic", "floor", "loudspeaker", "between_stages", "cabinets",
-                            "primary_cabinet"))
+                            "primary_cabinet", "source_model_error", "position_error_m"))
     get = _defaults(d, Scene)  # a key's value, else the dataclass's own default
     body = _body(r, d.get("body"))
     positions = {}
@@ -663,7 +735,9 @@ def _scene(r, data, channels):
         elements_per_wavelength=r.number(get("elements_per_wavelength"), "scene.elements_per_wavelength",
                                          "elements", low=3.0, high=50.0),
         solver=_scene_solver(r, get("solver"), body, floor), reference_mic=reference_mic, floor=floor,
-        loudspeaker=driver, between_stages=drift, **boxes, **positions)
+        loudspeaker=driver, between_stages=drift, **boxes, **positions,
+        source_model_error=_model(r, d.get("source_model_error") or {}, "scene.source_model_error", ModelError),
+        position_error_m=r.number(get("position_error_m"), "scene.position_error_m", "m", low=0.0, high=0.5))
     if boxes["cabinets"] is not None or boxes["primary_cabinet"] is not None:
         _check_cabinets(r, scene)
     if body.shape == "mesh":

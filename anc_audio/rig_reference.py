@@ -81,6 +81,15 @@ MEANINGS = {
                           "present]`: the first stage measured again at the end, its drift reported and the "
                           "scattered field formed against it",
     "calibration.method": "one loudspeaker after the other, or interleaved sweeps",
+    "calibration.separation": "`removal` (a second stage with the body taken out) or `in_situ` (the body stays: "
+                              "each source's direct field from a source model is subtracted; the simulator's own "
+                              "model, with the errors of `scene.source_model_error` and `scene.position_error_m`)",
+    "calibration.source_model": ("what `in_situ` assumes of its source model: it sets the band where the "
+                                 "separation holds (a tone outside it is refused)", "the keys' defaults"),
+    "calibration.source_model.gain_db": "each loudspeaker's gain may be off by this",
+    "calibration.source_model.phase_deg": "... its phase by this",
+    "calibration.source_model.path_m": "... and a path's length by this (the acoustic centre's and the mic's "
+                                       "places together)",
     "calibration.lambda": "Tikhonov's lambda: `auto` (the larger of `discrepancy` and `loo`), `discrepancy`, "
                           "`loo`, `gcv`, `none`, or a number relative to the largest singular value",
     "calibration.retakes": "retakes after an xrun or clipping (`probe`: after an xrun)",
@@ -162,6 +171,13 @@ MEANINGS = {
                                          "move, to a random point within this of where it was (seeded), and stays",
     "scene.between_stages.gain_db": "each mic's gain drifts linearly on the clock, by at most this per `minutes` "
                                     "(seeded)",
+    "scene.source_model_error": ("how far the source model of an in-situ calibration is off (simulator; seeded, "
+                                 "uniform within each bound)", "the keys' defaults"),
+    "scene.source_model_error.gain_db": "each loudspeaker's (and the primary's) gain",
+    "scene.source_model_error.phase_deg": "... its phase",
+    "scene.source_model_error.position_m": "... its acoustic centre's place (in a ball of this radius)",
+    "scene.position_error_m": "each mic is this far at most from where the rig says (simulator; in a ball; what an "
+                              "in-situ calibration's model gets wrong)",
     "scene.band_hz": "band in which the simulator's paths are exact; computed up to 1.25 times its top",
     "scene.frequency_step_hz": "frequency grid step (paths are then at most 1/step long)",
     "scene.elements_per_wavelength": "BEM mesh density in the band (10 gives about 1 % accuracy, and the paper's 864 "
@@ -332,6 +348,9 @@ def _examples():
     wall = _minimal("sim")  # the room on the +x side of the plane x = -1
     wall["scene"]["body"] = {"shape": "wall", "point": [-1, 0, 0], "normal": [1, 0, 0],
                              "absorber": {"flow_resistivity_pa_s_m2": 10000, "thickness_m": 0.1}}
+    wall["scene"].update(source_model_error={"gain_db": 0.2, "phase_deg": 2, "position_m": 0.02},
+                         position_error_m=0.01)
+    wall["calibration"] = {"separation": "in_situ", "source_model": {"gain_db": 0.2, "phase_deg": 2, "path_m": 0.03}}
     return [_minimal("sim"), _minimal("soundcard"), sphere, box, cylinder, flat, mesh, wall, defaults]
 
 

@@ -21,7 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .acoustics import source_model
 from .acoustics.scene import Scatterer, mesh_size, spec_from_rig
+from .calibration.separation import uncertainty
 from .calibration.identify import estimation_error, identify, lambda_rule
 from .calibration.noise import noise_norm
 from .control.evaluate import reduction_db
@@ -158,6 +160,16 @@ def run_case(case):
     p_prim, s_prim = present[:n_in, n_act], scattered[n_in:, n_act]
 
     noise = noise_norm(rig, f) if case.lam == "auto" else None  # what calibrate will measure, for its rule
+    separation = {"method": rig.calibration.separation}
+    if separation["method"] == "in_situ":  # G and H_i from the source model's direct field, as calibrate has them
+        model = removed * source_model.factors(spec, source_model.draw(sc, n_act + 1, n_in + n_out), 2 * np.pi * f / c,
+                                               n_in + n_out)
+        separation["estimation_error_removal"] = estimation_error(identify(T_in, S_out, case.lam, noise).G, p_prim,
+                                                                  s_prim)
+        separation["uncertainty_ratio"] = float(
+            uncertainty([f], rig.calibration.model_tolerance, c)[0] * np.linalg.norm(model[n_in:, :n_act])
+            / np.linalg.norm(present[n_in:, :n_act] - model[n_in:, :n_act]))
+        S_out, H_i = present[n_in:, :n_act] - model[n_in:, :n_act], model[n_in:, :n_act]
 
     def evaluate(rows):
         ident = identify(T_in[rows], S_out, case.lam, noise)
@@ -244,7 +256,10 @@ def run_case(case):
         "grid_deg": {"azimuth": A, "elevation": E, "in_room": in_room(dirs * R).reshape(A.shape)},
         "farfield_radius_m": R,
         "warnings": arrangement_warnings(rig, spec, f, ident.condition, est),
+        "separation": separation,
     }
+    if "estimation_error_removal" in separation:  # the estimate above is the in-situ one's, against the truth
+        separation["estimation_error_in_situ"] = est
     if case.inner_subset:
         rows = spread_subset(sc.inner, case.inner_subset)
         _, est_sub, _, _, _, _ = evaluate(rows)

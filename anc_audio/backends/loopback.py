@@ -47,6 +47,16 @@ class LoopbackBackend:
         self.inputs, self.outputs = self.simulator.inputs, self.simulator.outputs
         self.paced = bool(paced)
 
+    def source_model(self, frequencies):
+        """The simulator's source model (:meth:`Simulator.source_model`) as measured through this backend: its
+        stream's block of delay on every swept path (a model measured through the same interface has it; a
+        primary measured against the reference input has it on both, and not at all)."""
+        f = np.asarray(frequencies, float)
+        D = self.simulator.source_model(f)
+        swept = slice(None) if self.simulator.primary_internal is False else slice(None, -1)
+        D[:, :, swept] *= np.exp(-2j * np.pi * f * self.blocksize / self.samplerate_hz)[:, None, None]
+        return D
+
     def stream(self, callback, finished_callback=None):
         """A stream (not started) that runs `callback` block by block."""
         return LoopbackStream(self, callback, finished_callback)

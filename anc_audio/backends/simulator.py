@@ -514,6 +514,28 @@ class Simulator:
         chain = response(self._decimator.h, f, self.rate_hz) * response(self._interpolator.g, f, self.rate_hz)
         return out * chain[:, None, None] * self.mic_scale[None, :, None]
 
+    def source_model(self, frequencies):
+        """The direct field (body removed) of every source at every mic, as a model of the sources predicts it:
+        what an in-situ calibration subtracts (:mod:`~anc_audio.calibration.separation`). Units and layout as
+        :meth:`transfer`; the primary's column per unit of the reference input where the primary has no output
+        (as the calibration measures it).
+
+        The model is the simulator's own removed field times the model's errors
+        (:mod:`~anc_audio.acoustics.source_model`, drawn from the scene's seed). Equivalently, the mics are where
+        the rig says and the model believes them elsewhere: the scene (its cache) is the rig's."""
+        from ..acoustics import source_model
+        from ..rig import speed_of_sound
+
+        f = np.asarray(frequencies, float)
+        D = self.transfer(f, present=False)
+        errors = source_model.draw(self.rig.scene, self.actuators + 1, self.mics)
+        c = speed_of_sound(self.temperature_c)
+        for i, fi in enumerate(f):
+            D[i] *= source_model.factors(self._spec, errors, 2 * np.pi * fi / c, self.mics)
+        if self._primary_col is None:  # measured against the reference: the drive, latency_samples late
+            D[:, :, -1] *= np.exp(2j * np.pi * f * self.latency_samples / self.rate_hz)[:, None]
+        return D
+
     @property
     def paths(self):
         """The acoustic paths in use (body present or removed)."""

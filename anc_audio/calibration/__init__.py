@@ -12,7 +12,9 @@ from pathlib import Path
 
 from ..errors import CalibrationError
 from ..files import MB, check_destination, describe
-from . import matching, paths, store
+import numpy as np
+
+from . import matching, paths, separation, store
 from .checks import check_calibration
 from .measure import REPEAT, Measurement, stage_names
 
@@ -54,9 +56,13 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
     key = matching.rig_key(rig)
     out = Path(out)
     say = say or print
-    wanted = stage_names(rig.calibration.stages)
+    in_situ = rig.calibration.separation == "in_situ"
+    wanted = ("present",) if in_situ else stage_names(rig.calibration.stages)
     if stage is not None and stage not in wanted:
-        raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(wanted)}")
+        raise CalibrationError(f"--stage {stage!r}: expected one of {', '.join(wanted)}"
+                               + (" (calibration.separation: in_situ measures no removed stage)" if in_situ else ""))
+    if in_situ:
+        separation.refuse_before(rig, backend)
     store.check_out(out)
     have = {}
     if stage is not None and (out / "calibration.yaml").exists():
@@ -72,30 +78,66 @@ def calibrate(rig, backend, out, stage=None, lam=None, prompt=None, progress=Non
         say(line)
     need = len(names) * m.planned_bytes() + store.planned_bytes(have) + store.carried_bytes(out)
     check_destination(out, int(1.1 * need) + 16 * MB, "calibration folder", CalibrationError)
+    truth = None
     try:
         measured = {n: m.stage(n) for n in names}
+        if in_situ:  # the simulator removes the body all the same: the removal's truth, beside (not kept)
+            truth = m.stage("removed")
     finally:
         m.restore()
     m.finish()
     stages = {**have, **measured}
+    through = store.measured_with(backend)
     cal = None
     if all(n in stages for n in wanted):
-        cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
-                                temperature_c=measured_at(rig, backend, temperature_c), again=stages.get(REPEAT))
+        if in_situ:
+            cal = _in_situ(rig, key, backend, stages, truth, lam, measured_at(rig, backend, temperature_c),
+                           lambda why: f"{why}; {_rescue(out, key, stages, through, completes=False)}")
+        else:
+            cal = paths.from_stages(key, stages["present"], stages["removed"], lam,
+                                    temperature_c=measured_at(rig, backend, temperature_c), again=stages.get(REPEAT))
+            cal.separation = separation.summary(rig, None)
         if cal.drift is not None and cal.drift.warning:
             say(f"warning: {cal.drift.warning}")
-    through = store.measured_with(backend)
     if cal is not None:
         try:
             check_calibration(cal, out, "not written")
         except CalibrationError as exc:
             raise CalibrationError(f"{exc}; {_rescue(out, key, stages, through)}") from None
     try:
-        for line in store.write(out, key, measured, cal, figures=figures, through=through):
+        written = dict(measured, **({"removed": stages["removed"]} if in_situ and cal is not None else {}))
+        for line in store.write(out, key, written, cal, figures=figures, through=through):
             say(line)
     except OSError as exc:
         raise CalibrationError(f"{out}: cannot write the calibration ({describe(exc)}); "
                                f"{_rescue(out, key, stages, through)}") from None
+    return cal
+
+
+def _in_situ(rig, key, backend, stages, truth, lam, temperature_c, rescued):
+    """The in-situ calibration of the measured present stage (:mod:`.separation`): the modelled direct field in
+    the removed stage's place, refused where the separation does not hold at a tone (`rescued(why)`: the error's
+    line with where the measurement is kept); beside it on the simulator, the removal's truth of the same rig."""
+    from ..rig import speed_of_sound
+
+    present = stages["present"]
+    stages["removed"] = direct = separation.modelled_stage(rig, backend, present)
+    n_i, A = len(rig.channels.inner), len(rig.channels.actuators)
+    held, ratio = separation.band(present, direct, n_i, A, rig.calibration.model_tolerance,
+                                  speed_of_sound(backend.simulator.temperature_c), within=rig.calibration.band_hz)
+    try:
+        separation.check(rig, held, ratio, present.frequencies)
+    except CalibrationError as exc:
+        del stages["removed"]  # what was measured is kept; the model is made again from it
+        raise CalibrationError(rescued(str(exc))) from None
+    cal = paths.from_stages(key, present, direct, lam, temperature_c=temperature_c)
+    errors = None
+    if truth is not None and np.any(present.frf[:, :, -1] != 0):
+        removal = paths.from_stages(key, present, truth, lam, temperature_c=temperature_c)
+        errors = separation.truth_errors(cal, removal)
+    cal.separation = separation.summary(rig, held, errors)
+    cal.notes.append(f"in situ: the body was not removed; the direct field of every source is the source model's, "
+                     f"which holds over {held[0]:g}-{held[1]:g} Hz here")
     return cal
 
 
@@ -110,8 +152,9 @@ def measured_at(rig, backend, temperature_c=None):
     return None if sim is None else float(sim.temperature_c)
 
 
-def _rescue(out, key, stages, through):
-    """Keep measured stages where they can be finished, after `out` could not be written; says where."""
+def _rescue(out, key, stages, through, completes=True):
+    """Keep measured stages where they can be finished (or, not `completes`, looked at), after `out` could not be
+    written or its calibration was refused; says where."""
     import tempfile
     import time
 
@@ -128,6 +171,8 @@ def _rescue(out, key, stages, through):
             except (OSError, CalibrationError):
                 continue
             what = "the measurement is kept" if raw else "the FRFs are kept (not the raw recordings)"
+            if not completes:
+                return f"the measured stage is kept in {target} (its FRFs{' and recordings' if raw else ''})"
             return f"{what} in {target}: anc-audio identify {target} completes it"
     return f"and no other folder could keep the measurement ({', '.join(map(str, places))})"
 
@@ -138,6 +183,7 @@ def identify_folder(folder, lam=None, figures=True, say=None):
     stages = store.load_stages(folder)
     cal = paths.from_stages(meta["rig"], stages["present"], stages["removed"], lam,
                             temperature_c=meta.get("temperature_c"), again=stages.get(REPEAT))
+    cal.separation = store.separation_of(meta)  # an in-situ one's removed stage is its model's, as stored
     try:
         said = store.write(folder, meta["rig"], {}, cal, figures=figures)
     except OSError as exc:

@@ -3,14 +3,15 @@ that refuses a rig that differs from them, naming the first key that does."""
 
 from ..errors import CalibrationError
 from ..files import plain, short
-from ..rig import body_key, to_dict
+from ..rig import ADDED_DEFAULTS, body_key, to_dict
 
 
 # Keys added after calibrations were written, and their defaults: at its default such a key is left out of the
 # key, so that a calibration written before it existed still matches a rig that does not use it.
 ADDED_KEYS = {("scene", "loudspeaker_thd"): 0.0, ("control", "tones"): [], ("control", "source"): "electric",
               ("scene", "reference_mic"): None, ("control", "track_hz"): 0.0,
-              ("calibration", "stages"): ["present", "removed"]}
+              ("calibration", "stages"): ["present", "removed"],
+              **{(section, name): default for section, name, default in ADDED_DEFAULTS}}
 # Device keys that only say how levels read in dB SPL: a calibration does not depend on them.
 LEVELS_ONLY = ("full_scale_v", "mic_sensitivity")
 

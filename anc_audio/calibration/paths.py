@@ -162,5 +162,7 @@ def at_temperature(calibration, celsius):
     stages = {n: warp(s, ratio, f0) for n, s in calibration.measured_stages.items()}
     from .measure import REPEAT
 
-    return from_stages(calibration.rig, stages["present"], stages["removed"], calibration.lam_method,
-                       temperature_c=celsius, again=stages.get(REPEAT))
+    out = from_stages(calibration.rig, stages["present"], stages["removed"], calibration.lam_method,
+                      temperature_c=celsius, again=stages.get(REPEAT))
+    out.separation = calibration.separation  # an in-situ one's model warps with its stages, as they would
+    return out

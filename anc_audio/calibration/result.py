@@ -45,6 +45,7 @@ class Calibration:
     folder: Path = None  # where it is stored (None: not read from a folder)
     measured: dict = None  # A-B-A: the stages as measured (``stages`` are then those formed against the drift)
     drift: object = None  # A-B-A: what the repeated stage says (calibration.drift.Drift), else None
+    separation: dict = None  # how the scattered field was separated (calibration.separation.summary), or None
 
     @property
     def measured_stages(self):
@@ -128,4 +129,12 @@ class Calibration:
                 **({} if self.fitted_band() is None else
                    {"fir_error_band_median": self.fir_errors(self.fitted_band())}),
                 "temperature_c": self.temperature_c, "stages": list(self.measured_stages),
-                "drift": None if self.drift is None else self.drift.summary(), "notes": list(self.notes)}
+                "drift": None if self.drift is None else self.drift.summary(), "notes": list(self.notes),
+                **self._separation()}
+
+    def _separation(self):
+        """The summary's ``separation`` ({method, band_hz}: removal where not known) and, for an in-situ one on
+        the simulator, its truth's two estimation errors beside ``estimation_error``."""
+        sep = dict(self.separation or {"method": "removal", "band_hz": list(self.rig["calibration"]["band_hz"])})
+        truth = {k: sep.pop(k) for k in ("estimation_error_in_situ", "estimation_error_removal") if k in sep}
+        return {"separation": sep, **truth}

@@ -429,10 +429,20 @@ def load(folder, rig, backend=None):
                       estimation_error_unregularized=meta["estimation_error_unregularized"],
                       lambda_curve=z["lambda_curve"], snr_db_min=meta["snr_db_min"],
                       notes=meta.get("notes", []), temperature_c=meta.get("temperature_c"),
-                      measured_with=meta.get("measured_with"), folder=Path(folder), measured=measured, drift=drift)
+                      measured_with=meta.get("measured_with"), folder=Path(folder), measured=measured, drift=drift,
+                      separation=separation_of(meta))
     if backend is not None:
         check_backend(cal, backend)
     return cal
+
+
+def separation_of(meta):
+    """A stored calibration's separation (Calibration.separation) from its YAML: None where it does not say (one
+    written before in-situ separation: a removal)."""
+    sep = meta.get("separation")
+    if not isinstance(sep, dict):
+        return None
+    return {**sep, **{k: meta[k] for k in ("estimation_error_in_situ", "estimation_error_removal") if k in meta}}
 
 
 def check_backend(calibration, backend):
