@@ -168,3 +168,14 @@ def test_the_study_identifies_in_situ_as_calibrate_does(make_rig):
     assert abs(off["estimation_error_in_situ"] - off["estimation_error_removal"]) > 1e-4
     assert 0.05 < off["uncertainty_ratio"] < 0.2  # 0.1 dB, 1 deg, 15 mm at 150 Hz against its field
     assert study.run_case(study.Case(make_rig(scene__body=WALL), 150.0))["separation"] == {"method": "removal"}
+
+
+def test_a_broadband_band_beyond_the_separations_is_refused(make_rig, scene_cache, tmp_path):
+    r = _rig(make_rig, control__reference="broadband", control__band_hz=[60, 400], control__taps=16)
+    with pytest.raises(CalibrationError) as exc:
+        calibrate(r, open_backend(r, cache_dir=scene_cache), tmp_path / "cal", figures=False, say=lambda line: None)
+    msg = str(exc.value)
+    assert msg.startswith(f"{r.path}: control.band_hz: [60, 400] Hz reaches beyond the band where "
+                          "calibration.separation: in_situ holds for this rig (40-") and "\n" not in msg
+    assert "narrow the control band, or widen the separation's" in msg and "the measured stage is kept in" in msg
+

@@ -95,6 +95,14 @@ def check(rig, held, ratio, frequencies):
     the tone and what would widen it."""
     tol = rig.calibration.model_tolerance
     where = ("nowhere in the calibration band" if held is None else f"over {held[0]:g}-{held[1]:g} Hz")
+    ctl = rig.control
+    if ctl.reference == "broadband" and held is not None and not held[0] <= ctl.band_hz[0] < ctl.band_hz[1] <= held[1]:
+        raise CalibrationError(
+            f"{rig.path}: control.band_hz: [{ctl.band_hz[0]:g}, {ctl.band_hz[1]:g}] Hz reaches beyond the band where "
+            f"calibration.separation: in_situ holds for this rig ({held[0]:g}-{held[1]:g} Hz: there the source "
+            f"model's uncertainty stays under {100 * HOLDS_BELOW:.0f} % of the scattered field it separates): narrow "
+            "the control band, or widen the separation's (a more accurate source model, mics whose positions are "
+            "known better)")
     for f0 in rig.control.frequencies:
         if held is not None and held[0] <= f0 <= held[1]:
             continue
