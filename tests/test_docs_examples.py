@@ -51,6 +51,8 @@ MEASURED = {  # a validation figure's provenance: run for the page that reports 
     "anc-audio study hull-model": "docs/rig-files.md",
     "anc-audio calibrate hull-model": "docs/rig-files.md",
     "anc-audio run hull-model": "docs/rig-files.md",
+    "anc-audio calibrate active-wall": "docs/validation.md",  # the active wall's table (benchmarks/active_wall.py)
+    "anc-audio run active-wall": "docs/validation.md",
 }
 
 

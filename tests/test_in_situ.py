@@ -179,3 +179,19 @@ def test_a_broadband_band_beyond_the_separations_is_refused(make_rig, scene_cach
                           "calibration.separation: in_situ holds for this rig (40-") and "\n" not in msg
     assert "narrow the control band, or widen the separation's" in msg and "the measured stage is kept in" in msg
 
+
+def test_the_bundled_active_wall_identifies_in_place_within_the_issues_figures():
+    """active-wall, as the study sees it at each of its tones: the separation holds (the model's uncertainty
+    under a fifth of the wall's field), the in-situ G within 1.5 x the removal's error, control 10 dB at least
+    (the runs' truths are docs/validation.md's, within 0.8 dB of these)."""
+    from anc_audio import study
+    from anc_audio.cli import load_rig
+
+    r = load_rig("active-wall")
+    assert r.calibration.separation == "in_situ" and r.scene.body.shape == "wall"
+    for f in r.control.frequencies:
+        res = study.run_case(study.Case(r, float(f)))
+        sep = res["separation"]
+        assert sep["uncertainty_ratio"] < 0.2, f
+        assert sep["estimation_error_in_situ"] <= 1.5 * sep["estimation_error_removal"], f
+        assert res["reduction_db"]["error_sensors_mean"] >= 10.0, f
