@@ -53,6 +53,7 @@ MEASURED = {  # a validation figure's provenance: run for the page that reports 
     "anc-audio run hull-model": "docs/rig-files.md",
     "anc-audio calibrate active-wall": "docs/validation.md",  # the active wall's table (benchmarks/active_wall.py)
     "anc-audio run active-wall": "docs/validation.md",
+    "anc-audio run paper-config3-harmonics --json run.json": "docs/design.md",  # several tones' settling
 }
 
 
