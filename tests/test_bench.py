@@ -31,14 +31,17 @@ def test_bench_case_figures_are_consistent():
     # ratio of the medians, whatever the machine's drift between the two
     assert 0.5 < case["gemm_fraction"] * case["gemm_peak_gflops"] / case["gflops"] < 2.0
     assert res["gemm_peak_gflops"] > 0 and res["simulator_realtime_factor"] is None
-    assert case["products"] == "blas"  # 4 samples per update: fewer than a packed tile's 16 float32 columns
+    from anc_audio.dsp import gemm
+
+    assert case["products"] == ("packed" if gemm.suits_host() else "blas")  # any samples per call
+
 
 
 def test_the_bench_says_which_products_the_felms_ran(monkeypatch):
     from anc_audio.dsp import gemm
 
     monkeypatch.setattr(gemm, "suits_host", lambda: True)
-    rig = bench.synthetic_rig("wide", 3, 2, 2, 8, update=16, precision="float32", blocksize=640)
+    rig = bench.synthetic_rig("wide", 3, 2, 2, 8, update=16, precision="float32", blocksize=64)
     assert bench.controller_case(rig, repeats=1, numpy_samples=5)["products"] == "packed"
     monkeypatch.setattr(gemm, "suits_host", lambda: False)
     assert bench.controller_case(rig, repeats=1, numpy_samples=5)["products"] == "blas"

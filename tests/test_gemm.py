@@ -7,12 +7,12 @@ from anc_audio.dsp import gemm
 
 
 def run(A, B, ldb=None, pad=np.nan):
-    """gemm.product of A and B, B's rows `ldb` apart in a flat array with a tile of `pad` after it."""
+    """gemm.product of A and B, B's rows `ldb` apart in a flat array with 16 of `pad` after it."""
     M, K = A.shape
     N = B.shape[1]
     ldb = ldb or N
     dt = A.dtype
-    flat = np.full(K * ldb + gemm.tile_columns(dt), pad, dt)
+    flat = np.full(K * ldb + 16, pad, dt)
     flat[:K * ldb].reshape(K, ldb)[:, :N] = B
     out = np.full(M * N + 5, 7.0, dt)  # past M N: nothing written
     scratch = np.full(gemm.scratch_size(M, N, dt), np.nan, dt)
@@ -23,10 +23,12 @@ def run(A, B, ldb=None, pad=np.nan):
 
 @pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-13), (np.float32, 2e-5)])
 @pytest.mark.parametrize("M, K, N, ldb", [(1, 1, 1, None), (7, 5, 3, None), (6, 1025, 16, None), (13, 2000, 17, 23),
-                                          (5, 3000, 40, None), (50, 4100, 8, 9)])
+                                          (5, 3000, 40, None), (50, 4100, 8, 9), (70, 900, 6, None), (33, 400, 7, 7),
+                                          (40, 300, 13, None), (3, 200, 25, 30)])
 def test_the_packed_product_equals_numpy(dtype, tol, M, K, N, ldb):
-    """Rows of A not a whole number of tiles, K across several k blocks and not a whole one, N not a whole number
-    of tile columns, B's rows further apart than N: NaN beyond B's columns stays in the columns dropped."""
+    """Rows of A not a whole number of panels, K across several k blocks and not a whole one, N of one column to
+    several tiles' worth and not a whole number of them, B's rows further apart than N: NaN beyond B's columns
+    is never read."""
     rng = np.random.default_rng(M * K + N)
     A, B = rng.standard_normal((M, K)).astype(dtype), rng.standard_normal((K, N)).astype(dtype)
     ref = A.astype(float) @ B.astype(float)
@@ -34,13 +36,14 @@ def test_the_packed_product_equals_numpy(dtype, tol, M, K, N, ldb):
 
 
 def test_the_packed_layout_is_k_blocks_of_panels_of_mr_rows():
-    M, K = 8, gemm.block_k(np.float32) + 3
+    mr, kc = gemm.panel_rows(np.float32), gemm.block_k(np.float32)
+    assert mr * kc * 4 == gemm.PANEL_BYTES and mr in (16, 32)  # two vectors of AVX2 or AVX-512
+    M, K = mr + 2, kc + 3
     A = np.arange(M * K, dtype=np.float32).reshape(M, K)
     Ap = gemm.pack(A)
-    mr, kc = gemm.MR, gemm.block_k(np.float32)
     assert Ap.size == 2 * mr * K  # two panels, the second zero-padded
     assert Ap[1] == A[1, 0] and Ap[mr] == A[0, 1]  # panel 0, k 0: rows 0 .. MR-1; then k 1
-    assert Ap[mr * kc] == A[mr, 0] and Ap[mr * kc + 2] == 0.0  # panel 1: rows 6, 7 and padding
+    assert Ap[mr * kc] == A[mr, 0] and Ap[mr * kc + 1] == A[mr + 1, 0] and Ap[mr * kc + 2] == 0.0  # panel 1
     assert Ap[2 * mr * kc] == A[0, kc]  # the second k block
 
 
@@ -55,20 +58,18 @@ def test_a_nan_or_inf_in_the_operands_reaches_only_its_outputs():
     assert np.all(others == 10.0)
 
 
-def test_the_felms_packs_its_paths_where_the_products_are_wide_and_the_core_suits_the_tile(monkeypatch):
+def test_the_felms_packs_its_paths_where_the_core_suits_the_tile(monkeypatch):
     from anc_audio.control.felms import Felms
 
     rng = np.random.default_rng(0)
     G, H_i, H = (rng.standard_normal((3, 2, n)) for n in (3, 2, 2))
 
-    def packed(update, rows, suits=True, precision="float64"):
+    def felms(update, rows, suits=True, **kw):
         monkeypatch.setattr(gemm, "suits_host", lambda: suits)
-        return Felms(G, H_i, H, 4, update=update, max_rows=rows, precision=precision).packed
+        return Felms(G, H_i, H, 4, update=update, max_rows=rows, **kw)
 
-    assert packed(8, 64) and packed(32, 64) and packed(16, 16, precision="float32")
-    assert not packed(4, 64)  # fewer samples per product than a tile's 8 float64 columns
-    assert not packed(8, 64, precision="float32")  # ... or its 16 float32 ones
-    assert not packed(32, 8)  # the windows are rows
-    assert not packed(32, 64, suits=False)
-    with pytest.raises(ValueError, match="packed path matrices need the windows as columns"):
-        Felms(G, H_i, H, 4, update=16, max_rows=8, packed=True)
+    for update, rows in ((1, 1), (4, 7), (32, 64)):  # any samples per call: the windows are then columns
+        assert felms(update, rows).packed and felms(update, rows).across
+    assert not felms(32, 64, suits=False).packed and felms(32, 64, suits=False).across
+    assert not felms(32, 8, suits=False).across  # BLAS: few samples per product run faster as rows
+    assert not felms(32, 64, packed=False).packed

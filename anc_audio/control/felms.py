@@ -11,18 +11,19 @@ A), W (K, A, R)) are stored as
 - Hm (M_o J, A): row m J + j' holds H[j', m] (the oldest e meets H_0);
 - WmT (A, R K): column r K + k' holds W[K-1-k', :, r].
 
-GH and Hm are kept transposed (and the windows are columns) when a product
-spans ACROSS_ROWS samples or more: one-thread OpenBLAS measured here ran
-(16 outputs x 1024) products of 6 samples 1.3-2.3 times faster with the
-windows as rows, and (324 x 11392) products of 32 samples about 2 times
-faster with them as columns. Across, with update blocks of at least a register
-tile's columns on a core that suits it, the two large products (e from GH,
-f from Hm) read packed copies of GH and Hm (:mod:`anc_audio.dsp.gemm`: the
-paths stay, so they are packed once, where BLAS packs them at every call):
-on paper-config1 the two ran at 90 and 84 GFLOP/s against BLAS's 62 and 59.
-Calls of fewer samples run the same tiles (padded). The plain GH and Hm
-stay beside them (twice the paths' memory), read only where the products
-run through BLAS.
+On a core with AVX2 and FMA the two large products (e from GH, f from Hm)
+read packed copies of GH and Hm (:mod:`anc_audio.dsp.gemm`: the paths stay,
+so they are packed once, where BLAS packs them at every call), the windows
+as columns, for any number of samples per call: on paper-config1 at 256-frame
+blocks (6 or 7 samples per call) one thread ran its GH product 9 times faster
+than OpenBLAS, at 32 samples 2 times (an AVX-512 core; on an AVX2 one, 90 and
+84 GFLOP/s against BLAS's 62 and 59 at 32). Elsewhere the products run
+through BLAS, GH and Hm transposed (and the windows columns) when a product
+spans ACROSS_ROWS samples or more: one-thread OpenBLAS ran (16 outputs x
+1024) products of 6 samples 1.3-2.3 times faster with the windows as rows,
+and (324 x 11392) products of 32 samples about 2 times faster with them as
+columns. The plain GH and Hm stay beside the packed copies (twice the paths'
+memory), read only where the products run through BLAS.
 
 :class:`Felms` builds that once, preallocates the histories and scratch for
 `max_rows` control samples per call, and hands the kernel its arguments
@@ -67,10 +68,9 @@ class Felms:
         delay; see :func:`tonal_preconditioner`, :func:`band_preconditioner`);
         None: the plain FELMS.
     packed : bool, optional
-        The two large products through packed path matrices (True) or BLAS
-        (False); None: packed where the windows are columns, an update block
-        spans a register tile's columns or more and the core suits the tile
-        (:func:`anc_audio.dsp.gemm.suits_host`).
+        The two large products through packed path matrices (True, the
+        windows then columns) or BLAS (False); None: packed where the core
+        suits the tile (:func:`anc_audio.dsp.gemm.suits_host`).
     """
 
     def __init__(self, G, H_i, H, taps, references=1, update=1, max_rows=16, precision="float64",
@@ -86,14 +86,9 @@ class Felms:
         C = Ni + A
         self.shape = dict(inner=Ni, outer=Mo, actuators=A, references=R, taps=K, L=L, J=J)
         rows = int(max_rows)
-        self.across = rows >= ACROSS_ROWS
         self.dtype = dt
-        if packed is None:
-            packed = self.across and min(max(int(update), 1), rows) >= gemm.tile_columns(dt) and gemm.suits_host()
-        if packed and not self.across:
-            raise ValueError(f"packed path matrices need the windows as columns ({ACROSS_ROWS} samples per call or "
-                             f"more), not {rows}")
-        self.packed = bool(packed)
+        self.packed = bool(gemm.suits_host() if packed is None else packed)
+        self.across = rows >= ACROSS_ROWS or self.packed
         GH, Hm = self.layout(G, H_i, H)
         self.WmT = np.zeros((A, R * K), dt)
         self.GamT = np.zeros_like(self.WmT)
@@ -105,8 +100,7 @@ class Felms:
         self.zh = np.zeros((C, depth + rows), dt)
         self.eh = np.zeros((Mo, depth + rows), dt)
         self.xh = np.zeros((R, depth + rows), dt)
-        nr = gemm.tile_columns(dt)  # the packed product's tiles read up to a tile past the windows
-        self.work = np.zeros(rows * max(L * C, J * Mo, K * R) + nr, dt)
+        self.work = np.zeros(rows * max(L * C, J * Mo, K * R), dt)
         self.uo, self.eo, self.fo = np.zeros(rows * A, dt), np.zeros(rows * Mo, dt), np.zeros(rows * A, dt)
         self.ist = np.zeros(FELMS_SLOTS, np.int64)
         self.ist[ACROSS] = int(self.across)
