@@ -320,3 +320,23 @@ def run(rigs, taps=32, update=None, precision=None, blocksize=None, repeats=7, s
         out["simulator_realtime_factor"] = sim["median"]
         out["simulator"] = {"rig": simulator_rig.name, **sim}
     return out
+
+
+def sweep(rigs, blocks, simulator_rig=None, progress=None, **kw):
+    """`anc-audio bench --blocks`: :func:`run` at each of `blocks` (frames per callback), the simulator once (at
+    each rig's own block). Returns :func:`run`'s dict with ``blocks`` and every block's cases (each with its
+    ``blocksize``), and ``by_block``: {rig name: [core fraction at each block]}."""
+    out = None
+    for b in blocks:
+        if progress:
+            progress(f"blocks of {b} frames")
+        res = run(rigs, blocksize=b, simulator_rig=simulator_rig if out is None else None, progress=progress, **kw)
+        if out is None:
+            out = res
+        else:
+            out["cases"].extend(res["cases"])
+    out["blocks"] = list(blocks)
+    out["by_block"] = {r.name: [next(c["core_fraction"] for c in out["cases"] if c["name"] == r.name
+                                     and c["blocksize"] == b) for b in blocks] for r in rigs}
+    return out
+

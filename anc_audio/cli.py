@@ -400,13 +400,21 @@ def cmd_bench(args):
     from . import bench
     from .report import print_bench
 
+    if args.figure and not args.blocks:
+        raise AncError("--figure draws the core fraction against the block: give --blocks too")
     names = list(args.rig) + [n for n in bench.PAPER_RIGS if n not in args.rig]
     rigs = [load_rig(n) for n in names]
     sim_rig = None if args.no_simulator else load_rig(args.simulator)
-    res = bench.run(rigs, taps=None if args.taps == "rig" else int(args.taps), update=args.update,
-                    precision=args.precision, blocksize=args.block, repeats=args.repeats, simulator_rig=sim_rig,
-                    progress=lambda text: print(f"timing {text} ...", flush=True))
+    kw = dict(taps=None if args.taps == "rig" else int(args.taps), update=args.update, precision=args.precision,
+              repeats=args.repeats, simulator_rig=sim_rig, progress=lambda text: print(f"timing {text} ...",
+                                                                                       flush=True))
+    res = bench.sweep(rigs, args.blocks, **kw) if args.blocks else bench.run(rigs, blocksize=args.block, **kw)
     print_bench(res)
+    if args.figure:
+        from .figures import bench_figure
+
+        res["figure"] = str(bench_figure(res, args.figure))
+        print(f"figure {res['figure']}")
     write_json(args.json, res)
     return 0
 

@@ -72,6 +72,18 @@ def _taps_arg(text):
     return text if text == "rig" else str(number("taps", low=1, high=4096, integer=True)(text))
 
 
+def _blocks_arg(text):
+    """Block sizes for --blocks: frames, comma-separated, each 1-16384, at least one."""
+    frames = number("frames", low=1, high=16384, integer=True)
+    parts = [t.strip() for t in text.split(",")]
+    if not parts or "" in parts:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of block sizes (frames)")
+    out = [frames(t) for t in parts]
+    if len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"{text!r} names a block size twice")
+    return out
+
+
 def _celsius(text):
     """An air temperature in degC, for --temperature."""
     try:
@@ -364,8 +376,13 @@ def build_parser(commands):
     p.add_argument("--update", type=number("control samples", low=1, high=65536, integer=True), metavar="N",
                    help="override control.update (samples per W update)")
     p.add_argument("--precision", choices=("float64", "float32"), help="override control.precision")
-    p.add_argument("--block", type=number("frames", low=1, high=16384, integer=True), metavar="FRAMES",
-                   help="override device.blocksize")
+    sizes = p.add_mutually_exclusive_group()
+    sizes.add_argument("--block", type=number("frames", low=1, high=16384, integer=True), metavar="FRAMES",
+                       help="override device.blocksize")
+    sizes.add_argument("--blocks", type=_blocks_arg, metavar="FRAMES,...",
+                       help="sweep the block size: every case at each (e.g. 64,128,256,512,1280), a table of "
+                            "the core fraction against the block")
+    p.add_argument("--figure", metavar="FILE", help="with --blocks: a PNG of the core fraction against the block")
     p.add_argument("--repeats", type=number("repeats", low=1, high=1000, integer=True), default=7,
                    help="timed repeats per case (medians; default 7)")
     p.add_argument("--simulator", default="paper-config3", metavar="RIG",

@@ -188,6 +188,30 @@ def run_figure(result, path):
     return path
 
 
+def bench_figure(res, path):
+    """`anc-audio bench --blocks`: each case's core fraction against the block (frames per callback)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 4.2))
+    ax = fig.add_subplot(1, 1, 1)
+    blocks = res["blocks"]
+    for name, fractions in res["by_block"].items():
+        ax.plot(blocks, fractions, "o-", label=name)
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xticks(blocks, [str(b) for b in blocks])
+    ax.axhline(1.0, color="0.5", lw=1, ls="--")
+    ax.set_xlabel("block (frames per callback)")
+    ax.set_ylabel("core fraction (one thread, adapting)")
+    ax.set_title("the controller's whole per-block work against the block", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    path = Path(path)
+    _save(fig, path, 100)
+    return path
+
+
 def rig_figure(rig, path):
     """A picture of a rig's arrangement (`check --figure`), as :func:`draw_rig` draws it: the PNG `path`."""
     path = Path(path)

@@ -327,8 +327,16 @@ def print_bench(res):
     Console(width=max(console.width, 160)).print(t)  # a narrow terminal or a pipe would cut the figures
     peaks = ", ".join(f"{k} {v:.1f}" for k, v in res["gemm_peak_gflops_by_precision"].items())
     print(f"one-thread GEMM peak (numpy matmul 1024^3): {peaks} GFLOP/s")
-    print("the FELMS's large products: " + ", ".join(
-        f"{c['name']} {'packed path matrices' if c['products'] == 'packed' else 'OpenBLAS'}" for c in res["cases"]))
+    products = {c["name"]: "packed path matrices" if c["products"] == "packed" else "OpenBLAS" for c in res["cases"]}
+    print("the FELMS's large products: " + ", ".join(f"{name} {how}" for name, how in products.items()))
+    if res.get("by_block"):
+        t = Table(title="core fraction against the block (frames per callback; medians, one thread)")
+        t.add_column("case", justify="right", no_wrap=True)
+        for b in res["blocks"]:
+            t.add_column(f"{b}", justify="right", no_wrap=True)
+        for name, fractions in res["by_block"].items():
+            t.add_row(name, *(f"{v:.3f}" for v in fractions))
+        Console(width=max(console.width, 100)).print(t)
     if res.get("simulator_realtime_factor") is not None:
         s = res["simulator"]
         print(f"loopback simulator ({s['rig']}, block {s['blocksize']}): real-time factor {s['median']:.1f} "

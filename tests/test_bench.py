@@ -36,6 +36,27 @@ def test_bench_case_figures_are_consistent():
     assert case["products"] == ("packed" if gemm.suits_host() else "blas")  # any samples per call
 
 
+def test_bench_sweeps_the_block(tmp_path, capsys):
+    """--blocks: every case at each block, its JSON with its block, the table's row per rig the cases' core
+    fractions in the order of the blocks, the figure written."""
+    from anc_audio.figures import bench_figure
+    from anc_audio.report import print_bench
+
+    rigs = [bench.synthetic_rig(name, *sizes, 8, update=4, precision="float32")
+            for name, sizes in (("tiny", (3, 2, 2)), ("small", (6, 5, 4)))]
+    res = bench.sweep(rigs, [64, 200], taps=8, repeats=1)
+    assert res["blocks"] == [64, 200] and [(c["name"], c["blocksize"]) for c in res["cases"]] == [
+        ("tiny", 64), ("small", 64), ("tiny", 200), ("small", 200)]
+    assert res["by_block"] == {"tiny": [res["cases"][0]["core_fraction"], res["cases"][2]["core_fraction"]],
+                               "small": [res["cases"][1]["core_fraction"], res["cases"][3]["core_fraction"]]}
+    assert all(c["state_after"] == "adapting" for c in res["cases"])
+    print_bench(res)
+    out = capsys.readouterr().out
+    row = [line for line in out.splitlines() if line.startswith("│  tiny │")][-1]  # the sweep's table
+    assert row.split("│")[2:4] == [f" {v:.3f} " for v in res["by_block"]["tiny"]]
+    assert out.count("the FELMS's large products: tiny") == 1
+    assert bench_figure(res, tmp_path / "blocks.png").stat().st_size > 10000
+
 
 def test_the_bench_says_which_products_the_felms_ran(monkeypatch):
     from anc_audio.dsp import gemm
