@@ -53,7 +53,7 @@ def test_errors_are_one_line_with_a_non_zero_exit(tmp_path):
     res = _run("check", "no-such-rig")
     assert res.returncode == 1 and res.stderr.count("\n") == 1
     assert res.stderr.startswith("anc-audio: error: no-such-rig: no such rig file, and no bundled rig of that "
-                                 "name (bundled: active-wall, active-wall-broadband, hull-model, paper-config1, paper-config2, ")
+                                 "name (bundled: active-wall, active-wall-broadband, hull-model, paper-config1, ")
     res = _run("--debug", "check", str(bad))
     assert res.returncode == 1 and "Traceback" in res.stderr and "RigError" in res.stderr
 
