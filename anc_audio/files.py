@@ -32,6 +32,20 @@ def plain(v):
     return v
 
 
+def rounded(v, decimals=9):
+    """Plain data (:func:`plain`) with every float rounded to `decimals` (and -0.0 as 0.0): what a hash or a
+    comparison of positions and angles should see, since those made through a libm's trigonometry differ in their
+    last bits from one CPU to another."""
+    v = plain(v)
+    if isinstance(v, dict):
+        return {k: rounded(x, decimals) for k, x in v.items()}
+    if isinstance(v, list):
+        return [rounded(x, decimals) for x in v]
+    if isinstance(v, float):
+        return round(v, decimals) + 0.0
+    return v
+
+
 def finite_or_null(v):
     """Plain data (:func:`plain`) with every NaN and infinity as None: JSON's null, which strict readers take
     (they refuse NaN and Infinity)."""

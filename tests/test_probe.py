@@ -143,6 +143,24 @@ def test_a_calibration_does_not_depend_on_the_mics_sensitivities(make_rig):
     check_rig(rig_key(make_rig()), make_rig(device__mic_sensitivity=-30.0), "cal")  # no error
 
 
+def test_a_calibration_matches_its_rig_to_the_last_bits_of_a_position_not_to_a_micrometre(make_rig):
+    """Positions made through trigonometry differ in their last bits from one CPU to another: a calibration
+    carried to another computer still matches; a position off by a micrometre does not."""
+    import copy
+
+    from anc_audio.calibration.matching import check_rig, rig_key
+    from anc_audio.errors import CalibrationError
+
+    r = make_rig()
+    key = copy.deepcopy(rig_key(r))
+    x = key["scene"]["inner"][0][0]
+    key["scene"]["inner"][0][0] = float(np.nextafter(x, np.inf))
+    check_rig(key, r, "cal")  # no error
+    key["scene"]["inner"][0][0] = x + 1e-6
+    with pytest.raises(CalibrationError, match=r"^cal: calibrated with scene\.inner = "):
+        check_rig(key, r, "cal")
+
+
 def test_probe_command_prints_the_tables_and_writes_json(tmp_path):
     import yaml
 

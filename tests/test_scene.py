@@ -74,6 +74,24 @@ def test_cache_is_reused_and_invalidated_by_any_change(sphere_spec, tmp_path, mo
     assert not list(tmp_path.glob("*.tmp*"))
 
 
+def test_a_key_does_not_follow_the_last_bits_of_a_derived_position(sphere_spec):
+    """Positions and angles made through a libm's trigonometry differ in their last bits from one CPU to another;
+    the key rounds every float to 9 decimals (paper-lab's shipped scenes were keyed on another core), and still
+    follows a micrometre."""
+    src = sphere_spec.sources[0]
+
+    def moved(dx):
+        p = np.asarray(src.position, float)
+        return dataclasses.replace(sphere_spec, sources=(dataclasses.replace(src, position=tuple(p + dx)),)
+                                   + tuple(sphere_spec.sources[1:]))
+
+    ulp = np.spacing(np.abs(np.asarray(src.position, float)) + 1.0)
+    assert moved(ulp).key(F) == sphere_spec.key(F)
+    assert moved(np.array([1e-6, 0.0, 0.0])).key(F) != sphere_spec.key(F)
+    assert dataclasses.replace(sphere_spec, speed_of_sound=343.0 + 1e-13).key(F) == \
+        dataclasses.replace(sphere_spec, speed_of_sound=343.0).key(F)
+
+
 def test_a_corrupt_cache_file_is_recomputed(sphere_spec, tmp_path):
     tr = scene.load_or_compute(sphere_spec, F, tmp_path, "s")
     with open(tr.cache_path, "wb") as fh:

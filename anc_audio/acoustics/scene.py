@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneError
+from ..files import rounded
 from ..geometry import Body
 from . import cabinets, sphere
 from . import wall
@@ -77,7 +78,11 @@ class SceneSpec:
         d["version"] = SCENE_VERSION
         if self.solver == "series" and any(self.body.center) and any(s.kind != "point" for s in self.sources):
             d["plane_wave_phase"] = 1  # the series missed a plane wave's phase at a sphere off the origin: stale
-        return hashlib.sha256(json.dumps(d, sort_keys=True, default=float).encode()).hexdigest()
+        # every float to 9 decimals: positions and angles derived through a libm's trigonometry differ in their last
+        # bits from one CPU to another (paper-lab's cabinets and sources: another key on an AVX-512 core than on
+        # the AVX2 one that shipped its scene), and a key must not
+        return hashlib.sha256(json.dumps(rounded(d), sort_keys=True, default=float).encode()).hexdigest()
+
 
 
 @dataclass

@@ -2,7 +2,7 @@
 that refuses a rig that differs from them, naming the first key that does."""
 
 from ..errors import CalibrationError
-from ..files import plain, short
+from ..files import plain, rounded, short
 from ..rig import ADDED_DEFAULTS, body_key, to_dict
 
 
@@ -51,9 +51,11 @@ def _flatten(d, prefix=""):
 
 
 def check_rig(key, rig, source):
-    """Raise CalibrationError naming the first key where `rig` differs from the calibration's `key`."""
+    """Raise CalibrationError naming the first key where `rig` differs from the calibration's `key` (floats to 9
+    decimals: positions made through trigonometry differ in their last bits between CPUs, a calibration carried
+    from one computer to another must still match)."""
     have, want = _flatten(plain(rig_key(rig))), _flatten(plain(key))
     for k in sorted(set(have) | set(want)):
-        if have.get(k) != want.get(k):
+        if rounded(have.get(k)) != rounded(want.get(k)):
             raise CalibrationError(f"{source}: calibrated with {k} = {short(want.get(k))}, but rig {rig.name} "
                                    f"has {short(have.get(k))}: run anc-audio calibrate again")
