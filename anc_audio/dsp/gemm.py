@@ -95,104 +95,74 @@ def scratch_size(M, N, dtype):
     return -(-M // mr) * mr * N
 
 
-def _make_tile(nc):
-    """The register tile of `nc` columns (an intrinsic; see :func:`_tile`)."""
+@intrinsic
+def _tile(typingctx, nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate):
+    """C[j ldc + r] (+)= sum_{k < kc} Ap[k MR + r] B[k ldb + j] for r < MR (two vectors of a panel's rows) and
+    j < `nc` (1 to NC), Ap, B and C flat arrays of one float type from the offsets given, C's columns ldc apart;
+    C is loaded first when `accumulate` is not 0. A tile is generated for each column count and `nc` picks one
+    (the accumulators must be registers, so their number is the code's, not a loop's). The accumulators live in
+    registers through the k loop (allocas that LLVM promotes)."""
+    sig = types.void(nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
 
-    @intrinsic
-    def tile(typingctx, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate):
-        sig = types.void(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
+    def codegen(context, builder, signature, args):
+        nc_v, ap_v, a_off_v, b_v, b_off_v, ldb_v, c_v, c_off_v, ldc_v, kc_v, acc_v = args
+        fty = context.get_value_type(signature.args[1].dtype)
+        size = context.get_abi_sizeof(fty)
+        width = VECTOR_BYTES // size
+        vty = ir.VectorType(fty, width)
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vty, [vty] * 3),
+                                             f"llvm.fma.v{width}f{8 * size}")
 
-        def codegen(context, builder, signature, args):
-            ap_v, a_off_v, b_v, b_off_v, ldb_v, c_v, c_off_v, ldc_v, kc_v, acc_v = args
-            fty = context.get_value_type(signature.args[0].dtype)
-            size = context.get_abi_sizeof(fty)
-            width = VECTOR_BYTES // size
-            vty = ir.VectorType(fty, width)
-            i32, i64 = ir.IntType(32), ir.IntType(64)
-            fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vty, [vty] * 3),
-                                                 f"llvm.fma.v{width}f{8 * size}")
+        def base(position, value):
+            return context.make_array(signature.args[position])(context, builder, value).data
 
-            def base(position, value):
-                return context.make_array(signature.args[position])(context, builder, value).data
+        def at(ptr, offset):
+            return builder.gep(ptr, [offset if isinstance(offset, ir.Value) else ir.Constant(i64, offset)])
 
-            def at(ptr, offset):
-                return builder.gep(ptr, [offset if isinstance(offset, ir.Value) else ir.Constant(i64, offset)])
+        def vload(ptr):
+            return builder.load(builder.bitcast(ptr, vty.as_pointer()), align=size)
 
-            def vload(ptr):
-                return builder.load(builder.bitcast(ptr, vty.as_pointer()), align=size)
+        def vstore(value, ptr):
+            builder.store(value, builder.bitcast(ptr, vty.as_pointer()), align=size)
 
-            def vstore(value, ptr):
-                builder.store(value, builder.bitcast(ptr, vty.as_pointer()), align=size)
+        A = at(base(1, ap_v), a_off_v)
+        B = at(base(3, b_v), b_off_v)
+        C = at(base(6, c_v), c_off_v)
+        accs = [[cgutils.alloca_once(builder, vty) for _ in range(2)] for _ in range(NC)]
+        undef = ir.Constant(vty, ir.Undefined)
+        splat = ir.Constant(ir.VectorType(i32, width), [0] * width)
 
-            A = at(base(0, ap_v), a_off_v)
-            B = at(base(2, b_v), b_off_v)
-            C = at(base(5, c_v), c_off_v)
-            cols = [at(C, builder.mul(ir.Constant(i64, j), ldc_v)) for j in range(nc)]
-            accs = [[cgutils.alloca_once(builder, vty) for _ in range(2)] for _ in range(nc)]
+        def columns(n):  # the tile of n columns
+            cols = [at(C, builder.mul(ir.Constant(i64, j), ldc_v)) for j in range(n)]
             with builder.if_else(builder.icmp_signed("!=", acc_v, ir.Constant(acc_v.type, 0))) as (load, zero):
                 with load:
-                    for j in range(nc):
+                    for j in range(n):
                         for h in range(2):
                             builder.store(vload(at(cols[j], h * width)), accs[j][h])
                 with zero:
-                    for j in range(nc):
+                    for j in range(n):
                         for h in range(2):
                             builder.store(ir.Constant(vty, [0.0] * width), accs[j][h])
-            undef = ir.Constant(vty, ir.Undefined)
-            splat = ir.Constant(ir.VectorType(i32, width), [0] * width)
             with cgutils.for_range(builder, kc_v) as loop:
                 arow = at(A, builder.mul(loop.index, ir.Constant(i64, 2 * width)))
                 av = (vload(arow), vload(at(arow, width)))
                 brow = at(B, builder.mul(loop.index, ldb_v))
-                for j in range(nc):
+                for j in range(n):
                     bj = builder.insert_element(undef, builder.load(at(brow, j)), ir.Constant(i32, 0))
                     bj = builder.shuffle_vector(bj, undef, splat)
                     for h in range(2):
                         builder.store(builder.call(fma, [av[h], bj, builder.load(accs[j][h])]), accs[j][h])
-            for j in range(nc):
+            for j in range(n):
                 for h in range(2):
                     vstore(builder.load(accs[j][h]), at(cols[j], h * width))
-            return context.get_dummy_value()
 
-        return sig, codegen
+        for n in range(1, NC + 1):
+            with builder.if_then(builder.icmp_signed("==", nc_v, ir.Constant(nc_v.type, n))):
+                columns(n)
+        return context.get_dummy_value()
 
-    return tile
-
-
-_T = [_make_tile(n) for n in range(1, 13)]
-_tile1, _tile2, _tile3, _tile4, _tile5, _tile6, _tile7, _tile8, _tile9, _tile10, _tile11, _tile12 = _T
-
-
-@njit(nogil=True, cache=True)
-def _tile(nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate):
-    """C[j ldc + r] (+)= sum_{k < kc} Ap[k MR + r] B[k ldb + j] for r < MR (two vectors of a panel's rows) and
-    j < `nc` (at most NC), Ap, B and C flat arrays of one float type from the offsets given, C's columns ldc
-    apart; C is loaded first when `accumulate` is not 0. The accumulators live in registers through the k loop
-    (allocas that LLVM promotes)."""
-    if nc == 12:
-        _tile12(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 11:
-        _tile11(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 10:
-        _tile10(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 9:
-        _tile9(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 8:
-        _tile8(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 7:
-        _tile7(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 6:
-        _tile6(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 5:
-        _tile5(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 4:
-        _tile4(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 3:
-        _tile3(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    elif nc == 2:
-        _tile2(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
-    else:
-        _tile1(ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
+    return sig, codegen
 
 
 @njit(nogil=True, cache=True)
