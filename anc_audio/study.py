@@ -23,7 +23,7 @@ import numpy as np
 
 from .acoustics import source_model
 from .acoustics.scene import Scatterer, mesh_size, spec_from_rig
-from .calibration.separation import uncertainty
+from .calibration.separation import uncertainty_ratio
 from .calibration.identify import estimation_error, identify, lambda_rule
 from .calibration.noise import noise_norm
 from .control.evaluate import reduction_db
@@ -166,9 +166,8 @@ def run_case(case):
                                                n_in + n_out)
         separation["estimation_error_removal"] = estimation_error(identify(T_in, S_out, case.lam, noise).G, p_prim,
                                                                   s_prim)
-        separation["uncertainty_ratio"] = float(
-            uncertainty([f], rig.calibration.model_tolerance, c)[0] * np.linalg.norm(model[n_in:, :n_act])
-            / np.linalg.norm(present[n_in:, :n_act] - model[n_in:, :n_act]))
+        separation["uncertainty_ratio"] = float(uncertainty_ratio(
+            [f], present[None, n_in:, :n_act], model[None, n_in:, :n_act], rig.calibration.model_tolerance, c)[0])
         S_out, H_i = present[n_in:, :n_act] - model[n_in:, :n_act], model[n_in:, :n_act]
 
     def evaluate(rows):

@@ -66,16 +66,22 @@ def modelled_stage(rig, backend, present):
     return Stage("removed", f, D, np.zeros(D.shape), np.full(D.shape[2], np.nan), notes=[note])
 
 
+def uncertainty_ratio(frequencies, present, direct, tolerance, speed):
+    """The model's uncertainty on the direct field `direct` against the scattered field it separates from
+    `present` (both F x mics x sources: the actuators at the outer mics), at each frequency (Frobenius norms)."""
+    direct = np.asarray(direct)
+    scattered = np.linalg.norm(np.asarray(present) - direct, axis=(1, 2))
+    return uncertainty(frequencies, tolerance, speed) * np.linalg.norm(direct, axis=(1, 2)) / np.maximum(
+        scattered, 1e-300)
+
+
 def band(present, direct, n_i, A, tolerance, speed, within=None):
     """The calibration frequencies where the in-situ separation holds: (lo, hi) Hz, the longest stretch of them
     where the model's uncertainty on the actuators' direct field at the outer mics is at most
     :data:`HOLDS_BELOW` of the scattered field it separates (Frobenius norms over mics and actuators), `within`
     (lo, hi) Hz when given; and that ratio at every frequency. (None, ratio) where it holds nowhere."""
     f = present.frequencies
-    D = direct.frf[:, n_i:, :A]
-    S = present.frf[:, n_i:, :A] - D
-    ratio = uncertainty(f, tolerance, speed) * np.linalg.norm(D, axis=(1, 2)) / np.maximum(
-        np.linalg.norm(S, axis=(1, 2)), 1e-300)
+    ratio = uncertainty_ratio(f, present.frf[:, n_i:, :A], direct.frf[:, n_i:, :A], tolerance, speed)
     ok = ratio <= HOLDS_BELOW
     if within is not None:
         ok &= (f >= within[0]) & (f <= within[1])
