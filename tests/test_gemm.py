@@ -73,3 +73,44 @@ def test_the_felms_packs_its_paths_where_the_core_suits_the_tile(monkeypatch):
     assert not felms(32, 64, suits=False).packed and felms(32, 64, suits=False).across
     assert not felms(32, 8, suits=False).across  # BLAS: few samples per product run faster as rows
     assert not felms(32, 64, packed=False).packed
+
+
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-13), (np.float32, 2e-5)])
+@pytest.mark.parametrize("M, C, L, N, start", [(1, 1, 1, 1, 0), (16, 32, 32, 32, 40), (20, 10, 37, 7, 3),
+                                               (33, 9, 200, 13, 5), (5, 3, 500, 25, 1)])
+def test_the_windows_product_equals_numpy_on_the_copied_windows(dtype, tol, M, C, L, N, start):
+    """A (M x C L) times the N windows of L samples of a channel-major history read where they lie: windows
+    that cross the packing's k blocks mid-channel, channels longer than a k block; samples outside the windows
+    (NaN) are never read."""
+    rng = np.random.default_rng(M + C * L + N)
+    A = rng.standard_normal((M, C * L)).astype(dtype)
+    hist = np.full((C, start + L + N + 3), np.nan, dtype)
+    hist[:, start:start + L + N - 1] = rng.standard_normal((C, L + N - 1))
+    T = np.stack([hist[:, start + j:start + j + L].ravel() for j in range(N)], axis=1)  # C L x N
+    ref = A.astype(float) @ T.astype(float)
+    out = np.full(M * N + 5, 7.0, dtype)
+    scratch = np.full(gemm.scratch_size(M, N, dtype), np.nan, dtype)
+    gemm.windows_product(gemm.pack(A), M, hist, start, L, N, scratch, out)
+    assert np.all(out[M * N:] == 7.0)
+    assert np.abs(out[:M * N].reshape(M, N) - ref).max() <= tol * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("columns, count, step", [(1, 1, 1), (5, 9, 3), (40, 4, 16), (70, 7, 40)])
+def test_the_weighted_windows_equal_numpy(columns, count, step):
+    """The windows of a polyphase FIR's outputs, several per tile (their taps read `step` back per tile column,
+    zero where a window does not reach), any number of them; the columns a panel of lanes or not."""
+    dt = np.float32
+    rng = np.random.default_rng(columns + count)
+    taps = 23
+    h = rng.standard_normal(taps).astype(dt)
+    G = (gemm.WINDOWS_NC - 1) * step
+    w = np.concatenate([np.zeros(G, dt), h, np.zeros(G, dt)])
+    rows = 2 + (count - 1) * step + taps
+    X = np.zeros((rows + 1, columns), dt)  # a row more: the last panel reads past the last column
+    X[:rows] = rng.standard_normal((rows, columns))
+    P = gemm.padded(columns, dt)
+    out = np.full(count * P + 3, 7.0, dt)
+    gemm.weighted_windows(X[:rows], 2, step, count, w, taps, out)
+    ref = np.stack([h.astype(float) @ X[2 + m * step:2 + m * step + taps].astype(float) for m in range(count)])
+    assert np.abs(out[:count * P].reshape(count, P)[:, :columns] - ref).max() <= 2e-5 * np.abs(ref).max()
+    assert np.all(out[count * P:] == 7.0)

@@ -29,12 +29,16 @@ def test_lowpass_is_flat_in_band_and_attenuates_the_aliases(h):
     assert len(h) % 2 == 1 and np.allclose(h, h[::-1])  # linear phase
 
 
-def test_decimator_equals_numpy_for_any_split(h):
-    rng = np.random.default_rng(0)
-    x = rng.standard_normal((10000, 3)).astype(np.float32)
+@pytest.mark.parametrize("channels", [3, 37, 70])
+def test_decimator_equals_numpy_for_any_split(h, channels):
+    """One channel to a few panels of the tile's vector lanes, and not a whole number of them (the last panel
+    reads past the history's columns); blocks of any number of outputs, a whole number of the tile's windows or
+    not."""
+    rng = np.random.default_rng(channels)
+    x = rng.standard_normal((10000, channels)).astype(np.float32)
     ref = decimate(x, h, D)
     for blocks in (splits(len(x), rng), [64] * (10000 // 64) + [10000 % 64], [1000] * 10):
-        dec = Decimator(h, D, [0, 1, 2], max_frames=2000)
+        dec = Decimator(h, D, list(range(channels)), max_frames=2000)
         out, pos = [], 0
         for b in blocks:
             out.append(dec.process(x[pos:pos + b]).copy())

@@ -13,8 +13,9 @@ A), W (K, A, R)) are stored as
 
 On a core with AVX2 and FMA the two large products (e from GH, f from Hm)
 read packed copies of GH and Hm (:mod:`anc_audio.dsp.gemm`: the paths stay,
-so they are packed once, where BLAS packs them at every call), the windows
-as columns, for any number of samples per call: on paper-config1 at 256-frame
+so they are packed once, where BLAS packs them at every call) and the
+windows where they lie in the histories (never copied into a Toeplitz
+matrix), for any number of samples per call: on paper-config1 at 256-frame
 blocks (6 or 7 samples per call) one thread ran its GH product 9 times faster
 than OpenBLAS, at 32 samples 2 times (an AVX-512 core; on an AVX2 one, 90 and
 84 GFLOP/s against BLAS's 62 and 59 at 32). Elsewhere the products run

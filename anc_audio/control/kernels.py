@@ -252,7 +252,8 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
     Hm are stored transposed when ``ist[ACROSS]``: BLAS runs fastest that way
     for many samples per product, the other way for few. With
     ``ist[PACKED]`` (across only) the two large products read GH's and Hm's
-    packed copies GHp, Hmp instead (:mod:`anc_audio.dsp.gemm`, scratch `pw`).
+    packed copies GHp, Hmp instead, and the windows of zh and eh where they
+    lie (:func:`anc_audio.dsp.gemm.windows_product`, scratch `pw`).
     `work` is scratch for the windows (with a tile's room after them), `uo`,
     `eo`, `fo` for the products (flat), GtT (A x K R) for the block's
     gradient. `u_out`, `e_out` get u and e in float64.
@@ -302,11 +303,10 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
                 zh[n_i + a, t0 + i] = v
                 u_out[done + i, a] = v
         # e(n) = sum_j G_j p(n - j) + sum_j H_i,j u(n - j): the windows [p u](n-L+1) .. (n) and GH
-        Z = _windows(zh, t0 - L + 1, L, rows, work, across)
-        if ist[PACKED] != 0:  # GH's packed copy (across only: Z's rows are the windows' lags)
-            gemm.product(fe.GHp, Mo, L * C, work, rows, rows, fe.pw, eo)
+        if ist[PACKED] != 0:  # GH's packed copy times the windows where they lie in the history
+            gemm.windows_product(fe.GHp, Mo, zh, t0 - L + 1, L, rows, fe.pw, eo)
         else:
-            _product(GH, Z, eo, rows, across)
+            _product(GH, _windows(zh, t0 - L + 1, L, rows, work, across), eo, rows, across)
         for i in range(rows):
             for m in range(Mo):
                 v = eo[_at(i, m, Mo, rows, across)]
@@ -316,11 +316,10 @@ def felms(p, x, fe, alpha, gamma, adapt, u_out, e_out):
         ist[SINCE_UPDATE] += rows
         if adapt != 0:
             # f(n) = sum_j H_j^T e(n - J + 1 + j): the windows e(n-J+1) .. e(n) and Hm
-            Ew = _windows(eh, t0 - J + 1, J, rows, work, across)
             if ist[PACKED] != 0:
-                gemm.product(fe.Hmp, A, J * Mo, work, rows, rows, fe.pw, fo)
+                gemm.windows_product(fe.Hmp, A, eh, t0 - J + 1, J, rows, fe.pw, fo)
             else:
-                _product(Hm, Ew, fo, rows, across)
+                _product(Hm, _windows(eh, t0 - J + 1, J, rows, work, across), fo, rows, across)
             if ist[PRECONDITION] != 0:
                 _precondition(fe, rows, across)
             # gradient sum_n f(n) x(n - J + 1 - D - k)^T, D the preconditioner's delay: f and the windows
@@ -449,18 +448,25 @@ def _limit(y, outdata, frames, act_cols, limit, peaks):
 
     Branch-free selects over each frame's row, and the peak as an elementwise max per actuator (a max reduction
     over floats does not vectorise without fast-math, which could drop the NaN test): on paper-config1's 302
-    actuators 0.9 against 1.5 ms per 1280-frame block (medians in one process)."""
+    actuators 0.9 against 1.5 ms per 1280-frame block (medians in one process). Where the actuators' columns are
+    consecutive (as a rig's usually are) each frame writes a slice, which LLVM vectorises, and a scatter
+    otherwise: 0.07-0.10 against 0.39-0.53 ms (two runs of each in turn)."""
     A = act_cols.shape[0]
     for a in range(A):
         peaks[a] = 0.0
+    c0 = act_cols[0] if A > 0 else 0
+    run = True  # consecutive columns: a slice of each row, which LLVM vectorises (a scatter it does not)
+    for a in range(A):
+        run = run and act_cols[a] == c0 + a
     for i in range(frames):
-        row, out = y[i], outdata[i]
+        row = y[i]
+        out = outdata[i, c0:c0 + A] if run else outdata[i]
         for a in range(A):
             v = row[a]
             w = v if v < limit else limit
             w = w if w > -limit else -limit
             w = w if v - v == 0.0 else 0.0  # NaN and +-Inf: v - v is NaN
-            out[act_cols[a]] = w
+            out[a if run else act_cols[a]] = w
             m = w if w >= 0.0 else -w
             peaks[a] = m if m > peaks[a] else peaks[a]
     peak = 0.0

@@ -17,6 +17,12 @@ panel of A in L1 while they do. It is written in LLVM's vector types (a numba in
 LLVM's superword vectoriser off and a tile written as scalar loops runs scalar; the vectors are the host's
 widest (32 bytes with AVX2, 64 with AVX-512), so the packing depends on the host, as a compiled kernel does.
 
+The same tile serves products whose right-hand side is not stored as a matrix: :func:`windows_product` reads the
+windows of a channel-major history where they lie (B's rows in segments, a channel each: the FELMS's Toeplitz
+matrices, which it copied before, 20 of paper-config3's 40 us per call of 32 samples), and
+:func:`weighted_windows` (a polyphase decimator's outputs) takes the rows of a signal as A, its channels in the
+lanes, and the FIR's taps as B, a few windows at once.
+
 Layout of a packed A (M x K): K in blocks of ``block_k(dtype)`` (the last one shorter), each block the
 ceil(M / MR) panels of MR = two vectors' rows (the last one zero-padded), each panel k-major: ``[k, r]`` is
 A[p MR + r, k0 + k].
@@ -96,16 +102,19 @@ def scratch_size(M, N, dtype):
 
 
 @intrinsic
-def _tile(typingctx, nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate):
-    """C[j ldc + r] (+)= sum_{k < kc} Ap[k MR + r] B[k ldb + j] for r < MR (two vectors of a panel's rows) and
+def _tile(typingctx, nc, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c, c_off, ldc, kc, accumulate):
+    """C[j ldc + r] (+)= sum_{k < kc} Ap[k lda + r] B[b_k + j ldj] for r < MR (two vectors of a panel's rows) and
     j < `nc` (1 to NC), Ap, B and C flat arrays of one float type from the offsets given, C's columns ldc apart;
-    C is loaded first when `accumulate` is not 0. A tile is generated for each column count and `nc` picks one
-    (the accumulators must be registers, so their number is the code's, not a loop's). The accumulators live in
-    registers through the k loop (allocas that LLVM promotes)."""
-    sig = types.void(nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate)
+    B's rows lie in segments: b_k steps by `ldb` from `b_off`, and by `jump` more after the `first` rows and then
+    after every `seg` rows (the windows of a channel-major history: a segment per channel). C is loaded first when
+    `accumulate` is not 0. A tile is generated for each column count and `nc` picks one (the accumulators must be
+    registers, so their number is the code's, not a loop's). The accumulators live in registers through the k
+    loop (allocas that LLVM promotes)."""
+    sig = types.void(nc, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c, c_off, ldc, kc, accumulate)
 
     def codegen(context, builder, signature, args):
-        nc_v, ap_v, a_off_v, b_v, b_off_v, ldb_v, c_v, c_off_v, ldc_v, kc_v, acc_v = args
+        (nc_v, ap_v, a_off_v, lda_v, b_v, b_off_v, ldb_v, ldj_v, first_v, seg_v, jump_v, c_v, c_off_v, ldc_v, kc_v,
+         acc_v) = args
         fty = context.get_value_type(signature.args[1].dtype)
         size = context.get_abi_sizeof(fty)
         width = VECTOR_BYTES // size
@@ -127,9 +136,10 @@ def _tile(typingctx, nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate
             builder.store(value, builder.bitcast(ptr, vty.as_pointer()), align=size)
 
         A = at(base(1, ap_v), a_off_v)
-        B = at(base(3, b_v), b_off_v)
-        C = at(base(6, c_v), c_off_v)
+        B = at(base(4, b_v), b_off_v)
+        C = at(base(11, c_v), c_off_v)
         accs = [[cgutils.alloca_once(builder, vty) for _ in range(2)] for _ in range(NC)]
+        boff, left = cgutils.alloca_once(builder, i64), cgutils.alloca_once(builder, i64)  # B's row; its segment's
         undef = ir.Constant(vty, ir.Undefined)
         splat = ir.Constant(ir.VectorType(i32, width), [0] * width)
 
@@ -144,12 +154,20 @@ def _tile(typingctx, nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate
                     for j in range(n):
                         for h in range(2):
                             builder.store(ir.Constant(vty, [0.0] * width), accs[j][h])
+            builder.store(ir.Constant(i64, 0), boff)
+            builder.store(first_v, left)
             with cgutils.for_range(builder, kc_v) as loop:
-                arow = at(A, builder.mul(loop.index, ir.Constant(i64, 2 * width)))
+                arow = at(A, builder.mul(loop.index, lda_v))
                 av = (vload(arow), vload(at(arow, width)))
-                brow = at(B, builder.mul(loop.index, ldb_v))
+                brow = at(B, builder.load(boff))
+                step = builder.add(builder.load(boff), ldb_v)
+                rest = builder.sub(builder.load(left), ir.Constant(i64, 1))
+                end = builder.icmp_signed("==", rest, ir.Constant(i64, 0))  # the segment's last row
+                builder.store(builder.select(end, builder.add(step, jump_v), step), boff)
+                builder.store(builder.select(end, seg_v, rest), left)
                 for j in range(n):
-                    bj = builder.insert_element(undef, builder.load(at(brow, j)), ir.Constant(i32, 0))
+                    bj = builder.load(at(brow, builder.mul(ir.Constant(i64, j), ldj_v)))
+                    bj = builder.insert_element(undef, bj, ir.Constant(i32, 0))
                     bj = builder.shuffle_vector(bj, undef, splat)
                     for h in range(2):
                         builder.store(builder.call(fma, [av[h], bj, builder.load(accs[j][h])]), accs[j][h])
@@ -166,10 +184,11 @@ def _tile(typingctx, nc, ap, a_off, b, b_off, ldb, c, c_off, ldc, kc, accumulate
 
 
 @njit(nogil=True, cache=True)
-def product(Ap, M, K, B, ldb, N, scratch, out):
-    """``out[m N + j] = sum_k A[m, k] B[k ldb + j]`` for m < M, j < N: A (M x K) packed by :func:`pack`, B's K
-    rows `ldb` apart in a flat array (read only where the product needs it). `scratch` holds
-    :func:`scratch_size` elements (C by columns, a panel's rows contiguous)."""
+def _segments(Ap, M, K, B, b0, seg, seg_stride, ldb, N, scratch, out):
+    """``out[m N + j] = sum_k A[m, k] B[b0 + (k // seg) seg_stride + (k % seg) ldb + j]``: A (M x K) packed by
+    :func:`pack`, B's K rows in segments of `seg` rows `ldb` apart, the segments `seg_stride` apart, in a flat
+    array (read only where the product needs it). `scratch` holds :func:`scratch_size` elements (C by columns, a
+    panel's rows contiguous)."""
     mr = _rows(Ap.itemsize)
     kc = _block(Ap.itemsize)
     panels = (M + mr - 1) // mr
@@ -179,17 +198,76 @@ def product(Ap, M, K, B, ldb, N, scratch, out):
             out[q] = 0.0
         return
     groups = (N + NC - 1) // NC  # the columns in groups as even as can be (no tile of one column beside six)
+    jump = seg_stride - seg * ldb  # from the row after a segment's last to the next segment's first
     offset = 0
     for k0 in range(0, K, kc):
         kb = min(kc, K - k0)
+        s, r = k0 // seg, k0 % seg  # the block's first row: segment s, its row r
         for p in range(panels):
             j = 0
             for g in range(groups):
                 nc = (N - j) // (groups - g)
-                _tile(nc, Ap, offset + p * mr * kb, B, k0 * ldb + j, ldb, scratch, j * ldc + p * mr, ldc, kb,
-                      1 if k0 > 0 else 0)
+                _tile(nc, Ap, offset + p * mr * kb, mr, B, b0 + s * seg_stride + r * ldb + j, ldb, 1, seg - r, seg,
+                      jump, scratch, j * ldc + p * mr, ldc, kb, 1 if k0 > 0 else 0)
                 j += nc
         offset += panels * mr * kb
     for m in range(M):
         for j in range(N):
             out[m * N + j] = scratch[j * ldc + m]
+
+
+@njit(nogil=True, cache=True)
+def product(Ap, M, K, B, ldb, N, scratch, out):
+    """``out[m N + j] = sum_k A[m, k] B[k ldb + j]`` for m < M, j < N: A (M x K) packed by :func:`pack`, B's K
+    rows `ldb` apart in a flat array (read only where the product needs it). `scratch` holds
+    :func:`scratch_size` elements (C by columns, a panel's rows contiguous)."""
+    _segments(Ap, M, K, B, 0, max(K, 1), 0, ldb, N, scratch, out)
+
+
+@njit(nogil=True, cache=True)
+def windows_product(Ap, M, hist, start, length, N, scratch, out):
+    """``out[m N + j] = sum_{c, l} A[m, c length + l] hist[c, start + l + j]``: A (M x C length) packed by
+    :func:`pack` times the N windows of `length` samples of the channel-major history `hist` (C x time, C-ordered)
+    that start at columns ``start + j``, read where they lie (the Toeplitz matrix of the windows, never copied:
+    its row c length + l is hist[c] from start + l)."""
+    C, T = hist.shape
+    _segments(Ap, M, C * length, hist.reshape(C * T), start, length, T, 1, N, scratch, out)
+
+
+WINDOWS_NC = 4  # windows per tile in weighted_windows: 8 accumulators hide the FMA's latency, (4 - 1) steps of zeros
+
+
+@njit(nogil=True, cache=True)
+def weighted_windows(X, start, step, count, w, taps, out):
+    """``out[m P + c] = sum_{k < taps} h[k] X[start + m step + k, c]`` for m < count and every column c of X
+    (2-D, C-ordered, float like `w`), P = :func:`padded` (the columns), h = ``w[G:G + taps]``, G = (WINDOWS_NC
+    - 1) step, `w` zero elsewhere (2 G + taps): windows of X's rows, `step` rows apart, each weighted by h (a
+    polyphase FIR's outputs). The columns lie in the tile's vector lanes, a panel of MR at a time; WINDOWS_NC
+    windows at once are the tile's columns, their taps `w` read `step` back per column, so that each row of their
+    span (zero taps where a window does not reach) costs two vector loads, WINDOWS_NC broadcasts and 2 WINDOWS_NC
+    multiply-adds into independent sums (one window's two sums would wait on the multiply-add's latency at every
+    row); a panel's rows over all the windows stay in the caches (X's rows may be long: a whole window of them
+    may not). The last panel reads past X's last column into the next row, and past X's end on its last row:
+    X's memory must go on for a row more (those lanes' sums land in `out`'s padding)."""
+    C = X.shape[1]
+    P = padded_columns(C, X.itemsize)
+    mr = _rows(X.itemsize)
+    flat = X.reshape(X.shape[0] * C)
+    G = (WINDOWS_NC - 1) * step
+    for p in range(0, P, mr):
+        for m in range(0, count, WINDOWS_NC):
+            nc = min(WINDOWS_NC, count - m)
+            span = taps + (nc - 1) * step
+            _tile(nc, flat, (start + m * step) * C + p, C, w, G, 1, -step, span, span, 0, out, m * P + p, P, span, 0)
+
+
+@njit(cache=True)
+def padded_columns(columns, itemsize):
+    """`columns` rounded up to the tile's panel of rows (MR) for elements of `itemsize` bytes."""
+    mr = _rows(itemsize)
+    return (columns + mr - 1) // mr * mr
+
+
+def padded(columns, dtype):
+    """`columns` rounded up to the tile's panel of rows (MR) for `dtype`."""
+    return int(padded_columns(int(columns), np.dtype(dtype).itemsize))

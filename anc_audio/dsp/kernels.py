@@ -19,6 +19,8 @@ from collections import namedtuple
 import numpy as np
 from numba import float32, float64, int64, njit
 
+from . import gemm
+
 Decimation = namedtuple("Decimation", "h_rev factor buf state out work")
 Decimation.__doc__ = "The arguments of :func:`decimate` after its input and columns."
 Interpolation = namedtuple("Interpolation", "poly factor hist state out work")
@@ -38,25 +40,29 @@ def decimate(x, cols, h_rev, factor, buf, state, y, work):
 
     `buf` is a linear history (rows: samples, oldest first; the first
     ``state[0]`` filled, at least N - 1; when a block does not fit, its last
-    N - 1 rows move to the top). Each row of the span that the block's
-    outputs cover is read once and added, times its tap, to every output
-    whose window holds it (about N / factor of them): the outputs' sums, in
-    `work` (outputs x channels), stay in the caches while the rows stream
-    past, in loops over the channels that LLVM vectorises; no multiply-add
-    is spent on a zero. (Before: banded matrix products of 16 outputs,
-    1.8 times the multiply-adds, and BLAS packing the span at every call:
-    on paper-config1's 379 inputs 1.21 against 0.99 ms per 1280-frame
-    block, paper-config2's 113 0.110 against 0.073 ms per 256 frames,
-    paper-config3's 35 0.054 against 0.063; medians in one process.) The history and the sums are in
-    float32, the precision of the samples (they differ from float64 ones by
-    about 1e-7 of the signal); the outputs are float64.
+    N - 1 rows move to the top), with a row more than it holds, never
+    written: the tile reads past its last column. Each output is one
+    weighted sum of the N rows of its window
+    (:func:`anc_audio.dsp.gemm.weighted_rows`: the channels in the vector
+    lanes, the sums in registers while the rows stream past, so that each
+    tap costs two loads and two multiply-adds of a panel of channels; `work`
+    holds an output's sums, the channels rounded up to the tile's panel).
+    (Before: each row added, times its tap, to the sums of every output
+    whose window holds it, the sums loaded and stored at every tap: on
+    paper-config1's 379 inputs 0.84 ms per 1280-frame block against 0.35-0.43
+    now, medians of two runs of each in turn; before that banded matrix
+    products through BLAS, 1.21 ms.) A NaN or Inf sample reaches the outputs
+    of up to WINDOWS_NC - 1 windows beyond those that hold it (zero taps
+    times it: NaN), in its channel only. The history
+    and the sums are in float32, the precision of the samples (they differ
+    from float64 ones by about 1e-7 of the signal); the outputs are float64.
     """
-    n_taps = h_rev.shape[0]
+    n_taps = h_rev.shape[0] - 2 * (gemm.WINDOWS_NC - 1) * factor  # (h_rev: zeros on either side)
     frames = x.shape[0]
     filled = state[0]
     phase = state[1]
     C = cols.shape[0]
-    if filled + frames > buf.shape[0]:
+    if filled + frames > buf.shape[0] - 1:
         for r in range(n_taps - 1):
             for c in range(C):
                 buf[r, c] = buf[filled - n_taps + 1 + r, c]
@@ -73,23 +79,13 @@ def decimate(x, cols, h_rev, factor, buf, state, y, work):
                 buf[filled + i, c] = x[i, cols[c]]
     first = (factor - phase) % factor  # frame of the block's first output
     count = 0 if first >= frames else (frames - 1 - first) // factor + 1
-    sums = work[:count * C].reshape((count, C))
-    for m in range(count):
-        for c in range(C):
-            sums[m, c] = 0.0
     newest = filled + first  # buffer row of the first output's newest sample; output m's is factor m later
-    for r in range(newest - n_taps + 1, newest + (count - 1) * factor + 1):
-        row = buf[r]
-        m_lo = (r - newest + factor - 1) // factor if r > newest else 0  # the outputs whose windows hold row r
-        m_hi = min(count - 1, (r - newest + n_taps - 1) // factor)
-        for m in range(m_lo, m_hi + 1):
-            tap = h_rev[r - newest - m * factor + n_taps - 1]
-            acc = sums[m]
-            for c in range(C):
-                acc[c] += tap * row[c]
+    if C > 0:
+        gemm.weighted_windows(buf, newest - n_taps + 1, factor, count, h_rev, n_taps, work)
+    P = gemm.padded_columns(C, work.itemsize)
     for m in range(count):
         for c in range(C):
-            y[m, c] = sums[m, c]
+            y[m, c] = work[m * P + c]
     state[0] = filled + frames
     state[1] = (phase + frames) % factor
     return count

@@ -11,7 +11,7 @@ of a signal into blocks gives the same output.
 import numpy as np
 from scipy import signal
 
-from . import PASS_FRACTION, STOP_FRACTION, kernels
+from . import PASS_FRACTION, STOP_FRACTION, gemm, kernels
 
 
 def lowpass(rate_hz, pass_hz, stop_hz, attenuation_db=60.0):
@@ -59,11 +59,13 @@ class Decimator:
         self.factor = int(factor)
         self.columns = np.asarray(columns, np.int64)
         self.max_frames = int(max_frames)
-        self._h_rev = np.ascontiguousarray(self.h[::-1], np.float32)
-        self._buf = np.zeros((len(self.h) - 1 + 2 * self.max_frames, len(self.columns)), np.float32)
-        self._work = np.zeros((self.max_frames // self.factor + 1) * len(self.columns), np.float32)  # the sums
-        self._state = np.array([len(self.h) - 1, 0], np.int64)  # rows filled (silence before), phase
+        pad = np.zeros((gemm.WINDOWS_NC - 1) * self.factor)  # the tile's taps of the windows beside (zero)
+        self._h_rev = np.concatenate([pad, self.h[::-1], pad]).astype(np.float32)
+        # the history (and a row for the tile to read past its end), the outputs and their sums (a tile's panels)
+        self._buf = np.zeros((len(self.h) + 2 * self.max_frames, len(self.columns)), np.float32)
         self._out = np.zeros((self.max_frames // self.factor + 1, len(self.columns)))
+        self._work = np.zeros(len(self._out) * gemm.padded(len(self.columns), np.float32), np.float32)
+        self._state = np.array([len(self.h) - 1, 0], np.int64)  # rows filled (silence before), phase
 
     @property
     def delay_samples(self):
