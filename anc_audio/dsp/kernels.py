@@ -43,10 +43,11 @@ def decimate(x, cols, h_rev, factor, buf, state, y, work):
     N - 1 rows move to the top), with a row more than it holds, never
     written: the tile reads past its last column. Each output is one
     weighted sum of the N rows of its window
-    (:func:`anc_audio.dsp.gemm.weighted_rows`: the channels in the vector
-    lanes, the sums in registers while the rows stream past, so that each
-    tap costs two loads and two multiply-adds of a panel of channels; `work`
-    holds an output's sums, the channels rounded up to the tile's panel).
+    (:func:`anc_audio.dsp.gemm.weighted_windows`: the channels in the vector
+    lanes, a few outputs at once, their sums in registers while the rows
+    stream past; `h_rev` holds the taps reversed with (WINDOWS_NC - 1)
+    factor zeros on either side, `work` the outputs' sums, the channels
+    rounded up to the tile's panel).
     (Before: each row added, times its tap, to the sums of every output
     whose window holds it, the sums loaded and stored at every tap: on
     paper-config1's 379 inputs 0.84 ms per 1280-frame block against 0.35-0.43
