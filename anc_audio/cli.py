@@ -323,7 +323,7 @@ def _run(args, r, cal, backend):
     from . import monitor
     from .errors import ControlError
     from .files import check_destination
-    from .report import print_run
+    from .report import cautions, print_run
     from .signals import Held
 
     from .records import CSV_ROW_BYTES
@@ -340,6 +340,8 @@ def _run(args, r, cal, backend):
         cal = at_temperature(cal, args.temperature)
         print(f"calibration warped from {measured:g} to {args.temperature:g} degC (speed of sound "
               f"{speed_of_sound(measured):.1f} -> {speed_of_sound(args.temperature):.1f} m/s)")
+    for line in cautions(r):
+        print(f"caution: {line}")
     with Held() as held:  # from the end of the stream: the evaluation, the records, the summary and --json whole
         result = monitor.run(r, backend, cal, duration_s=args.duration, before_s=args.before, after_s=args.after,
                              step=args.step, display=not args.no_display, out_dir=out, events=_events(args, r),

@@ -26,6 +26,7 @@ def check_summary(rig):
         "reference_source": rig.control.source, "track_hz": rig.control.track_hz,
         "hash": rig.hash(),
         "to_decide": _to_decide(rig),
+        "cautions": cautions(rig),
     }
     sc = rig.scene
     if sc is None:
@@ -65,6 +66,20 @@ def mesh_notes(scene):
         return []
     cut = mesh_files.refinement(body.mesh, scene.band_hz[1], scene.speed_of_sound, scene.elements_per_wavelength)
     return list(body.mesh.notes) + ([cut] if cut else [])
+
+
+def cautions(rig):
+    """What in the rig is allowed but likely to hurt a run, a line each (``check`` prints them, ``run`` too)."""
+    c = rig.control
+    out = []
+    beat = c.beat if c.reference != "broadband" else None
+    if beat and c.update < beat[2]:
+        a, b, n = beat
+        out.append(f"{rig.path}: control.update {c.update} is shorter than the tones' beat period ({a:g} and {b:g} "
+                   f"Hz, {b - a:g} Hz apart: {n} control samples at {c.rate_hz:g} Hz): an update block then holds "
+                   f"part of a beat, the tones' cross terms do not cancel in its gradient, and a weak mode may "
+                   f"drift; an update of {n} or more holds a whole one")
+    return out
 
 
 def _to_decide(rig):
@@ -123,6 +138,8 @@ def print_check(rig, summary):
         if held:
             console.print("cabinets (width x height x depth): " + "; ".join(
                 f"{name} {' x '.join(f'{v:g}' for v in size)} m" for name, size in held))
+    for line in summary.get("cautions", []):
+        console.print("[yellow]caution[/yellow]: " + line.replace("[", r"\["), highlight=False)
     if summary.get("to_decide"):
         console.print(f"[yellow]still to decide[/yellow] (marked DECIDE in {rig.path}; until then the values "
                       f"written there are used): {', '.join(summary['to_decide'])}")

@@ -11,6 +11,7 @@ from this reader itself (:mod:`anc_audio.rig_reference`).
 import dataclasses
 import hashlib
 import json
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,6 +84,16 @@ class Control:
     def frequencies(self):
         """The tones the controller cancels: (frequency_hz,), or the list it was given."""
         return self.tones or (self.frequency_hz,)
+
+    @property
+    def beat(self):
+        """(f_a, f_b, samples): the two closest tones and their beat period in control samples, rounded up; None
+        for one tone."""
+        tones = sorted(self.frequencies)
+        if len(tones) < 2:
+            return None
+        a, b = min(zip(tones, tones[1:]), key=lambda ab: ab[1] - ab[0])
+        return a, b, int(math.ceil(self.rate_hz / (b - a) - 1e-9))
 
 
 @dataclass(frozen=True)

@@ -262,3 +262,25 @@ def test_the_reference_states_the_defaults_the_dataclasses_hold():
             assert (list(f.default) if isinstance(f.default, tuple) else f.default) == default, (key, default)
             checked += 1
     assert checked >= 40
+
+
+def test_an_update_shorter_than_the_tones_beat_period_is_a_caution(tmp_path, base):
+    """Allowed, and said by check and run: an update block that holds part of the closest tones' beat."""
+    from anc_audio.report import cautions
+
+    base["control"]["frequency_hz"] = [140, 280, 300]  # 20 Hz apart: 60 control samples at 1200 Hz
+    base["control"]["update"] = 32
+    r, path = _load(tmp_path, base)
+    assert r.control.beat == (280, 300, 60)
+    assert cautions(r) == [f"{path}: control.update 32 is shorter than the tones' beat period (280 and 300 Hz, 20 Hz "
+                           "apart: 60 control samples at 1200 Hz): an update block then holds part of a beat, the "
+                           "tones' cross terms do not cancel in its gradient, and a weak mode may drift; an update "
+                           "of 60 or more holds a whole one"]
+    base["control"]["update"] = 60
+    assert cautions(_load(tmp_path, base)[0]) == []
+    base["control"]["frequency_hz"] = 280  # one tone: no beat
+    base["control"]["update"] = 32
+    r, _ = _load(tmp_path, base)
+    assert r.control.beat is None and cautions(r) == []
+    for name in ("paper-config3-harmonics", "active-wall"):  # the bundled tones' rigs hold their beats
+        assert cautions(rig.load(RIGS / f"{name}.yaml")) == []
