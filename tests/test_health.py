@@ -14,7 +14,7 @@ from anc_audio.backends import open_backend
 from anc_audio.calibration import calibrate
 from anc_audio.control import kernels
 from anc_audio.control.health import MISMATCH_WARN_DB, Health, mismatch_db
-from anc_audio.control.watch_kernels import predict
+from anc_audio.control.watch_kernels import predict, residuals
 
 FAST = {"calibration__sweep_s": 1.0, "calibration__tail_s": 0.3}
 
@@ -71,16 +71,16 @@ def test_a_healthy_run_reads_what_its_calibration_predicts(sphere):
 def test_the_kernel_predicts_the_mics_as_numpy_convolves_the_sources(band_taps):
     """The prediction over a broadband band: every mic the sum of its sources through FIRs after bulk delays
     (np.convolve), its residual against the measured mics and the prediction through the band-pass (none, or
-    9 taps), their energies summed in the kernel."""
+    9 taps), their energies summed in the kernel; blocks of any number of samples (the history moved back when
+    full), more mics than a panel of the product's tile, and a source's delays none of them zero."""
     rng = np.random.default_rng(3)
-    mics, A, K, N = 4, 3, 5, 400
+    mics, A, K, N = 37, 3, 5, 1200
     delay = rng.integers(0, 9, (mics, A + 1))
+    delay[:, 1] += 4  # a source that reaches every mic late: its lead
     h = rng.standard_normal((mics, A + 1, K))
-    L = int(delay.max()) + K
     band = rng.standard_normal(band_taps)
-    pred = kernels.Prediction(delay, np.ascontiguousarray(h[:, :, ::-1]), np.zeros((A + 1, 2 * L)),
-                              np.zeros(2, np.int64), band, np.zeros((2 * mics, 2 * band_taps)),
-                              np.zeros((mics, 2)), np.zeros((1, mics, 2)))
+    rows = 40
+    pred = kernels.prediction(delay, h, band, rows, 1)
     src = rng.standard_normal((N, A + 1))  # the drives, then the reference
     y = np.zeros((N, mics))
     for m in range(mics):
@@ -88,8 +88,13 @@ def test_the_kernel_predicts_the_mics_as_numpy_convolves_the_sources(band_taps):
             y[:, m] += np.convolve(src[:, s], np.r_[np.zeros(delay[m, s]), h[m, s]])[:N]
     residual = 0.01 * rng.standard_normal((N, mics))
     measured = y + residual
-    for n in range(N):
-        predict(pred, measured[n], src[n], src[n, A], A)
+    n = 0
+    while n < N:
+        k = min(int(rng.integers(1, rows + 1)), N - n)
+        predict(pred, k, src[n:n + k, :A], src[n:n + k, A:], A)
+        for i in range(k):
+            residuals(pred, measured[n + i], i, k)
+        n += k
     if band_taps:
         y = np.stack([np.convolve(y[:, m], band)[:N] for m in range(mics)], axis=1)
         residual = np.stack([np.convolve(residual[:, m], band)[:N] for m in range(mics)], axis=1)

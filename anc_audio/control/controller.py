@@ -157,7 +157,8 @@ class Controller:
             raise ControlError(f"{rig.path}: the paths ({self.G.shape[1:]}, {self.H_i.shape[1:]}) do not match "
                                f"the rig's {n_i} inner, {m_o} outer mics and {A} actuators")
         K, R = ctl.taps, 1
-        k_max = self.blocksize // self.factor + 2
+        k_max = self.blocksize // self.factor + 2  # the most control samples of a block
+        self.k_max = k_max
         self.broadband = ctl.reference == "broadband"
         self.algorithm = ctl.algorithm if ctl.algorithm != "auto" else "preconditioned"
         self.delta_scale = 1.0  # of the preconditioner's delta: raised by retry()
@@ -315,12 +316,8 @@ class Controller:
                 raise ControlError(f"{self.rig.path}: the prediction's FIRs ({delay.shape} at {fir.rate_hz:g} Hz) "
                                    f"do not match the rig's {n_i + m_o} mics and {A} actuators + reference at "
                                    f"{self.rate_hz:g} Hz")
-        L = int(delay.max(initial=0)) + taps.shape[2]
         band = noise_filter(self.band_hz, self.rate_hz, rms=None) if fir is not None else np.zeros(0)
-        return kernels.Prediction(np.ascontiguousarray(delay), np.ascontiguousarray(taps[:, :, ::-1]),
-                                  np.zeros((A + 1, 2 * L)), np.zeros(2, np.int64), band,
-                                  np.zeros((2 * len(delay), 2 * len(band))), np.zeros((len(delay), 2)),
-                                  np.zeros((LOCKIN_SNAPSHOTS, len(delay), 2)))
+        return kernels.prediction(delay, taps, band, self.k_max, LOCKIN_SNAPSHOTS)
 
     @property
     def W(self):

@@ -81,7 +81,7 @@ class Health:
         self.mics = n_i + m_o
         has_present = "present" in calibration.stages
         if ctl.broadband:
-            self.available = has_present and ctl.watch.pred.h_rev.shape[2] > 0
+            self.available = has_present and ctl.watch.pred.window > 0
         else:  # (an internal reference: nothing relates the mics to the primary to predict its part)
             self.available = has_present and len(ctl.lockin_hz) > 0 and not ctl.tracked
         # (time_s, inner_mismatch_db, outer_mismatch_db) of the latest comparisons (the log's columns read them as

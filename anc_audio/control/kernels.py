@@ -67,16 +67,46 @@ block's |e|^2 in the smoothed level per control sample, the adaptation held afte
 (control samples), the primary's drive level; the input watch's thresholds: the magnitude that counts as
 clipped, the device frames of repeated samples that make an input flat and of blocks below its floor that make
 it dead, and the gap without a clipped sample that ends a clipping; the control samples per lock-in window."""
-Prediction = namedtuple("Prediction", "delay h_rev hist pos band rings sums snapshots")
+Prediction = namedtuple("Prediction", "taps lead window hist pos y pw band rings sums snapshots")
 Prediction.__doc__ = """The mics predicted in the time domain from the drives and the reference (the health over a
-broadband reference's band): FIR `h_rev` (mics x sources x K, the taps reversed) after `delay` (mics x sources,
-control samples) from each source (the A actuators' drives as played, then the reference x) to each inner and outer
-mic through the whole chain; the sources' doubled ring `hist` (sources x 2 L, L the longest delay + K; its newest
-sample at ``pos[0]``, ``pos[1]`` that of `rings`); each mic's residual (measured less predicted) and prediction
-through the band-pass `band` (the control band: outside it the FIRs are not fitted, and a reference input's
-primary may play there), from their doubled rings `rings` (2 mics x 2 len(band)); the running sums from the
-stream's start of each mic's squared band-passed residual and prediction (`sums`: mics x 2), copied into
-`snapshots` (S x mics x 2) with the lock-in's. No taps (K = 0): nothing predicted; no band: not filtered."""
+broadband reference's band), a block at a time (:func:`prediction` builds it): each mic the sum over the sources
+(the A actuators' drives as played, then the reference x) of their FIRs after bulk delays through the whole chain,
+as one product of `taps` (packed, :mod:`anc_audio.dsp.gemm`: mics x sources `window`, each source's FIRs placed at
+their delays less the least of that source's, `lead`) with the windows of the sources' linear history `hist`
+(sources x time: source s's sample of time t in column t + lead[s], so that one window start serves every source;
+``pos[0]`` the column of the next time, ``pos[1]`` the position of `rings`), into `y` (mics x the block's samples;
+`pw` the product's scratch); each mic's residual (measured less predicted) and prediction through the band-pass
+`band` (the control band: outside it the FIRs are not fitted, and a reference input's primary may play there),
+from their doubled rings `rings` (2 mics x 2 len(band)); the running sums from the stream's start of each mic's
+squared band-passed residual and prediction (`sums`: mics x 2), copied into `snapshots` (S x mics x 2) with the
+lock-in's. No taps (window 0): nothing predicted; no band: not filtered."""
+
+
+def prediction(delay, taps, band, rows, snapshots):
+    """The :class:`Prediction` of the FIRs `taps` (mics x sources x K, lag first) after `delay` (mics x sources,
+    control samples) for blocks of up to `rows` control samples, with the band-pass `band` (empty: none) and
+    `snapshots` snapshots of the sums. No mics or no taps: nothing predicted."""
+    delay, taps = np.asarray(delay, np.int64), np.asarray(taps, float)
+    mics, S, K = taps.shape
+    rows = max(int(rows), 1)
+    if mics == 0 or K == 0:
+        lead, window, packed = np.zeros(S, np.int64), 0, np.zeros(0)
+    else:
+        lead = delay.min(axis=0)
+        window = K + int((delay - lead).max())
+        full = np.zeros((mics, S, window))
+        for m in range(mics):
+            for s in range(S):
+                start = window - K - (delay[m, s] - lead[s])  # the oldest tap's place in the window
+                full[m, s, start:start + K] = taps[m, s, ::-1]
+        packed = gemm.pack(full.reshape(mics, S * window))
+    ahead = int(lead.max(initial=0))
+    hist = np.zeros((S, max(window - 1, 0) + ahead + 2 * rows))
+    return Prediction(packed, lead, window, hist, np.array([max(window - 1, 0), 0], np.int64), np.zeros(mics * rows),
+                      np.zeros(gemm.scratch_size(mics, rows, np.float64)), np.asarray(band, float),
+                      np.zeros((2 * mics, 2 * len(band))), np.zeros((mics, 2)), np.zeros((snapshots, mics, 2)))
+
+
 Watch = namedtuple("Watch", "inputs floor freeze work lockin_w lockin snapshots taken pred")
 Watch.__doc__ = """The input watch: per input of Ports.in_cols, its state (`inputs`, columns IN_LAST ..), the
 mean square below which a block counts as dead (`floor`, 0: no level check; set by the main thread once the
@@ -514,8 +544,9 @@ def block_types(t):
                                                                             peaks=float64[::1]),
         watch=tuple_type(Watch, inputs=m, floor=float64[::1], freeze=i, work=float32[:, ::1],
                          lockin_w=float64[::1], lockin=m, snapshots=float64[:, :, ::1], taken=i,
-                         pred=tuple_type(Prediction, delay=int64[:, ::1], h_rev=float64[:, :, ::1], hist=m, pos=i,
-                                         band=float64[::1], rings=m, sums=m, snapshots=float64[:, :, ::1])))
+                         pred=tuple_type(Prediction, taps=float64[::1], lead=i, window=int64, hist=m, pos=i,
+                                         y=float64[::1], pw=float64[::1], band=float64[::1], rings=m, sums=m,
+                                         snapshots=float64[:, :, ::1])))
 
 
 def _block_signature(t):

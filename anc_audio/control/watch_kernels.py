@@ -5,6 +5,7 @@ section 8). Called by :func:`anc_audio.control.kernels.process_block`; numba onl
 import numpy as np
 from numba import float64, njit
 
+from ..dsp import gemm
 from .slots import (
     HOLD, DEVICE_INDEX, HOLD_CAUSE, HOLD_INPUT, NOT_HELD, HELD_CLIPPING, HELD_FLAT, HELD_LOW,
     IN_LAST, IN_FLAT, IN_CLIP_FROM, IN_CLIP_LAST, IN_LOW_FROM, IN_POWER, IN_OK_FROM)
@@ -120,6 +121,8 @@ def lock_in(watch, k, dec_out, sig, io, n0, window):
     A = io.act_cols.shape[0]
     ring = watch.snapshots.shape[0]
     pred = watch.pred
+    if pred.window > 0:
+        predict(pred, k, sig.u, sig.x, A)
     for n in range(k):
         for q in range(watch.lockin_w.shape[0]):
             ph = watch.lockin_w[q] * (n0 + n)
@@ -136,8 +139,8 @@ def lock_in(watch, k, dec_out, sig, io, n0, window):
             v = sig.x[n, 0]
             acc[n_in + A, re] += v * c
             acc[n_in + A, im] += v * s
-        if pred.h_rev.shape[2] > 0:
-            predict(pred, dec_out[n], sig.u[n], sig.x[n, 0], A)
+        if pred.window > 0:
+            residuals(pred, dec_out[n], n, k)
         if (int(n0) + n + 1) % window == 0:
             slot = watch.taken[0] % ring
             for i in range(acc.shape[0]):
@@ -150,28 +153,41 @@ def lock_in(watch, k, dec_out, sig, io, n0, window):
 
 
 @njit(**_OPTS)
-def predict(pred, mics, u, x, A):
-    """One control sample: the sources (the A drives `u`, the reference `x`) into the ring, every mic predicted
-    from them (y_m = sum over sources s of h_ms * s, after its delay), its residual against the measured `mics`
-    and the prediction through the band-pass ``pred.band``, and their squares added to ``pred.sums``."""
-    hist, h = pred.hist, pred.h_rev
-    L = hist.shape[1] // 2
-    j = (pred.pos[0] + 1) % L
-    pred.pos[0] = j
-    for s in range(A + 1):
-        v = u[s] if s < A else x
-        hist[s, j] = v
-        hist[s, j + L] = v
-    K = h.shape[2]
-    for m in range(h.shape[0]):
-        y = 0.0
-        for s in range(A + 1):
-            start = j + L - pred.delay[m, s] - K + 1  # the oldest sample its taps reach, in the doubled ring
-            for i in range(K):
-                y += h[m, s, i] * hist[s, start + i]
+def predict(pred, k, u, x, A):
+    """The block's k control samples of the sources (the A drives `u`, the reference x[:, 0]) into the history,
+    and every mic predicted from them for each sample into ``pred.y`` (mic m, sample n at m k + n): one product
+    of the packed FIRs with the history's windows where they lie (:func:`anc_audio.dsp.gemm.windows_product`;
+    a sum per mic and sample of sources x window multiply-adds had waited on the multiply-add's latency at every
+    tap: most of active-wall-broadband's callback)."""
+    hist, lead, L = pred.hist, pred.lead, pred.window
+    S = hist.shape[0]
+    ahead = 0
+    for s in range(S):
+        ahead = max(ahead, lead[s])
+    t0 = pred.pos[0]
+    if t0 + k + ahead > hist.shape[1]:  # keep the columns the next windows read, at the start
+        s0 = t0 - (L - 1)
+        for s in range(S):
+            for c in range(L - 1 + ahead):
+                hist[s, c] = hist[s, s0 + c]
+        t0 = L - 1
+    for i in range(k):
+        for s in range(S):
+            hist[s, t0 + i + lead[s]] = u[i, s] if s < A else x[i, 0]
+    gemm.windows_product(pred.taps, pred.sums.shape[0], hist, t0 - L + 1, L, k, pred.pw, pred.y)
+    pred.pos[0] = t0 + k
+
+
+@njit(**_OPTS)
+def residuals(pred, mics, n, k):
+    """Sample n of the block's k: each mic's residual against its prediction (the measured `mics` less
+    ``pred.y``) and the prediction through the band-pass ``pred.band``, their squares added to ``pred.sums``."""
+    M = pred.sums.shape[0]
+    for m in range(M):
+        y = pred.y[m * k + n]
         r = mics[m] - y
         if pred.band.shape[0] > 0:
-            r, y = _band(pred, m, r, y, h.shape[0])
+            r, y = _band(pred, m, r, y, M)
         pred.sums[m, 0] += r * r
         pred.sums[m, 1] += y * y
 
