@@ -72,13 +72,13 @@ def cautions(rig):
     """What in the rig is allowed but likely to hurt a run, a line each (``check`` prints them, ``run`` too)."""
     c = rig.control
     out = []
-    beat = c.beat if c.reference != "broadband" else None
+    beat = c.beat if c.reference != "broadband" and c.algorithm != "felms" else None  # the tone-wise preconditioner
     if beat and c.update < beat[2]:
         a, b, n = beat
         out.append(f"{rig.path}: control.update {c.update} is shorter than the tones' beat period ({a:g} and {b:g} "
                    f"Hz, {b - a:g} Hz apart: {n} control samples at {c.rate_hz:g} Hz): an update block then holds "
-                   f"part of a beat, the tones' cross terms do not cancel in its gradient, and a weak mode may "
-                   f"drift; an update of {n} or more holds a whole one")
+                   f"part of a beat, the tones' cross terms do not cancel in its gradient, the preconditioner "
+                   f"scales them up on weak modes, and one may drift; an update of {n} or more holds a whole beat")
     return out
 
 

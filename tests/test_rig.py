@@ -265,7 +265,8 @@ def test_the_reference_states_the_defaults_the_dataclasses_hold():
 
 
 def test_an_update_shorter_than_the_tones_beat_period_is_a_caution(tmp_path, base):
-    """Allowed, and said by check and run: an update block that holds part of the closest tones' beat."""
+    """Allowed, and said by check and run: an update block that holds part of the closest tones' beat, where the
+    tone-wise preconditioner runs."""
     from anc_audio.report import cautions
 
     base["control"]["frequency_hz"] = [140, 280, 300]  # 20 Hz apart: 60 control samples at 1200 Hz
@@ -274,8 +275,11 @@ def test_an_update_shorter_than_the_tones_beat_period_is_a_caution(tmp_path, bas
     assert r.control.beat == (280, 300, 60)
     assert cautions(r) == [f"{path}: control.update 32 is shorter than the tones' beat period (280 and 300 Hz, 20 Hz "
                            "apart: 60 control samples at 1200 Hz): an update block then holds part of a beat, the "
-                           "tones' cross terms do not cancel in its gradient, and a weak mode may drift; an update "
-                           "of 60 or more holds a whole one"]
+                           "tones' cross terms do not cancel in its gradient, the preconditioner scales them up on "
+                           "weak modes, and one may drift; an update of 60 or more holds a whole beat"]
+    base["control"]["algorithm"] = "felms"  # the plain FELMS: no tone-wise preconditioner to scale them up
+    assert cautions(_load(tmp_path, base)[0]) == []
+    base["control"]["algorithm"] = "auto"
     base["control"]["update"] = 60
     assert cautions(_load(tmp_path, base)[0]) == []
     base["control"]["frequency_hz"] = 280  # one tone: no beat
