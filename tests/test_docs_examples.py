@@ -54,6 +54,7 @@ MEASURED = {  # a validation figure's provenance: run for the page that reports 
     "anc-audio calibrate active-wall": "docs/validation.md",  # the active wall's table (benchmarks/active_wall.py)
     "anc-audio run active-wall": "docs/validation.md",
     "anc-audio run paper-config3-harmonics --json run.json": "docs/design.md",  # several tones' settling
+    "anc-audio run active-wall-broadband --json run.json": "docs/validation.md",  # the prediction's callback
     "anc-audio bench --blocks 64,128,256,512,1280 --no-simulator --figure blocks.png": "docs/commands/bench.md",
 }
 
