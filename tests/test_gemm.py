@@ -24,7 +24,8 @@ def run(A, B, ldb=None, pad=np.nan):
 @pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-13), (np.float32, 2e-5)])
 @pytest.mark.parametrize("M, K, N, ldb", [(1, 1, 1, None), (7, 5, 3, None), (6, 1025, 16, None), (13, 2000, 17, 23),
                                           (5, 3000, 40, None), (50, 4100, 8, 9), (70, 900, 6, None), (33, 400, 7, 7),
-                                          (40, 300, 13, None), (3, 200, 25, 30)])
+                                          (40, 300, 13, None), (3, 200, 25, 30), (16, 700, 12, None),
+                                          (48, 500, 9, None), (8, 300, 5, None)])
 def test_the_packed_product_equals_numpy(dtype, tol, M, K, N, ldb):
     """Rows of A not a whole number of panels, K across several k blocks and not a whole one, N of one column to
     several tiles' worth and not a whole number of them, B's rows further apart than N: NaN beyond B's columns
@@ -41,10 +42,14 @@ def test_the_packed_layout_is_k_blocks_of_panels_of_mr_rows():
     M, K = mr + 2, kc + 3
     A = np.arange(M * K, dtype=np.float32).reshape(M, K)
     Ap = gemm.pack(A)
-    assert Ap.size == 2 * mr * K  # two panels, the second zero-padded
+    tail = mr // 2  # the 2 rows left over fit in half a panel (one vector)
+    assert Ap.size == (mr + tail) * K and gemm.packed_rows(M, np.float32) == mr + tail
     assert Ap[1] == A[1, 0] and Ap[mr] == A[0, 1]  # panel 0, k 0: rows 0 .. MR-1; then k 1
-    assert Ap[mr * kc] == A[mr, 0] and Ap[mr * kc + 1] == A[mr + 1, 0] and Ap[mr * kc + 2] == 0.0  # panel 1
-    assert Ap[2 * mr * kc] == A[0, kc]  # the second k block
+    assert Ap[mr * kc] == A[mr, 0] and Ap[mr * kc + 1] == A[mr + 1, 0] and Ap[mr * kc + 2] == 0.0  # the tail
+    assert Ap[mr * kc + tail] == A[mr, 1]  # the tail's k 1
+    assert Ap[(mr + tail) * kc] == A[0, kc]  # the second k block
+    assert gemm.packed_rows(mr + tail + 1, np.float32) == 2 * mr  # more than half a panel left: a whole one
+    assert gemm.packed_rows(2 * mr, np.float32) == 2 * mr
 
 
 def test_a_nan_or_inf_in_the_operands_reaches_only_its_outputs():

@@ -24,8 +24,9 @@ matrices, which it copied before, 20 of paper-config3's 40 us per call of 32 sam
 lanes, and the FIR's taps as B, a few windows at once.
 
 Layout of a packed A (M x K): K in blocks of ``block_k(dtype)`` (the last one shorter), each block the
-ceil(M / MR) panels of MR = two vectors' rows (the last one zero-padded), each panel k-major: ``[k, r]`` is
-A[p MR + r, k0 + k].
+M // MR panels of MR = two vectors' rows, then a tail panel of the rows left over: half a panel (one vector) where
+they fit in it, else a whole one, zero-padded (:func:`packed_rows`; a matrix of 16 rows on AVX-512's float32
+panels of 32 then does no work on padding); each panel k-major: ``[k, r]`` is A[p MR + r, k0 + k].
 """
 
 import numpy as np
@@ -81,41 +82,59 @@ def suits_host():
     return bool(f.get("avx2") and f.get("fma"))
 
 
+@njit(cache=True)
+def _tail(M, mr):
+    """Rows of the last panel of an M-row packing: none, half a panel (one vector) where the rows left over fit in
+    it, else a whole one (zero-padded)."""
+    rest = M % mr
+    return 0 if rest == 0 else (mr // 2 if rest <= mr // 2 else mr)
+
+
+def packed_rows(M, dtype):
+    """The rows of an M-row packing for `dtype`: whole panels of MR, then the tail (:func:`_tail`)."""
+    mr = panel_rows(dtype)
+    return M // mr * mr + int(_tail(M, mr))
+
+
 def pack(A, dtype=None):
     """A (M x K) packed for :func:`product` (see the module), flat, in `dtype` (default A's)."""
     A = np.asarray(A)
     dt = np.dtype(dtype or A.dtype)
     M, K = A.shape
     mr = panel_rows(dt)
-    panels = -(-M // mr)
-    padded = np.zeros((panels * mr, K), dt)
+    full, rows = M // mr, packed_rows(M, dt)
+    padded = np.zeros((rows, K), dt)
     padded[:M] = A
     kc = block_k(dt)
-    blocks = [padded[:, k0:k0 + kc].reshape(panels, mr, -1).transpose(0, 2, 1).ravel() for k0 in range(0, K, kc)]
+    blocks = []
+    for k0 in range(0, K, kc):
+        part = padded[:, k0:k0 + kc]
+        blocks.append(part[:full * mr].reshape(full, mr, part.shape[1]).transpose(0, 2, 1).ravel())
+        blocks.append(part[full * mr:].T.ravel())  # the tail panel, k-major
     return np.ascontiguousarray(np.concatenate(blocks) if blocks else np.zeros(0, dt))
 
 
 def scratch_size(M, N, dtype):
     """Elements of the scratch that :func:`product` needs for an M x N product."""
-    mr = panel_rows(dtype)
-    return -(-M // mr) * mr * N
+    return packed_rows(M, dtype) * N
 
 
 @intrinsic
-def _tile(typingctx, nc, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c, c_off, ldc, kc, accumulate):
-    """C[j ldc + r] (+)= sum_{k < kc} Ap[k lda + r] B[b_k + j ldj] for r < MR (two vectors of a panel's rows) and
+def _tile(typingctx, nc, vectors, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c, c_off, ldc, kc,
+          accumulate):
+    """C[j ldc + r] (+)= sum_{k < kc} Ap[k lda + r] B[b_k + j ldj] for r < `vectors` (1 or 2) vectors' rows and
     j < `nc` (1 to NC), Ap, B and C flat arrays of one float type from the offsets given, C's columns ldc apart;
     B's rows lie in segments: b_k steps by `ldb` from `b_off`, and by `jump` more after the `first` rows and then
     after every `seg` rows (the windows of a channel-major history: a segment per channel). C is loaded first when
     `accumulate` is not 0. A tile is generated for each column count and `nc` picks one (the accumulators must be
     registers, so their number is the code's, not a loop's). The accumulators live in registers through the k
     loop (allocas that LLVM promotes)."""
-    sig = types.void(nc, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c, c_off, ldc, kc, accumulate)
+    sig = types.void(nc, vectors, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c, c_off, ldc, kc, accumulate)
 
     def codegen(context, builder, signature, args):
-        (nc_v, ap_v, a_off_v, lda_v, b_v, b_off_v, ldb_v, ldj_v, first_v, seg_v, jump_v, c_v, c_off_v, ldc_v, kc_v,
-         acc_v) = args
-        fty = context.get_value_type(signature.args[1].dtype)
+        (nc_v, vec_v, ap_v, a_off_v, lda_v, b_v, b_off_v, ldb_v, ldj_v, first_v, seg_v, jump_v, c_v, c_off_v, ldc_v,
+         kc_v, acc_v) = args
+        fty = context.get_value_type(signature.args[2].dtype)
         size = context.get_abi_sizeof(fty)
         width = VECTOR_BYTES // size
         vty = ir.VectorType(fty, width)
@@ -135,30 +154,30 @@ def _tile(typingctx, nc, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c
         def vstore(value, ptr):
             builder.store(value, builder.bitcast(ptr, vty.as_pointer()), align=size)
 
-        A = at(base(1, ap_v), a_off_v)
-        B = at(base(4, b_v), b_off_v)
-        C = at(base(11, c_v), c_off_v)
+        A = at(base(2, ap_v), a_off_v)
+        B = at(base(5, b_v), b_off_v)
+        C = at(base(12, c_v), c_off_v)
         accs = [[cgutils.alloca_once(builder, vty) for _ in range(2)] for _ in range(NC)]
         boff, left = cgutils.alloca_once(builder, i64), cgutils.alloca_once(builder, i64)  # B's row; its segment's
         undef = ir.Constant(vty, ir.Undefined)
         splat = ir.Constant(ir.VectorType(i32, width), [0] * width)
 
-        def columns(n):  # the tile of n columns
+        def columns(n, v):  # the tile of n columns by v vectors of rows
             cols = [at(C, builder.mul(ir.Constant(i64, j), ldc_v)) for j in range(n)]
             with builder.if_else(builder.icmp_signed("!=", acc_v, ir.Constant(acc_v.type, 0))) as (load, zero):
                 with load:
                     for j in range(n):
-                        for h in range(2):
+                        for h in range(v):
                             builder.store(vload(at(cols[j], h * width)), accs[j][h])
                 with zero:
                     for j in range(n):
-                        for h in range(2):
+                        for h in range(v):
                             builder.store(ir.Constant(vty, [0.0] * width), accs[j][h])
             builder.store(ir.Constant(i64, 0), boff)
             builder.store(first_v, left)
             with cgutils.for_range(builder, kc_v) as loop:
                 arow = at(A, builder.mul(loop.index, lda_v))
-                av = (vload(arow), vload(at(arow, width)))
+                av = [vload(at(arow, h * width)) for h in range(v)]
                 brow = at(B, builder.load(boff))
                 step = builder.add(builder.load(boff), ldb_v)
                 rest = builder.sub(builder.load(left), ir.Constant(i64, 1))
@@ -169,15 +188,18 @@ def _tile(typingctx, nc, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c
                     bj = builder.load(at(brow, builder.mul(ir.Constant(i64, j), ldj_v)))
                     bj = builder.insert_element(undef, bj, ir.Constant(i32, 0))
                     bj = builder.shuffle_vector(bj, undef, splat)
-                    for h in range(2):
+                    for h in range(v):
                         builder.store(builder.call(fma, [av[h], bj, builder.load(accs[j][h])]), accs[j][h])
             for j in range(n):
-                for h in range(2):
+                for h in range(v):
                     vstore(builder.load(accs[j][h]), at(cols[j], h * width))
 
-        for n in range(1, NC + 1):
-            with builder.if_then(builder.icmp_signed("==", nc_v, ir.Constant(nc_v.type, n))):
-                columns(n)
+        for v in (1, 2):
+            for n in range(1, NC + 1):
+                match = builder.and_(builder.icmp_signed("==", nc_v, ir.Constant(nc_v.type, n)),
+                                     builder.icmp_signed("==", vec_v, ir.Constant(vec_v.type, v)))
+                with builder.if_then(match):
+                    columns(n, v)
         return context.get_dummy_value()
 
     return sig, codegen
@@ -191,8 +213,9 @@ def _segments(Ap, M, K, B, b0, seg, seg_stride, ldb, N, scratch, out):
     panel's rows contiguous)."""
     mr = _rows(Ap.itemsize)
     kc = _block(Ap.itemsize)
-    panels = (M + mr - 1) // mr
-    ldc = panels * mr
+    full, tail = M // mr, _tail(M, mr)
+    panels = full + (1 if tail > 0 else 0)
+    ldc = full * mr + tail
     if K == 0:
         for q in range(M * N):
             out[q] = 0.0
@@ -204,13 +227,14 @@ def _segments(Ap, M, K, B, b0, seg, seg_stride, ldb, N, scratch, out):
         kb = min(kc, K - k0)
         s, r = k0 // seg, k0 % seg  # the block's first row: segment s, its row r
         for p in range(panels):
+            rows = mr if p < full else tail  # the tail: half a panel (one vector) or a whole one
             j = 0
             for g in range(groups):
                 nc = (N - j) // (groups - g)
-                _tile(nc, Ap, offset + p * mr * kb, mr, B, b0 + s * seg_stride + r * ldb + j, ldb, 1, seg - r, seg,
-                      jump, scratch, j * ldc + p * mr, ldc, kb, 1 if k0 > 0 else 0)
+                _tile(nc, 2 * rows // mr, Ap, offset + p * mr * kb, rows, B, b0 + s * seg_stride + r * ldb + j, ldb,
+                      1, seg - r, seg, jump, scratch, j * ldc + p * mr, ldc, kb, 1 if k0 > 0 else 0)
                 j += nc
-        offset += panels * mr * kb
+        offset += ldc * kb
     for m in range(M):
         for j in range(N):
             out[m * N + j] = scratch[j * ldc + m]
@@ -258,7 +282,8 @@ def weighted_windows(X, start, step, count, w, taps, out):
         for m in range(0, count, WINDOWS_NC):
             nc = min(WINDOWS_NC, count - m)
             span = taps + (nc - 1) * step
-            _tile(nc, flat, (start + m * step) * C + p, C, w, G, 1, -step, span, span, 0, out, m * P + p, P, span, 0)
+            _tile(nc, 2, flat, (start + m * step) * C + p, C, w, G, 1, -step, span, span, 0, out, m * P + p, P, span,
+                  0)
 
 
 @njit(cache=True)
