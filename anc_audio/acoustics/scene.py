@@ -385,7 +385,10 @@ def stop_pool(executor):
     for w in workers:
         w.terminate()
     for w in workers:
-        w.join(10)
+        w.join(2)
+        if w.is_alive():  # SIGTERM caught: a worker forked with its parent's handler, stopped before its
+            w.kill()  # initializer reset it (a CI run saw one alive 20 s on)
+            w.join(5)
     executor.shutdown(wait=True)  # the pool's own thread sees its workers gone and closes its queues
 
 
