@@ -126,9 +126,9 @@ def _tile(typingctx, nc, vectors, ap, a_off, lda, b, b_off, ldb, ldj, first, seg
     j < `nc` (1 to NC), Ap, B and C flat arrays of one float type from the offsets given, C's columns ldc apart;
     B's rows lie in segments: b_k steps by `ldb` from `b_off`, and by `jump` more after the `first` rows and then
     after every `seg` rows (the windows of a channel-major history: a segment per channel). C is loaded first when
-    `accumulate` is not 0. A tile is generated for each column count and `nc` picks one (the accumulators must be
-    registers, so their number is the code's, not a loop's). The accumulators live in registers through the k
-    loop (allocas that LLVM promotes)."""
+    `accumulate` is not 0. A tile is generated for each column and vector count, and (`nc`, `vectors`) pick one
+    (the accumulators must be registers, so their number is the code's, not a loop's). The accumulators live in
+    registers through the k loop (allocas that LLVM promotes)."""
     sig = types.void(nc, vectors, ap, a_off, lda, b, b_off, ldb, ldj, first, seg, jump, c, c_off, ldc, kc, accumulate)
 
     def codegen(context, builder, signature, args):
