@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from .errors import AncError, RigError
+from .signals import TermAsInterrupt
 
 def resolve_rig(name):
     """Path of a rig given as a file or as the name of a rig in ``rigs/``."""
@@ -501,8 +502,9 @@ def main(argv=None):
         return 0
     code, message = 0, None
     try:
-        _check_outputs(args)
-        code = args.func(args)
+        with TermAsInterrupt():
+            _check_outputs(args)
+            code = args.func(args)
     except AncError as exc:
         if args.debug:
             raise

@@ -1,6 +1,6 @@
 """SIGINT (Ctrl+C) and SIGTERM: as requests to fade out while a stream runs (:class:`Interrupts`), held while a
-result is being written (:class:`Held`), and the exception that ends the program after either
-(:class:`Interrupted`).
+result is being written (:class:`Held`), the exception that ends the program after either
+(:class:`Interrupted`), and SIGTERM as Ctrl+C everywhere else in a command (:class:`TermAsInterrupt`).
 
 Python takes signals only in the main thread; elsewhere both classes do nothing.
 """
@@ -106,3 +106,25 @@ class Held(_Handlers):
         if self.signum is not None and exc_type is None:
             raise Interrupted(self.signum, f"{signal.Signals(self.signum).name} held until what was being written "
                                            "was whole")
+
+
+class TermAsInterrupt:
+    """SIGTERM (``kill``, ``timeout``, a scheduler's stop) raised as :class:`Interrupted` wherever the command is,
+    as Python raises KeyboardInterrupt for Ctrl+C, so that what Ctrl+C cleans up SIGTERM cleans up too: a scene's
+    pool of workers stopped (killed alone, the main process left its BEM workers computing for minutes), a
+    temporary folder removed. Streams and writes take it over while they run (:class:`Interrupts`, :class:`Held`)
+    and put this back after."""
+
+    def __enter__(self):
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGTERM, self._handler)
+        return self
+
+    @staticmethod
+    def _handler(signum, frame):
+        raise Interrupted(signum, signal.Signals(signum).name)
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)

@@ -260,6 +260,81 @@ def test_ctrl_c_in_a_scene_stops_its_pool_at_once(tmp_path, monkeypatch):
         (tmp_path / "release").touch()
 
 
+def _descendants(pid):
+    """The processes below `pid` (read from /proc), with their depth under it."""
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(stat.parent.name)] = int(fields[1])
+    found, level = {}, {pid}
+    for depth in range(1, 5):
+        level = {p for p, pp in parents.items() if pp in level}
+        found.update((p, depth) for p in level)
+    return found
+
+
+def _alive(pid):
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the processes from /proc")
+@pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_stops_a_scene_and_every_process_it_started(tmp_path, signame, code):
+    """`anc-audio scene` stopped while its BEM workers compute: Ctrl+C (SIGINT to the terminal's process group)
+    and SIGTERM (to the command alone, as `kill`, `timeout` or a scheduler send it) both end it in moments with
+    128 + the signal and one line, and leave no process of its running (SIGTERM had killed the command alone:
+    its workers computed on for minutes), nor a warning of leaked semaphores."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import SPHERE_RIG
+
+    d = dict(SPHERE_RIG, name="box-test")
+    d["scene"] = dict(d["scene"], body={"shape": "box", "size": [0.5, 0.4, 0.3]}, solver="bem")
+    path = tmp_path / "box-test.yaml"
+    path.write_text(yaml.safe_dump(d))
+    proc = subprocess.Popen([sys.executable, "-m", "anc_audio", "scene", str(path), "--cache", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        started = {}
+        for _ in range(600):  # the fork server's workers (depth 2) in their jobs
+            started = _descendants(proc.pid)
+            if sum(depth == 2 for depth in started.values()) >= 2 or proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert sum(depth == 2 for depth in started.values()) >= 2, (started, proc.poll())
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        if signame == "SIGINT":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        ended = time.monotonic() - t0
+        for _ in range(100):
+            if not any(_alive(p) for p in started):
+                break
+            time.sleep(0.1)
+        assert proc.returncode == code, err
+        assert ended < 10.0
+        assert not [p for p in started if _alive(p)], started
+        assert err.strip().splitlines()[-1:] == [f"Interrupted by user{' (SIGTERM)' * (signame == 'SIGTERM')}"], err
+        assert "Traceback" not in err and "leaked" not in err, err
+        assert not list(tmp_path.glob("*.npz"))
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
 @pytest.mark.slow
 def test_scenes_along_share_the_solves_and_equal_each_computed_alone(tmp_path):
     """A drifting lab's knocked mics: computed in the same BEM solves as the rig's own receivers, each part

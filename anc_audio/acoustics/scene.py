@@ -17,6 +17,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import threading
 import time
 import zipfile
 from concurrent.futures import ProcessPoolExecutor
@@ -359,10 +360,18 @@ def transfer_at(spec, frequency_hz, points=None):
 
 
 def single_thread_worker():
-    """Process-pool initializer: one numba thread per worker, so that the workers share the cores."""
+    """Process-pool initializer: one numba thread per worker, so that the workers share the cores.
+
+    numba guards the start of its threads with a lock between processes where processes are forked (a
+    fork server's are), a named semaphore; a worker forks nothing, so its lock is its own threads' (a
+    worker that :func:`stop_pool` terminates would leave the named one to the resource tracker, which
+    warned of "leaked semaphore objects" after every Ctrl+C)."""
     try:
         import numba
+        from numba.np.ufunc import parallel
 
+        if getattr(parallel, "_backend_init_process_lock", False) is None:  # (numba's own name for it)
+            parallel._backend_init_process_lock = threading.RLock()
         numba.set_num_threads(1)
     except Exception:  # pragma: no cover - numba missing or already configured
         pass
@@ -379,17 +388,31 @@ def process_pool(workers=None):
 def stop_pool(executor):
     """Stop a process pool at once: its queued jobs cancelled, its workers terminated in the jobs they run
     (``shutdown`` alone waits for every job already handed to a worker; a worker also catches the SIGINT
-    that Ctrl+C sends to the whole process group as its job's error and goes on to the next)."""
+    that Ctrl+C sends to the whole process group as its job's error and goes on to the next).
+
+    The workers' ends are watched through their sentinels, never by polling them: the pool's own thread
+    polls them too (``is_alive``), and of two threads waiting on one child one is told there is no such
+    child, which a process object reads as still running (a CI run saw a reaped worker reported alive).
+    That thread reaps them, and is joined: ``shutdown(wait=False)`` forgets it."""
+    from multiprocessing.connection import wait
+
     workers = list((getattr(executor, "_processes", None) or {}).values())  # (Python 3.14: terminate_workers)
+    manager = getattr(executor, "_executor_manager_thread", None)
     executor.shutdown(wait=False, cancel_futures=True)
     for w in workers:
         w.terminate()
-    for w in workers:
-        w.join(2)
-        if w.is_alive():  # SIGTERM caught: a worker forked with its parent's handler, stopped before its
-            w.kill()  # initializer reset it (a CI run saw one alive 20 s on)
-            w.join(5)
-    executor.shutdown(wait=True)  # the pool's own thread sees its workers gone and closes its queues
+    running = {w.sentinel: w for w in workers}
+    deadline = time.monotonic() + 2.0
+    while running and deadline > time.monotonic():
+        for sentinel in wait(list(running), deadline - time.monotonic()):
+            del running[sentinel]
+    for w in running.values():  # SIGTERM caught (a handler that asks the job to finish): not waited for
+        w.kill()
+    if manager is not None:
+        manager.join(10.0)
+    if manager is None or manager.is_alive():  # (no thread to reap them: reaped here)
+        for w in workers:
+            w.join(5.0)
 
 
 def _transfers_job(args):
