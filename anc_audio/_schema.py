@@ -261,3 +261,12 @@ def ranges(numbers):
         else:
             runs.append([n, n])
     return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def defaults(d, cls):
+    """``get(key, field=key)``: the mapping's value, else the default of the dataclass `cls`'s field (one
+    source of every default: the dataclasses; a tuple default comes as a list, like YAML's)."""
+    def get(key, field=None):
+        default = cls.__dataclass_fields__[field or key].default
+        return d.get(key, list(default) if isinstance(default, tuple) else default)
+    return get
