@@ -101,7 +101,8 @@ def _jack_client(name="anc-audio-probe", server=None):
 @contextlib.contextmanager
 def sim_jack_client(name, rig="paper-config3"):
     """`anc-audio sim-jack RIG --no-noise --name NAME` in its own process, as a user runs it: a virtual sound
-    card on the tests' own JACK server (the jack_server fixture must be running). Yields its name."""
+    card on the tests' own JACK server (the jack_server fixture must be running). Yields its name. Stopped by
+    SIGTERM, as a service manager stops it: it closes its client, says its figures and exits with 143."""
     proc = subprocess.Popen([sys.executable, "-m", "anc_audio", "sim-jack", rig, "--no-noise", "--name", name],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     line = proc.stdout.readline()
@@ -110,9 +111,13 @@ def sim_jack_client(name, rig="paper-config3"):
         pytest.fail(f"sim-jack did not start: {line}{proc.stdout.read()}")
     try:
         yield name
-    finally:
+    except BaseException:
         proc.terminate()
         proc.wait(10)
+        raise
+    proc.terminate()
+    out = proc.communicate(timeout=10)[0]
+    assert proc.returncode == 143 and "periods simulated" in out and "Interrupted by user (SIGTERM)" in out, out
 
 
 def start_jackd(name, rate=48000, period=JACK_PERIOD):

@@ -285,11 +285,14 @@ def _alive(pid):
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the processes from /proc")
 @pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
-def test_a_signal_stops_a_scene_and_every_process_it_started(tmp_path, signame, code):
-    """`anc-audio scene` stopped while its BEM workers compute: Ctrl+C (SIGINT to the terminal's process group)
-    and SIGTERM (to the command alone, as `kill`, `timeout` or a scheduler send it) both end it in moments with
-    128 + the signal and one line, and leave no process of its running (SIGTERM had killed the command alone:
-    its workers computed on for minutes), nor a warning of leaked semaphores."""
+@pytest.mark.parametrize("command", [["scene"], ["study", "--frequency", "200", "300", "--workers", "2"]],
+                         ids=["scene", "study"])
+def test_a_signal_stops_a_pool_and_every_process_it_started(tmp_path, command, signame, code):
+    """`anc-audio scene` (its jobs) and `anc-audio study` (its cases) stopped while their pool's workers compute
+    BEMs: Ctrl+C (SIGINT to the terminal's process group) and SIGTERM (to the command alone, as `kill`, `timeout`
+    or a scheduler send it) both end it in moments with 128 + the signal and one line, write nothing, and leave no
+    process of its running (SIGTERM had killed the command alone: its workers computed on for minutes), nor a
+    warning of leaked semaphores."""
     import os
     import signal
     import subprocess
@@ -302,7 +305,7 @@ def test_a_signal_stops_a_scene_and_every_process_it_started(tmp_path, signame, 
     d["scene"] = dict(d["scene"], body={"shape": "box", "size": [0.5, 0.4, 0.3]}, solver="bem")
     path = tmp_path / "box-test.yaml"
     path.write_text(yaml.safe_dump(d))
-    proc = subprocess.Popen([sys.executable, "-m", "anc_audio", "scene", str(path), "--cache", str(tmp_path)],
+    proc = subprocess.Popen([sys.executable, "-m", "anc_audio", command[0], str(path), *command[1:]], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         started = {}
@@ -329,7 +332,7 @@ def test_a_signal_stops_a_scene_and_every_process_it_started(tmp_path, signame, 
         assert not [p for p in started if _alive(p)], started
         assert err.strip().splitlines()[-1:] == [f"Interrupted by user{' (SIGTERM)' * (signame == 'SIGTERM')}"], err
         assert "Traceback" not in err and "leaked" not in err, err
-        assert not list(tmp_path.glob("*.npz"))
+        assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()) == ["box-test.yaml"]
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

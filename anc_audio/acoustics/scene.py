@@ -17,6 +17,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import signal
 import threading
 import time
 import zipfile
@@ -360,12 +361,15 @@ def transfer_at(spec, frequency_hz, points=None):
 
 
 def single_thread_worker():
-    """Process-pool initializer: one numba thread per worker, so that the workers share the cores.
+    """Process-pool initializer: one numba thread per worker, so that the workers share the cores; Ctrl+C
+    ignored, as the command's to take (it stops its pool: :func:`stop_pool`): the SIGINT a terminal sends its
+    whole process group had been a worker's job's error, or a traceback where it came inside numba's compiler.
 
     numba guards the start of its threads with a lock between processes where processes are forked (a
     fork server's are), a named semaphore; a worker forks nothing, so its lock is its own threads' (a
     worker that :func:`stop_pool` terminates would leave the named one to the resource tracker, which
     warned of "leaked semaphore objects" after every Ctrl+C)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import numba
         from numba.np.ufunc import parallel
@@ -377,23 +381,35 @@ def single_thread_worker():
         pass
 
 
+class Pool(ProcessPoolExecutor):
+    """A process pool whose with-block, left by an exception (Ctrl+C, SIGTERM, a job's error), stops it at once
+    (:func:`stop_pool`): an executor's own exit waits for every job already handed to a worker."""
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            return super().__exit__(exc_type, exc, tb)
+        stop_pool(self)
+        return False
+
+
 def process_pool(workers=None):
-    """A process pool of `workers` (default: one per core) single-threaded workers, started by a fork server:
+    """A :class:`Pool` of `workers` (default: one per core) single-threaded workers, started by a fork server:
     a worker forked from a process that has run the BEM (GNU OpenMP's threads) dies at once ("fork() called
     from a process already using GNU OpenMP"), which a study followed by a scene in one process did."""
-    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, initializer=single_thread_worker,
-                               mp_context=multiprocessing.get_context("forkserver"))
+    return Pool(max_workers=workers or os.cpu_count() or 1, initializer=single_thread_worker,
+                mp_context=multiprocessing.get_context("forkserver"))
 
 
 def stop_pool(executor):
     """Stop a process pool at once: its queued jobs cancelled, its workers terminated in the jobs they run
-    (``shutdown`` alone waits for every job already handed to a worker; a worker also catches the SIGINT
-    that Ctrl+C sends to the whole process group as its job's error and goes on to the next).
+    (``shutdown`` alone waits for every job already handed to a worker).
 
-    The workers' ends are watched through their sentinels, never by polling them: the pool's own thread
-    polls them too (``is_alive``), and of two threads waiting on one child one is told there is no such
-    child, which a process object reads as still running (a CI run saw a reaped worker reported alive).
-    That thread reaps them, and is joined: ``shutdown(wait=False)`` forgets it."""
+    The shutdown comes first: the pool's own thread drops the cancelled jobs before it finds its workers gone
+    (the other way round, Python 3.11's sets its BrokenProcessPool on a job ``map`` had cancelled, and dies).
+    The workers' ends are watched through their sentinels, never by polling them: that thread polls them too
+    (``is_alive``), and of two threads waiting on one child one is told there is no such child, which a
+    process object reads as still running (a CI run saw a reaped worker reported alive). That thread reaps
+    them, and is joined (``shutdown(wait=False)`` forgets it); then each is joined, at once where reaped."""
     from multiprocessing.connection import wait
 
     workers = list((getattr(executor, "_processes", None) or {}).values())  # (Python 3.14: terminate_workers)
@@ -410,9 +426,8 @@ def stop_pool(executor):
         w.kill()
     if manager is not None:
         manager.join(10.0)
-    if manager is None or manager.is_alive():  # (no thread to reap them: reaped here)
-        for w in workers:
-            w.join(5.0)
+    for w in workers:  # (a thread that died or hangs has not reaped them all)
+        w.join(5.0)
 
 
 def _transfers_job(args):

@@ -202,7 +202,8 @@ def command(sim, line):
 def serve(sim, name="anc-sim", duration_s=0.0, lines=None, say=None):
     """Run `sim` as the JACK client `name` (the virtual sound card of ``anc-audio sim-jack``) until
     `duration_s` seconds have passed (0: no limit), a ``quit`` line comes on `lines` (each other line is a
-    :func:`command`, its reply said; the end of `lines` keeps it running) or Ctrl+C; `say(line)` prints
+    :func:`command`, its reply said; the end of `lines` keeps it running) or Ctrl+C or SIGTERM (the client
+    closed and its figures said, then the KeyboardInterrupt raised again); `say(line)` prints
     (default: to standard output at once). Returns the closed :class:`JackSimulator`.
 
     Raises
@@ -244,11 +245,12 @@ def serve(sim, name="anc-sim", duration_s=0.0, lines=None, say=None):
             stop.set()
 
         threading.Thread(target=commands, daemon=True).start()
+        stopped = None
         try:
             while not stop.wait(0.2) and js.lost is None and js.error is None:
                 pass
-        except KeyboardInterrupt:
-            pass
+        except KeyboardInterrupt as exc:  # Ctrl+C or SIGTERM: the client closes and says its figures first
+            stopped = exc
         finally:
             if timer is not None:
                 timer.cancel()  # a stop before the duration: the process need not wait for the timer
@@ -257,4 +259,6 @@ def serve(sim, name="anc-sim", duration_s=0.0, lines=None, say=None):
         if js.error is not None:
             raise js.error
         say(f"{js.periods} periods simulated, {js.xruns} JACK xruns, {js.late} periods late (recorded as NaN)")
+    if stopped is not None:
+        raise stopped  # then the command ends as a signal ends it (130, 143)
     return js
