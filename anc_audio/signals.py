@@ -2,7 +2,7 @@
 result is being written (:class:`Held`), the exception that ends the program after either
 (:class:`Interrupted`), and SIGTERM as Ctrl+C everywhere else in a command (:class:`TermAsInterrupt`).
 
-Python takes signals only in the main thread; elsewhere both classes do nothing.
+Python takes signals only in the main thread; elsewhere these classes do nothing.
 """
 
 import signal
